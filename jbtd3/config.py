@@ -1,0 +1,277 @@
+"""Run configuration: one frozen dataclass, per-env presets, `key=value` parsing.
+
+Precedence when resolving a config: explicit `key=value` overrides > algorithm
+settings > per-env preset (SPEC.md section 2) > architecture preset > defaults.
+Fields left at `None` are filled in by `resolve`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import typing
+from dataclasses import dataclass, field
+
+
+class ConfigError(ValueError):
+    """A bad `key=value` or an impossible combination: a one-line message."""
+
+
+BRAX_ENVS = (
+    "hopper",
+    "walker2d",
+    "halfcheetah",
+    "ant",
+    "humanoid",
+    "reacher",
+    "inverted_pendulum",
+    "inverted_double_pendulum",
+)
+TOY_ENVS = ("point", "pendulum")
+ENVS = BRAX_ENVS + TOY_ENVS
+ALGOS = ("btd3", "td3", "ddpg")
+ARCHS = {
+    # TD3 2018 code, which the paper extended (lr 1e-3 per the paper).
+    "paper": dict(hidden=(400, 300), lr=1e-3, batch_size=100),
+    # Later TD3 default.
+    "td3": dict(hidden=(256, 256), lr=3e-4, batch_size=256),
+    # Small nets for CPU tests on the toy envs.
+    "tiny": dict(hidden=(64, 64), lr=1e-3, batch_size=64),
+}
+# Paper protocol per env (SPEC.md section 2).
+ENV_PRESETS = {
+    "halfcheetah": dict(warmup_steps=10_000),
+    "ant": dict(warmup_steps=10_000),
+    "humanoid": dict(warmup_steps=10_000, lr=1e-4, total_steps=2_000_000, seeds=5),
+    "point": dict(arch="tiny", total_steps=20_000, eval_every=2_000, episode_length=50),
+    "pendulum": dict(arch="tiny", total_steps=20_000, eval_every=2_000),
+}
+# MJX solver settings: "fast" per env; "accurate" keeps Brax's defaults.
+# hopper/walker2d: iterations 1, ls 4 (6x faster on an H100); halfcheetah needs
+# iterations 2, ls 8 (NaN seen at 1/4 with 4096 envs); ant/humanoid: Brax already
+# uses Newton with 1 iteration, 4 line-search steps.
+FAST_PHYSICS = {
+    "hopper": {"opt.iterations": 1, "opt.ls_iterations": 4},
+    "walker2d": {"opt.iterations": 1, "opt.ls_iterations": 4},
+    "halfcheetah": {"opt.iterations": 2, "opt.ls_iterations": 8},
+}
+
+
+@dataclass(frozen=True)
+class Config:
+    env: str = "hopper"
+    """Environment: a Brax env (MJX backend) or a toy pure-JAX env."""
+    algo: str = "btd3"
+    """btd3 (learned beta), td3 (beta fixed at 0, actor on Q1), ddpg (one critic)."""
+    seeds: int | None = None
+    """Number of seeds, vmapped in one program (paper: 10; humanoid 5)."""
+    seed: int = 0
+    """Base PRNG seed; seed i uses fold_in(PRNGKey(seed), i)."""
+    total_steps: int | None = None
+    """Env steps per seed (paper: 1M; humanoid 2M)."""
+    num_envs: int = 1
+    """Envs per seed; each iteration collects num_envs transitions then does as
+    many gradient steps (UTD 1)."""
+    arch: str = "paper"
+    """Network/optimizer preset: paper (400-300, lr 1e-3, batch 100), td3
+    (256-256, lr 3e-4, batch 256), tiny (64-64, for toy envs)."""
+    hidden: tuple[int, ...] | None = None
+    """Hidden layer sizes of actor and critics, e.g. hidden=256,256."""
+    lr: float | None = None
+    """Adam learning rate of actor and critics."""
+    batch_size: int | None = None
+    """Minibatch size of each gradient step."""
+    buffer_size: int = 1_000_000
+    """Replay capacity per seed (transitions)."""
+    gamma: float = 0.99
+    """Discount."""
+    tau: float = 0.005
+    """Target network Polyak rate."""
+    expl_noise: float = 0.1
+    """Std of the Gaussian exploration noise added to actions."""
+    policy_noise: float | None = None
+    """Std of the target policy smoothing noise (TD3: 0.2; ddpg: 0)."""
+    noise_clip: float = 0.5
+    """Clip of the target policy smoothing noise."""
+    policy_delay: int | None = None
+    """Critic updates per actor/target update (2; ddpg 1)."""
+    beta: float | None = None
+    """Initial beta of eq. 4 (btd3 0.5, td3 0)."""
+    beta_lr: float | None = None
+    """Step size of the beta update, eq. 5 (btd3 0.05; 0 keeps beta fixed)."""
+    beta_step: str = "literal"
+    """literal: beta -= lr * g (the paper); normalized: g / running mean |g|."""
+    beta_update_every: int | None = None
+    """Env steps between beta updates (default: the max episode length)."""
+    beta_check_every: int = 100
+    """Env steps (per env) between checks whether a beta update is due."""
+    warmup_steps: int = 1_000
+    """Random-action steps before learning (10k for halfcheetah, ant, humanoid)."""
+    eval_every: int = 5_000
+    """Env steps per seed between deterministic evaluations."""
+    eval_episodes: int = 10
+    """Episodes per evaluation (run in parallel)."""
+    episode_length: int = 1_000
+    """Time limit of an episode (truncation: bootstraps, but ends the return)."""
+    physics: str = "fast"
+    """MJX solver preset: fast (per-env validated settings) or accurate (Brax's)."""
+    out: str = ""
+    """Output folder (default runs/<env>-<algo>-<time>); never overwritten."""
+    n_critics: int = field(default=2, repr=False)
+    """Critic ensemble size (set by algo: 2; ddpg 1)."""
+    actor_q: str = field(default="mean", repr=False)
+    """Actor objective over critics: mean (BTD3) or first (TD3's Q1)."""
+
+    # ------------------------------------------------------------------
+    @property
+    def steps_per_iter(self) -> int:
+        """Vectorized env steps per iteration, so an iteration's updates form
+        whole (policy_delay critic + 1 actor) blocks."""
+        return self.policy_delay // math.gcd(self.num_envs, self.policy_delay)
+
+    @property
+    def transitions_per_iter(self) -> int:
+        return self.steps_per_iter * self.num_envs
+
+    @property
+    def iters_per_chunk(self) -> int:
+        return -(-self.eval_every // self.transitions_per_iter)
+
+    @property
+    def num_chunks(self) -> int:
+        return -(-self.total_steps // (self.iters_per_chunk * self.transitions_per_iter))
+
+    @property
+    def warmup_iters(self) -> int:
+        return -(-self.warmup_steps // self.transitions_per_iter)
+
+    @property
+    def buffer_rows(self) -> int:
+        """Ring buffer length in time steps; each row holds num_envs transitions."""
+        return -(-self.buffer_size // self.num_envs)
+
+    @property
+    def beta_check_iters(self) -> int:
+        return max(1, self.beta_check_every // self.steps_per_iter)
+
+    @property
+    def beta_window_rows(self) -> int:
+        """Rows that surely hold every episode finished since the last beta update:
+        steps until due, one episode to end, the episode's own length, one check."""
+        rows_due = -(-self.beta_update_every // self.num_envs)
+        check = self.beta_check_iters * self.steps_per_iter
+        return rows_due + 2 * self.episode_length + check
+
+    @property
+    def env_steps_per_chunk(self) -> int:
+        return self.iters_per_chunk * self.transitions_per_iter
+
+
+ALGO_SETTINGS = {
+    "btd3": dict(beta=0.5, beta_lr=0.05, n_critics=2, policy_noise=0.2,
+                 policy_delay=2, actor_q="mean"),
+    "td3": dict(beta=0.0, beta_lr=0.0, n_critics=2, policy_noise=0.2,
+                policy_delay=2, actor_q="first"),
+    "ddpg": dict(beta=1.0, beta_lr=0.0, n_critics=1, policy_noise=0.0,
+                 policy_delay=1, actor_q="mean"),
+}
+_FIELDS = {f.name: f for f in dataclasses.fields(Config)}
+_HINTS = typing.get_type_hints(Config)
+_POSITIVE = ("seeds", "total_steps", "num_envs", "batch_size", "buffer_size",
+             "policy_delay", "beta_update_every", "beta_check_every", "eval_every",
+             "eval_episodes", "episode_length")
+_NONNEG = ("warmup_steps", "lr", "beta_lr", "tau", "expl_noise", "policy_noise",
+           "noise_clip")
+
+
+def _convert(name: str, text: str):
+    hint = _HINTS[name]
+    base = [t for t in typing.get_args(hint) if t is not type(None)] or [hint]
+    kind = base[0]
+    try:
+        if kind is bool:
+            if text.lower() not in ("true", "false", "1", "0"):
+                raise ValueError
+            return text.lower() in ("true", "1")
+        if kind is int:
+            value = float(text.replace("_", ""))
+            if value != int(value):
+                raise ValueError
+            return int(value)
+        if kind is float:
+            return float(text)
+        if typing.get_origin(kind) is tuple:
+            return tuple(int(x) for x in text.replace("-", ",").split(",") if x)
+        return text
+    except ValueError:
+        tname = getattr(kind, "__name__", str(kind))
+        raise ConfigError(f"{name}={text!r}: expected {tname}") from None
+
+
+def parse_overrides(args: list[str]) -> dict:
+    """`["env=hopper", "seeds=10"]` -> typed dict; ConfigError on bad input."""
+    out = {}
+    for arg in args:
+        key, sep, text = arg.partition("=")
+        key = key.strip().lstrip("-").replace("-", "_")
+        if not sep:
+            raise ConfigError(f"{arg!r}: expected key=value")
+        if key not in _FIELDS or key in ("n_critics", "actor_q"):
+            allowed = ", ".join(k for k in _FIELDS if k not in ("n_critics", "actor_q"))
+            raise ConfigError(f"unknown key {key!r}; allowed: {allowed}")
+        out[key] = _convert(key, text)
+    return out
+
+
+def resolve(overrides: dict | None = None) -> Config:
+    """Build a full Config from overrides, applying presets; validate it."""
+    overrides = dict(overrides or {})
+    env = overrides.get("env", Config.env)
+    if env not in ENVS:
+        raise ConfigError(f"env={env!r}: unknown; allowed: {', '.join(ENVS)}")
+    algo = overrides.get("algo", Config.algo)
+    if algo not in ALGOS:
+        raise ConfigError(f"algo={algo!r}: unknown; allowed: {', '.join(ALGOS)}")
+    values = dict(ENV_PRESETS.get(env, {}))
+    arch = overrides.get("arch", values.pop("arch", Config.arch))
+    if arch not in ARCHS:
+        raise ConfigError(f"arch={arch!r}: unknown; allowed: {', '.join(ARCHS)}")
+    merged = {**ARCHS[arch], **values, **ALGO_SETTINGS[algo], **overrides, "arch": arch}
+    merged.setdefault("seeds", 10)
+    merged.setdefault("total_steps", 1_000_000)
+    merged.setdefault("beta_update_every", merged.get("episode_length", 1_000))
+    cfg = Config(**merged)
+    validate(cfg)
+    return cfg
+
+
+def validate(cfg: Config) -> None:
+    for name in _POSITIVE:
+        if getattr(cfg, name) <= 0:
+            raise ConfigError(f"{name}={getattr(cfg, name)}: must be positive")
+    for name in _NONNEG:
+        if getattr(cfg, name) < 0:
+            raise ConfigError(f"{name}={getattr(cfg, name)}: must be >= 0")
+    if not cfg.hidden or min(cfg.hidden) <= 0:
+        raise ConfigError(f"hidden={cfg.hidden}: need positive layer sizes")
+    if not 0.0 <= cfg.beta <= 1.0:
+        raise ConfigError(f"beta={cfg.beta}: must be in [0, 1]")
+    if not 0.0 < cfg.gamma <= 1.0:
+        raise ConfigError(f"gamma={cfg.gamma}: must be in (0, 1]")
+    if cfg.beta_step not in ("literal", "normalized"):
+        raise ConfigError(f"beta_step={cfg.beta_step!r}: allowed: literal, normalized")
+    if cfg.physics not in ("fast", "accurate"):
+        raise ConfigError(f"physics={cfg.physics!r}: allowed: fast, accurate")
+    if cfg.batch_size > cfg.buffer_size:
+        raise ConfigError(
+            f"batch_size={cfg.batch_size} is larger than buffer_size={cfg.buffer_size}"
+        )
+    if cfg.buffer_rows < cfg.beta_window_rows:
+        raise ConfigError(
+            f"buffer_size={cfg.buffer_size}: must hold the beta window of "
+            f"{cfg.beta_window_rows * cfg.num_envs} transitions"
+        )
+    if cfg.warmup_steps < cfg.batch_size:
+        raise ConfigError(
+            f"warmup_steps={cfg.warmup_steps}: must be >= batch_size={cfg.batch_size}"
+        )

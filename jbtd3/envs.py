@@ -1,0 +1,157 @@
+"""Environments: one small protocol, a Brax/MJX adapter, tiny pure-JAX envs, and
+the vectorized auto-reset step that keeps the true s' and draws fresh resets.
+
+An `Env` is a pair of pure functions over a single (unbatched) env:
+    reset(key) -> (state, obs [O])
+    step(state, action [A]) -> (state, obs [O], reward [], terminated [])
+Time limits are not the env's business: `vector_step` counts steps and marks
+truncation separately from termination (truncation bootstraps, SPEC.md 4.4).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from jbtd3.config import BRAX_ENVS, FAST_PHYSICS, ConfigError
+from jbtd3.types import EnvCarry, Transition
+
+
+class Env(NamedTuple):
+    name: str
+    obs_size: int
+    action_size: int
+    reset: Callable[[jax.Array], tuple[Any, jax.Array]]
+    step: Callable[[Any, jax.Array], tuple[Any, jax.Array, jax.Array, jax.Array]]
+
+
+def make_env(name: str, physics: str = "fast") -> Env:
+    if name in TOY_ENVS:
+        return TOY_ENVS[name]()
+    if name in BRAX_ENVS:
+        return brax_env(name, physics)
+    raise ConfigError(f"env={name!r}: unknown")
+
+
+# --------------------------------------------------------------------- Brax / MJX
+def brax_env(name: str, physics: str = "fast") -> Env:
+    """The raw Brax env (no wrappers: Brax's AutoResetWrapper would replace the
+    terminal observation and reuse the first reset state)."""
+    import logging
+
+    logging.getLogger("absl").setLevel(logging.ERROR)
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        from brax import envs as brax_envs
+
+        env = brax_envs.get_environment(name, backend="mjx")
+    if physics == "fast" and name in FAST_PHYSICS:
+        env.unwrapped.sys = env.unwrapped.sys.tree_replace(FAST_PHYSICS[name])
+
+    def reset(key):
+        s = env.reset(key)
+        return s, s.obs
+
+    def step(s, action):
+        s = env.step(s, action)
+        return s, s.obs, s.reward, s.done
+
+    return Env(name, env.observation_size, env.action_size, reset, step)
+
+
+# --------------------------------------------------------------------- toy envs
+def point_env() -> Env:
+    """2-D point reaching a random goal; terminates within 0.1 of it.
+
+    obs = [pos, goal]; pos += 0.1 * action; reward = -distance after the move.
+    Random actions score about -40 over 50 steps; a good policy about -4.
+    """
+
+    def reset(key):
+        pos, goal = jax.random.uniform(key, (2, 2), minval=-1.0, maxval=1.0)
+        state = (pos, goal)
+        return state, jnp.concatenate([pos, goal])
+
+    def step(state, action):
+        pos, goal = state
+        pos = jnp.clip(pos + 0.1 * jnp.clip(action, -1.0, 1.0), -1.5, 1.5)
+        dist = jnp.linalg.norm(pos - goal)
+        terminated = (dist < 0.1).astype(jnp.float32)
+        return (pos, goal), jnp.concatenate([pos, goal]), -dist, terminated
+
+    return Env("point", 4, 2, reset, step)
+
+
+def pendulum_env() -> Env:
+    """Gym's Pendulum-v1 dynamics (torque = 2 * action); never terminates."""
+    g, m, length, dt, max_speed = 10.0, 1.0, 1.0, 0.05, 8.0
+
+    def obs_of(th, thdot):
+        return jnp.stack([jnp.cos(th), jnp.sin(th), thdot])
+
+    def reset(key):
+        th, thdot = jax.random.uniform(key, (2,), minval=-1.0, maxval=1.0) * jnp.array(
+            [jnp.pi, 1.0]
+        )
+        return (th, thdot), obs_of(th, thdot)
+
+    def step(state, action):
+        th, thdot = state
+        u = 2.0 * jnp.clip(action[0], -1.0, 1.0)
+        angle = (th + jnp.pi) % (2 * jnp.pi) - jnp.pi
+        cost = angle**2 + 0.1 * thdot**2 + 0.001 * u**2
+        thdot = thdot + (3 * g / (2 * length) * jnp.sin(th) + 3.0 / (m * length**2) * u) * dt
+        thdot = jnp.clip(thdot, -max_speed, max_speed)
+        th = th + thdot * dt
+        return (th, thdot), obs_of(th, thdot), -cost, jnp.float32(0.0)
+
+    return Env("pendulum", 3, 1, reset, step)
+
+
+TOY_ENVS = {"point": point_env, "pendulum": pendulum_env}
+
+
+# --------------------------------------------------------------------- vectorized
+def _select(mask, a, b):
+    """Per-env where over a pytree: mask [E] broadcast against leaves [E, ...]."""
+    return jax.tree_util.tree_map(
+        lambda x, y: jnp.where(mask.reshape(mask.shape + (1,) * (x.ndim - 1)), x, y),
+        a,
+        b,
+    )
+
+
+def vector_reset(env: Env, key: jax.Array, num_envs: int) -> EnvCarry:
+    state, obs = jax.vmap(env.reset)(jax.random.split(key, num_envs))
+    zeros = jnp.zeros((num_envs,), jnp.float32)
+    return EnvCarry(state, obs, jnp.zeros((num_envs,), jnp.int32), zeros)
+
+
+def vector_step(
+    env: Env, episode_length: int, carry: EnvCarry, action: jax.Array, key: jax.Array
+) -> tuple[EnvCarry, Transition, jax.Array]:
+    """Step E envs; reset the finished ones from fresh keys.
+
+    Returns the new carry, the E transitions (with the true s' and separate
+    termination / episode-end flags), and the finished episodes' returns [E]
+    (0 where the episode goes on).
+    """
+    state, next_obs, reward, terminated = jax.vmap(env.step)(carry.state, action)
+    t = carry.t + 1
+    terminated = terminated.astype(jnp.float32)
+    done = jnp.maximum(terminated, (t >= episode_length).astype(jnp.float32))
+    ep_return = carry.ep_return + reward
+    fresh_state, fresh_obs = jax.vmap(env.reset)(jax.random.split(key, action.shape[0]))
+    is_done = done > 0
+    new = EnvCarry(
+        state=_select(is_done, fresh_state, state),
+        obs=jnp.where(is_done[:, None], fresh_obs, next_obs),
+        t=jnp.where(is_done, 0, t),
+        ep_return=jnp.where(is_done, 0.0, ep_return),
+    )
+    tr = Transition(carry.obs, action, reward, next_obs, terminated, done)
+    return new, tr, jnp.where(is_done, ep_return, 0.0)

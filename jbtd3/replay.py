@@ -1,0 +1,53 @@
+"""Replay buffer living in the train state: pure init / add / sample / recent.
+
+Time-major ring: `data` leaves are [R, E, ...]; each `add` writes one row (the E
+transitions of one vectorized step) at `rows % R`. Sampling draws flat indices
+uniformly over the filled R' x E entries: O(batch) per sample.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from jbtd3.types import ReplayState, Transition
+
+
+def init(example_row: Transition, capacity_rows: int) -> ReplayState:
+    """example_row: one row, leaves [E, ...]; storage is allocated once, zeroed."""
+    data = jax.tree_util.tree_map(
+        lambda x: jnp.zeros((capacity_rows,) + x.shape, x.dtype), example_row
+    )
+    return ReplayState(data=data, rows=jnp.int32(0))
+
+
+def capacity(buf: ReplayState) -> int:
+    return buf.data.reward.shape[0]
+
+
+def add(buf: ReplayState, row: Transition) -> ReplayState:
+    pos = buf.rows % capacity(buf)
+    data = jax.tree_util.tree_map(
+        lambda store, x: jax.lax.dynamic_update_index_in_dim(store, x.astype(store.dtype), pos, 0),
+        buf.data,
+        row,
+    )
+    return ReplayState(data=data, rows=buf.rows + 1)
+
+
+def sample(buf: ReplayState, key: jax.Array, batch_size: int) -> Transition:
+    """Uniform over stored transitions (with replacement): leaves [B, ...]."""
+    r, e = buf.data.reward.shape[:2]
+    filled = jnp.minimum(buf.rows, r) * e
+    idx = jax.random.randint(key, (batch_size,), 0, jnp.maximum(filled, 1))
+    return jax.tree_util.tree_map(
+        lambda x: x.reshape((r * e,) + x.shape[2:])[idx], buf.data
+    )
+
+
+def recent(buf: ReplayState, n_rows: int) -> tuple[Transition, jax.Array]:
+    """The last n_rows rows in time order (oldest first) and their absolute row
+    numbers [n_rows] (negative where nothing was written yet)."""
+    absolute = buf.rows - n_rows + jnp.arange(n_rows)
+    idx = absolute % capacity(buf)
+    return jax.tree_util.tree_map(lambda x: x[idx], buf.data), absolute

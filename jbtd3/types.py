@@ -1,0 +1,89 @@
+"""Carried state and data: NamedTuples of arrays only (shapes per seed)."""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import jax
+
+Params = Any  # a pytree of arrays
+
+
+class Transition(NamedTuple):
+    """One step of experience; leading dims are whatever the caller batches."""
+
+    obs: jax.Array  # [..., O]
+    action: jax.Array  # [..., A]
+    reward: jax.Array  # [...]
+    next_obs: jax.Array  # [..., O], the true s' (before any reset)
+    terminal: jax.Array  # [...], 1.0 only on true termination (no bootstrap)
+    done: jax.Array  # [...], 1.0 when the episode ended (termination or time limit)
+
+
+class Hyper(NamedTuple):
+    """Hyperparameters as array leaves, so they can be vmapped over (e.g. beta lr)."""
+
+    gamma: jax.Array  # []
+    tau: jax.Array  # []
+    policy_noise: jax.Array  # []
+    noise_clip: jax.Array  # []
+    policy_delay: jax.Array  # [], int32; only used by the standalone update_step
+    beta_lr: jax.Array  # []
+    beta_normalize: jax.Array  # [], bool: divide g by a running mean of |g|
+    actor_weights: jax.Array  # [K], weights of each critic in the actor objective
+
+
+class AgentState(NamedTuple):
+    """Networks, targets, optimizers and beta: what `update_step` advances."""
+
+    actor: Params
+    critic: Params  # leaves with a leading [K] ensemble axis
+    actor_target: Params
+    critic_target: Params
+    actor_opt: Any
+    critic_opt: Any
+    beta: jax.Array  # [], in [0, 1]
+    beta_scale: jax.Array  # [], running mean of |g| (normalized step); 0 = unset
+    updates: jax.Array  # [], int32: critic gradient steps taken
+    hyper: Hyper
+
+
+class ReplayState(NamedTuple):
+    """Time-major ring buffer: row r holds the num_envs transitions of one step."""
+
+    data: Transition  # leaves [R, E, ...]
+    rows: jax.Array  # [], int32: rows ever added (write position = rows % R)
+
+
+class EnvCarry(NamedTuple):
+    """Vectorized env state for one seed."""
+
+    state: Any  # the env's own state pytree, leaves [E, ...]
+    obs: jax.Array  # [E, O]
+    t: jax.Array  # [E], int32: steps into the current episode
+    ep_return: jax.Array  # [E], undiscounted return so far
+
+
+class TrainState(NamedTuple):
+    """Everything that changes during a run, for one seed."""
+
+    agent: AgentState
+    buffer: ReplayState
+    env: EnvCarry
+    last_beta_row: jax.Array  # [], int32: buffer rows at the last beta update
+    beta_updates: jax.Array  # [], int32
+    key: jax.Array
+
+
+class ChunkMetrics(NamedTuple):
+    """Per-chunk means (per seed)."""
+
+    critic_loss: jax.Array
+    actor_loss: jax.Array
+    q_mean: jax.Array  # mean online Q on the training batches
+    beta: jax.Array  # beta at the end of the chunk
+    beta_g: jax.Array  # last beta gradient g = mean(Q - R)
+    beta_updates: jax.Array
+    episodes: jax.Array  # training episodes finished in the chunk
+    train_return: jax.Array  # mean undiscounted return of those episodes
+    finite: jax.Array  # bool: losses and Q stayed finite
