@@ -9,7 +9,8 @@ One iteration (static shapes, no per-seed conds):
 The phase predicates depend on the iteration number only, which is the same for
 every seed and is never batched, so under `vmap` each `lax.cond` stays a real
 branch. A chunk = `iters_per_chunk` iterations (eval_every env steps) + one
-deterministic evaluation; `train(key)` scans over chunks.
+deterministic evaluation; `train(key)` scans over chunks 0..num_chunks, chunk 0
+being the evaluation of the initial policy.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ NEVER = jnp.iinfo(jnp.int32).max
 class Trainer(NamedTuple):
     init: Callable  # key -> TrainState
     evaluate: Callable  # TrainState -> (TrainState, returns [eval_episodes])
-    chunk: Callable  # (TrainState, chunk index) -> (TrainState, ChunkMetrics, returns)
+    chunk: Callable  # (TrainState, index) -> (TrainState, ChunkMetrics, returns)
     train: Callable  # key -> (TrainState, metrics), the whole run in one program
 
 
@@ -134,42 +135,47 @@ def make_train(cfg, env: envs_lib.Env | None = None) -> Trainer:
         ret = evaluate(env, state.agent.actor, k_eval, cfg.eval_episodes, cfg.episode_length)
         return state._replace(key=key), ret
 
-    def chunk(state: TrainState, index):
+    def train_iterations(state: TrainState, index):
         its = index * cfg.iters_per_chunk + jnp.arange(cfg.iters_per_chunk)
         state, m = jax.lax.scan(iteration, state, its)
         w = m["learning"].astype(jnp.float32)
         wmean = lambda x: jnp.sum(w * x) / jnp.maximum(jnp.sum(w), 1.0)  # noqa: E731
         g_seen = ~jnp.isnan(m["beta_g"])
-        last_g = jnp.where(
-            jnp.any(g_seen),
-            m["beta_g"][jnp.argmax(jnp.where(g_seen, jnp.arange(g_seen.size), -1))],
-            jnp.nan,
-        )
+        last = jnp.argmax(jnp.where(g_seen, jnp.arange(g_seen.size), -1))
         episodes = jnp.sum(m["episodes"])
-        metrics = ChunkMetrics(
+        finite = jnp.isfinite(m["critic_loss"]) & jnp.isfinite(m["q_mean"])
+        return state, ChunkMetrics(
             critic_loss=wmean(m["critic_loss"]),
             actor_loss=wmean(m["actor_loss"]),
             q_mean=wmean(m["q_mean"]),
             beta=state.agent.beta,
-            beta_g=last_g,
+            beta_g=jnp.where(jnp.any(g_seen), m["beta_g"][last], jnp.nan),
             beta_updates=state.beta_updates,
             episodes=episodes,
             train_return=jnp.sum(m["ret_sum"]) / jnp.maximum(episodes, 1.0),
-            finite=jnp.all(jnp.isfinite(m["critic_loss"]) & jnp.isfinite(m["q_mean"])
-                           & jnp.isfinite(m["actor_loss"])),
+            finite=jnp.all(finite & jnp.isfinite(m["actor_loss"])),
         )
+
+    def no_train(state: TrainState, index):
+        nan = jnp.float32(jnp.nan)
+        return state, ChunkMetrics(nan, nan, nan, state.agent.beta, nan, state.beta_updates,
+                                   jnp.float32(0.0), nan, jnp.bool_(True))
+
+    def chunk(state: TrainState, index):
+        """index 0: evaluate the initial policy; index c > 0: train chunk c - 1
+        (env steps (c-1)*eval_every ... c*eval_every), then evaluate. One program
+        for both: `index` is never batched, so the cond is a real branch."""
+        state, metrics = jax.lax.cond(index > 0, train_iterations, no_train, state, index - 1)
         state, ret = evaluate_state(state)
         return state, metrics, ret
 
     def train(key):
-        state = init(key)
-        state, ret0 = evaluate_state(state)
-
         def body(state, index):
             state, metrics, ret = chunk(state, index)
             return state, (metrics, ret)
 
-        state, (metrics, rets) = jax.lax.scan(body, state, jnp.arange(cfg.num_chunks))
-        return state, {"eval_returns": jnp.concatenate([ret0[None], rets]), "chunks": metrics}
+        indices = jnp.arange(cfg.num_chunks + 1)
+        state, (metrics, rets) = jax.lax.scan(body, init(key), indices)
+        return state, {"eval_returns": rets, "chunks": metrics}
 
     return Trainer(init, evaluate_state, chunk, train)

@@ -1,0 +1,174 @@
+"""The CLI: `python -m jbtd3.run env=hopper seeds=10 [key=value ...]`.
+
+Parses overrides, builds one program for all seeds (jit of vmap), loops over
+chunks on the host to print progress and write metrics, and prints a per-seed
+table and the Table 1 statistic at the end.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+USAGE = """usage: python -m jbtd3.run [key=value ...]
+  e.g. python -m jbtd3.run env=hopper seeds=10
+       python -m jbtd3.run env=walker2d algo=td3 total_steps=200000 out=runs/w
+Every field of jbtd3.config.Config can be set; see README.md."""
+
+
+def fail(msg: str) -> int:
+    print(f"jbtd3: error: {msg}", file=sys.stderr)
+    return 2
+
+
+def replay_bytes_per_seed(cfg, obs_size: int, action_size: int) -> int:
+    floats_per_transition = 2 * obs_size + action_size + 3
+    return cfg.buffer_rows * cfg.num_envs * floats_per_transition * 4
+
+
+def device_memory_limit():
+    import jax
+
+    stats = jax.local_devices()[0].memory_stats() or {}
+    return stats.get("bytes_limit")
+
+
+def _row(m, ret, s: int, step: int) -> dict:
+    row = {"seed": s, "env_step": step, "eval_return": float(ret[s].mean()),
+           "eval_return_std": float(ret[s].std()), "beta": float(m.beta[s]),
+           "beta_updates": int(m.beta_updates[s])}
+    if step > 0:
+        row.update({
+            "beta_g": float(m.beta_g[s]), "critic_loss": float(m.critic_loss[s]),
+            "actor_loss": float(m.actor_loss[s]), "q_mean": float(m.q_mean[s]),
+            "train_return": float(m.train_return[s]), "train_episodes": int(m.episodes[s]),
+        })
+    return row
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if any(a in ("-h", "--help", "help") for a in argv):
+        print(USAGE)
+        return 0
+    from jbtd3 import config
+
+    try:
+        cfg = config.resolve(config.parse_overrides(argv))
+    except config.ConfigError as e:
+        return fail(str(e))
+
+    from jbtd3 import logio
+
+    out = cfg.out or time.strftime(f"runs/{cfg.env}-{cfg.algo}-%Y%m%d-%H%M%S")
+    from pathlib import Path
+
+    if cfg.out and Path(out).exists() and (not Path(out).is_dir() or any(Path(out).iterdir())):
+        return fail(f"out={out!r} already exists and is not empty; choose another out")
+
+    import jax
+    import numpy as np
+
+    from jbtd3 import envs, stats
+    from jbtd3.train import make_train
+
+    env = envs.make_env(cfg.env, cfg.physics)
+    per_seed = replay_bytes_per_seed(cfg, env.obs_size, env.action_size)
+    limit = device_memory_limit()
+    if limit is not None and per_seed * cfg.seeds > 0.8 * limit:
+        return fail(
+            f"replay buffers need {per_seed * cfg.seeds / 2**30:.1f} GiB "
+            f"({per_seed / 2**20:.0f} MiB per seed x {cfg.seeds} seeds) but the device has "
+            f"{limit / 2**30:.1f} GiB; lower seeds or buffer_size"
+        )
+    try:
+        folder = logio.claim_folder(out)
+    except logio.RunFolderError as e:
+        return fail(str(e))
+    logio.write_json(folder / "config.json", logio.config_record(cfg))
+
+    device = jax.devices()[0]
+    print(
+        f"jbtd3: {cfg.algo} on {cfg.env} ({env.obs_size} obs, {env.action_size} act), "
+        f"{cfg.seeds} seeds x {cfg.num_chunks * cfg.env_steps_per_chunk:,} steps, "
+        f"{cfg.num_envs} envs/seed, on {device.device_kind}; replay "
+        f"{per_seed / 2**20:.0f} MiB/seed; writing {folder}",
+        flush=True,
+    )
+    trainer = make_train(cfg, env)
+    keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(cfg.seed), i))(
+        np.arange(cfg.seeds)
+    )
+    t_start = time.perf_counter()
+    init = jax.jit(jax.vmap(trainer.init))
+    chunk = jax.jit(jax.vmap(trainer.chunk, in_axes=(0, None)), donate_argnums=0)
+    state = init(keys)
+    chunk = chunk.lower(state, np.int32(0)).compile()
+    compile_s = time.perf_counter() - t_start
+    print(f"jbtd3: compiled in {compile_s:.1f} s", flush=True)
+
+    writer = logio.MetricsWriter(folder)
+    curves, last_print, bad_seeds = [], 0.0, {}
+    t_train = time.perf_counter()
+    interrupted = False
+    try:
+        for c in range(cfg.num_chunks + 1):
+            # Chunk 0 evaluates the initial policy; chunk c trains, then evaluates.
+            state, m, ret = chunk(state, np.int32(c))
+            m, ret = jax.device_get((m, ret))
+            step = c * cfg.env_steps_per_chunk
+            curves.append(ret.mean(axis=1))
+            writer.write([_row(m, ret, s, step) for s in range(cfg.seeds)])
+            for s in np.flatnonzero(~m.finite):
+                if s not in bad_seeds:
+                    bad_seeds[int(s)] = step
+                    print(f"jbtd3: warning: seed {s} produced non-finite losses or Q "
+                          f"values by env step {step}", file=sys.stderr, flush=True)
+            now = time.perf_counter()
+            if c > 0 and (now - last_print > 5.0 or c == cfg.num_chunks):
+                last_print = now
+                elapsed = now - t_train
+                rate = step * cfg.seeds / elapsed
+                eta = elapsed / c * (cfg.num_chunks - c)
+                print(
+                    f"step {step:>9,}  eval {curves[-1].mean():9.2f} +- {curves[-1].std():7.2f}"
+                    f"  beta {m.beta.mean():.3f}  q {np.nanmean(m.q_mean):8.2f}  "
+                    f"{rate:9,.0f} steps/s  eta {eta:6.0f} s",
+                    flush=True,
+                )
+    except KeyboardInterrupt:
+        interrupted = True
+        print("jbtd3: interrupted; writing what was done", file=sys.stderr)
+    writer.close()
+    jax.block_until_ready(state)
+    wall = time.perf_counter() - t_start
+    train_s = time.perf_counter() - t_train
+    curves = np.stack(curves, axis=1)  # [seeds, evals]
+    summary = stats.summarize(curves)
+    steps_done = (curves.shape[1] - 1) * cfg.env_steps_per_chunk
+    summary.update({
+        "env": cfg.env, "algo": cfg.algo, "seeds": cfg.seeds, "env_steps_per_seed": steps_done,
+        "device": device.device_kind, "jax": jax.__version__, "compile_s": compile_s,
+        "train_s": train_s, "wall_s": wall,
+        "env_steps_per_s_total": steps_done * cfg.seeds / max(train_s, 1e-9),
+        "final_beta": np.asarray(state.agent.beta).tolist(),
+        "non_finite_seeds": {str(k): v for k, v in bad_seeds.items()},
+        "interrupted": interrupted, "command": "python -m jbtd3.run " + " ".join(argv),
+    })
+    logio.write_json(folder / "summary.json", summary)
+    print(f"\n{'seed':>4} {'max eval':>10} {'final eval':>11} {'beta':>7}")
+    for s in range(cfg.seeds):
+        print(f"{s:>4} {summary['per_seed_max'][s]:10.2f} {summary['per_seed_final'][s]:11.2f} "
+              f"{summary['final_beta'][s]:7.3f}")
+    print(
+        f"\nTable 1 ({cfg.algo}, {cfg.env}, {steps_done:,} steps, {cfg.seeds} seeds): "
+        f"max eval return {summary['table1_mean']:.1f} +- {summary['table1_std']:.1f}; "
+        f"max of mean curve {summary['max_of_mean']:.1f}; final "
+        f"{summary['final_mean']:.1f} +- {summary['final_std']:.1f}"
+    )
+    print(f"wall {wall:.1f} s (compile {compile_s:.1f} s); results in {folder}")
+    return 130 if interrupted else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
