@@ -163,6 +163,19 @@ class Config:
         return rows_due + 2 * self.episode_length + check
 
     @property
+    def eval_slots(self) -> int:
+        """Evaluations in flight: an evaluation started at a chunk's start has
+        `eval_slots` chunks of env steps to run its episodes to the time limit."""
+        eval_iters = -(-self.episode_length // self.steps_per_iter)
+        return -(-eval_iters // self.iters_per_chunk)
+
+    @property
+    def num_calls(self) -> int:
+        """Chunk calls of a run: num_chunks that train, then eval_slots that only
+        run the evaluations still in flight (the last one of the final policy)."""
+        return self.num_chunks + self.eval_slots
+
+    @property
     def env_steps_per_chunk(self) -> int:
         return self.iters_per_chunk * self.transitions_per_iter
 

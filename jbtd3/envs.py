@@ -134,13 +134,20 @@ def vector_reset(env: Env, key: jax.Array, num_envs: int) -> EnvCarry:
 def vector_step(
     env: Env, episode_length: int, carry: EnvCarry, action: jax.Array, key: jax.Array
 ) -> tuple[EnvCarry, Transition, jax.Array]:
-    """Step E envs; reset the finished ones from fresh keys.
+    """Step E envs; reset the finished ones from fresh keys. See `auto_reset`."""
+    stepped = jax.vmap(env.step)(carry.state, action)
+    return auto_reset(env, episode_length, carry, action, stepped, key)
+
+
+def auto_reset(env: Env, episode_length: int, carry: EnvCarry, action, stepped, key):
+    """Turn E raw env steps `stepped` = (state, obs, reward, terminated) into
+    transitions, resetting finished envs with fresh noise.
 
     Returns the new carry, the E transitions (with the true s' and separate
     termination / episode-end flags), and the finished episodes' returns [E]
     (0 where the episode goes on).
     """
-    state, next_obs, reward, terminated = jax.vmap(env.step)(carry.state, action)
+    state, next_obs, reward, terminated = stepped
     t = carry.t + 1
     terminated = terminated.astype(jnp.float32)
     done = jnp.maximum(terminated, (t >= episode_length).astype(jnp.float32))
@@ -155,3 +162,16 @@ def vector_step(
     )
     tr = Transition(carry.obs, action, reward, next_obs, terminated, done)
     return new, tr, jnp.where(is_done, ep_return, 0.0)
+
+
+def step_together(env: Env, states, actions):
+    """One vmapped env.step over several batches of envs (leaves [n_i, ...]),
+    so that they cost one batched call; returns one result tuple per batch."""
+    sizes = [a.shape[0] for a in actions]
+    state = jax.tree_util.tree_map(lambda *x: jnp.concatenate(x), *states)
+    out = jax.vmap(env.step)(state, jnp.concatenate(actions))
+    bounds = [sum(sizes[:i]) for i in range(len(sizes) + 1)]
+    return [
+        jax.tree_util.tree_map(lambda x, lo=lo, hi=hi: x[lo:hi], out)
+        for lo, hi in zip(bounds[:-1], bounds[1:])
+    ]

@@ -7,6 +7,7 @@ import jax.numpy as jnp
 
 from jbtd3 import networks
 from jbtd3.envs import Env
+from jbtd3.types import EvalSlots
 
 
 def evaluate(env: Env, actor, key, n_episodes: int, episode_length: int) -> jax.Array:
@@ -28,3 +29,69 @@ def evaluate(env: Env, actor, key, n_episodes: int, episode_length: int) -> jax.
     init = (state, obs, jnp.ones((n_episodes,), bool), jnp.zeros((n_episodes,)))
     (_, _, _, total), _ = jax.lax.scan(body, init, None, length=episode_length)
     return total
+
+
+# ------------------------------------------------------------------ overlapped
+# An evaluation episode is up to `episode_length` sequential env steps: run
+# apart from training, the paper's 201 evaluations of a 1M-step run would cost
+# minutes of serial latency. Instead each evaluation lives in a slot whose envs
+# are stepped in the training envs' batched call, one step per training step;
+# its result is read `num_slots` chunks later. With the same key and policy it
+# gives exactly `evaluate(...)`'s returns.
+def slots_init(env: Env, actor, num_slots: int, n_episodes: int, key) -> EvalSlots:
+    keys = jax.random.split(key, num_slots * n_episodes)
+    state, obs = jax.vmap(env.reset)(keys)
+    unflat = lambda x: x.reshape((num_slots, n_episodes) + x.shape[1:])  # noqa: E731
+    return EvalSlots(
+        actor=jax.tree_util.tree_map(lambda x: jnp.stack([x] * num_slots), actor),
+        state=jax.tree_util.tree_map(unflat, state),
+        obs=unflat(obs),
+        t=jnp.zeros((num_slots,), jnp.int32),
+        alive=jnp.zeros((num_slots, n_episodes), bool),
+        total=jnp.zeros((num_slots, n_episodes)),
+    )
+
+
+def slots_start(env: Env, slots: EvalSlots, j, actor, key) -> EvalSlots:
+    """Start evaluating `actor` in slot j: fresh resets, as `evaluate(.., key, ..)`."""
+    n = slots.obs.shape[1]
+    state, obs = jax.vmap(env.reset)(jax.random.split(key, n))
+    put = lambda store, x: store.at[j].set(x)  # noqa: E731
+    return EvalSlots(
+        actor=jax.tree_util.tree_map(put, slots.actor, actor),
+        state=jax.tree_util.tree_map(put, slots.state, state),
+        obs=slots.obs.at[j].set(obs),
+        t=slots.t.at[j].set(0),
+        alive=slots.alive.at[j].set(True),
+        total=slots.total.at[j].set(0.0),
+    )
+
+
+def slots_actions(slots: EvalSlots) -> jax.Array:
+    """Deterministic actions of every slot's policy: [K * N, A]."""
+    a = jax.vmap(networks.actor_apply)(slots.actor, slots.obs)
+    return a.reshape((-1,) + a.shape[2:])
+
+
+def flat_states(slots: EvalSlots):
+    # Explicit sizes: MJX states hold zero-size leaves, which reshape(-1) rejects.
+    return jax.tree_util.tree_map(
+        lambda x: x.reshape((x.shape[0] * x.shape[1],) + x.shape[2:]), slots.state
+    )
+
+
+def slots_absorb(slots: EvalSlots, stepped, episode_length: int) -> EvalSlots:
+    """Take one env step's results (leaves [K * N, ...]) into the slots."""
+    k, n = slots.alive.shape
+    state, obs, reward, terminated = jax.tree_util.tree_map(
+        lambda x: x.reshape((k, n) + x.shape[1:]), stepped
+    )
+    counting = slots.alive & (slots.t < episode_length)[:, None]
+    return EvalSlots(
+        actor=slots.actor,
+        state=state,
+        obs=obs,
+        t=slots.t + 1,
+        alive=slots.alive & (terminated == 0),
+        total=slots.total + jnp.where(counting, reward, 0.0),
+    )

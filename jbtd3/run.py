@@ -35,10 +35,10 @@ def device_memory_limit():
 
 def _row(m, ret, s: int, step: int) -> dict:
     row = {"seed": s, "env_step": step, "eval_return": float(ret[s].mean()),
-           "eval_return_std": float(ret[s].std()), "beta": float(m.beta[s]),
-           "beta_updates": int(m.beta_updates[s])}
-    if step > 0:
+           "eval_return_std": float(ret[s].std())}
+    if m is not None:
         row.update({
+            "beta": float(m.beta[s]), "beta_updates": int(m.beta_updates[s]),
             "beta_g": float(m.beta_g[s]), "critic_loss": float(m.critic_loss[s]),
             "actor_loss": float(m.actor_loss[s]), "q_mean": float(m.q_mean[s]),
             "train_return": float(m.train_return[s]), "train_episodes": int(m.episodes[s]),
@@ -108,32 +108,37 @@ def main(argv: list[str] | None = None) -> int:
     print(f"jbtd3: compiled in {compile_s:.1f} s", flush=True)
 
     writer = logio.MetricsWriter(folder)
-    curves, last_print, bad_seeds = [], 0.0, {}
+    curves, pending, last_print, bad_seeds, call_s = [], {}, 0.0, {}, []
+    lag = cfg.eval_slots - 1  # calls between an evaluation's start and its result
     t_train = time.perf_counter()
     interrupted = False
     try:
-        for c in range(cfg.num_chunks + 1):
-            # Chunk 0 evaluates the initial policy; chunk c trains, then evaluates.
+        for c in range(cfg.num_calls):
             state, m, ret = chunk(state, np.int32(c))
             m, ret = jax.device_get((m, ret))
-            step = c * cfg.env_steps_per_chunk
+            call_s.append(time.perf_counter() - t_train - sum(call_s))
+            if c < cfg.num_chunks:  # chunk c trained env steps c*E .. (c+1)*E
+                pending[(c + 1) * cfg.env_steps_per_chunk] = m
+                for s in np.flatnonzero(~m.finite):
+                    if s not in bad_seeds:
+                        bad_seeds[int(s)] = (c + 1) * cfg.env_steps_per_chunk
+                        print(f"jbtd3: warning: seed {s} produced non-finite losses or Q "
+                              f"values by env step {bad_seeds[s]}", file=sys.stderr, flush=True)
+            if c < lag:
+                continue
+            step = (c - lag) * cfg.env_steps_per_chunk  # the evaluated policy's step
             curves.append(ret.mean(axis=1))
-            writer.write([_row(m, ret, s, step) for s in range(cfg.seeds)])
-            for s in np.flatnonzero(~m.finite):
-                if s not in bad_seeds:
-                    bad_seeds[int(s)] = step
-                    print(f"jbtd3: warning: seed {s} produced non-finite losses or Q "
-                          f"values by env step {step}", file=sys.stderr, flush=True)
+            mstep = pending.pop(step, None)
+            writer.write([_row(mstep, ret, s, step) for s in range(cfg.seeds)])
             now = time.perf_counter()
-            if c > 0 and (now - last_print > 5.0 or c == cfg.num_chunks):
+            if step > 0 and (now - last_print > 5.0 or c == cfg.num_calls - 1):
                 last_print = now
                 elapsed = now - t_train
-                rate = step * cfg.seeds / elapsed
-                eta = elapsed / c * (cfg.num_chunks - c)
+                eta = elapsed / (c + 1) * (cfg.num_calls - c - 1)
+                beta = f"beta {mstep.beta.mean():.3f}  q {np.nanmean(mstep.q_mean):8.2f}  "
                 print(
                     f"step {step:>9,}  eval {curves[-1].mean():9.2f} +- {curves[-1].std():7.2f}"
-                    f"  beta {m.beta.mean():.3f}  q {np.nanmean(m.q_mean):8.2f}  "
-                    f"{rate:9,.0f} steps/s  eta {eta:6.0f} s",
+                    f"  {beta}{step * cfg.seeds / elapsed:9,.0f} steps/s  eta {eta:6.0f} s",
                     flush=True,
                 )
     except KeyboardInterrupt:
@@ -145,7 +150,7 @@ def main(argv: list[str] | None = None) -> int:
     train_s = time.perf_counter() - t_train
     curves = np.stack(curves, axis=1)  # [seeds, evals]
     summary = stats.summarize(curves)
-    steps_done = (curves.shape[1] - 1) * cfg.env_steps_per_chunk
+    steps_done = max(curves.shape[1] - 1, 0) * cfg.env_steps_per_chunk
     summary.update({
         "env": cfg.env, "algo": cfg.algo, "seeds": cfg.seeds, "env_steps_per_seed": steps_done,
         "device": device.device_kind, "jax": jax.__version__, "compile_s": compile_s,
@@ -153,7 +158,7 @@ def main(argv: list[str] | None = None) -> int:
         "env_steps_per_s_total": steps_done * cfg.seeds / max(train_s, 1e-9),
         "final_beta": np.asarray(state.agent.beta).tolist(),
         "non_finite_seeds": {str(k): v for k, v in bad_seeds.items()},
-        "interrupted": interrupted, "command": "python -m jbtd3.run " + " ".join(argv),
+        "call_s": call_s, "interrupted": interrupted, "command": "python -m jbtd3.run " + " ".join(argv),
     })
     logio.write_json(folder / "summary.json", summary)
     print(f"\n{'seed':>4} {'max eval':>10} {'final eval':>11} {'beta':>7}")

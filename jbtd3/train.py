@@ -8,9 +8,14 @@ One iteration (static shapes, no per-seed conds):
   3. every `beta_check_iters` iterations, the beta update of eq. 5 if due.
 The phase predicates depend on the iteration number only, which is the same for
 every seed and is never batched, so under `vmap` each `lax.cond` stays a real
-branch. A chunk = `iters_per_chunk` iterations (eval_every env steps) + one
-deterministic evaluation; `train(key)` scans over chunks 0..num_chunks, chunk 0
-being the evaluation of the initial policy.
+branch.
+
+A chunk = `iters_per_chunk` iterations (eval_every env steps). Evaluation
+overlaps training: at each chunk's start the current policy is snapshotted into
+an evaluation slot whose episodes step in the training envs' batched env call
+(evaluate.py); the result is read out `eval_slots` chunks later. After the last
+training chunk, `eval_slots` more chunk calls only finish those evaluations.
+`train(key)` is the whole run in one scan over chunk calls.
 """
 
 from __future__ import annotations
@@ -21,8 +26,8 @@ import jax
 import jax.numpy as jnp
 
 from jbtd3 import envs as envs_lib
+from jbtd3 import evaluate as ev
 from jbtd3 import losses, networks, replay, returns, update
-from jbtd3.evaluate import evaluate
 from jbtd3.types import ChunkMetrics, TrainState, Transition
 
 NEVER = jnp.iinfo(jnp.int32).max
@@ -30,7 +35,6 @@ NEVER = jnp.iinfo(jnp.int32).max
 
 class Trainer(NamedTuple):
     init: Callable  # key -> TrainState
-    evaluate: Callable  # TrainState -> (TrainState, returns [eval_episodes])
     chunk: Callable  # (TrainState, index) -> (TrainState, ChunkMetrics, returns)
     train: Callable  # key -> (TrainState, metrics), the whole run in one program
 
@@ -51,6 +55,7 @@ def make_train(cfg, env: envs_lib.Env | None = None) -> Trainer:
             agent=agent,
             buffer=replay.init(row, cfg.buffer_rows),
             env=env_carry,
+            eval=ev.slots_init(env, agent.actor, cfg.eval_slots, cfg.eval_episodes, k_env),
             # Beta waits for episodes that finish after learning starts.
             last_beta_row=jnp.int32(cfg.warmup_iters * spi),
             beta_updates=jnp.int32(0),
@@ -65,17 +70,32 @@ def make_train(cfg, env: envs_lib.Env | None = None) -> Trainer:
         random = jax.random.uniform(k_rand, shape, minval=-1.0, maxval=1.0)
         return jnp.where(warm, random, noisy)
 
-    def collect(state: TrainState, key, warm):
+    def collect(state: TrainState, key, warm, drain):
+        """spi env steps of the training envs and the evaluation slots in one
+        batched call each. While draining (after the last training chunk) only
+        the evaluations advance: training envs and buffer are left as they are."""
         episodes, ret_sum = jnp.float32(0.0), jnp.float32(0.0)
         for k in jax.random.split(key, spi):
             k_act, k_env = jax.random.split(k)
             action = act(state, k_act, warm)
-            env_carry, tr, finished = envs_lib.vector_step(
-                env, cfg.episode_length, state.env, action, k_env
+            train_out, eval_out = envs_lib.step_together(
+                env,
+                [state.env.state, ev.flat_states(state.eval)],
+                [action, ev.slots_actions(state.eval)],
             )
-            state = state._replace(env=env_carry, buffer=replay.add(state.buffer, tr))
-            episodes += jnp.sum(tr.done)
-            ret_sum += jnp.sum(finished)
+            env_carry, tr, finished = envs_lib.auto_reset(
+                env, cfg.episode_length, state.env, action, train_out, k_env
+            )
+            buffer = jax.lax.cond(drain, lambda b: b, lambda b: replay.add(b, tr), state.buffer)
+            state = state._replace(
+                env=jax.tree_util.tree_map(lambda o, n: jnp.where(drain, o, n), state.env,
+                                           env_carry),
+                buffer=buffer,
+                eval=ev.slots_absorb(state.eval, eval_out, cfg.episode_length),
+            )
+            live = jnp.where(drain, 0.0, 1.0)
+            episodes += live * jnp.sum(tr.done)
+            ret_sum += live * jnp.sum(finished)
         return state, episodes, ret_sum
 
     def learn(agent, buffer, key):
@@ -121,19 +141,15 @@ def make_train(cfg, env: envs_lib.Env | None = None) -> Trainer:
     def iteration(state: TrainState, it):
         key, k_collect, k_learn = jax.random.split(state.key, 3)
         state = state._replace(key=key)
-        learning = it >= cfg.warmup_iters
-        state, episodes, ret_sum = collect(state, k_collect, ~learning)
+        drain = it >= cfg.num_chunks * cfg.iters_per_chunk
+        learning = (it >= cfg.warmup_iters) & ~drain
+        state, episodes, ret_sum = collect(state, k_collect, it < cfg.warmup_iters, drain)
         agent, m = jax.lax.cond(learning, learn, no_learn, state.agent, state.buffer, k_learn)
         state = state._replace(agent=agent)
         check = learning & (it % cfg.beta_check_iters == 0)
         state, g = jax.lax.cond(check, beta_check, lambda s: (s, jnp.float32(jnp.nan)), state)
         return state, {**m, "learning": learning, "episodes": episodes, "ret_sum": ret_sum,
                        "beta_g": g}
-
-    def evaluate_state(state: TrainState):
-        key, k_eval = jax.random.split(state.key)
-        ret = evaluate(env, state.agent.actor, k_eval, cfg.eval_episodes, cfg.episode_length)
-        return state._replace(key=key), ret
 
     def train_iterations(state: TrainState, index):
         its = index * cfg.iters_per_chunk + jnp.arange(cfg.iters_per_chunk)
@@ -156,26 +172,37 @@ def make_train(cfg, env: envs_lib.Env | None = None) -> Trainer:
             finite=jnp.all(finite & jnp.isfinite(m["actor_loss"])),
         )
 
-    def no_train(state: TrainState, index):
-        nan = jnp.float32(jnp.nan)
-        return state, ChunkMetrics(nan, nan, nan, state.agent.beta, nan, state.beta_updates,
-                                   jnp.float32(0.0), nan, jnp.bool_(True))
-
     def chunk(state: TrainState, index):
-        """index 0: evaluate the initial policy; index c > 0: train chunk c - 1
-        (env steps (c-1)*eval_every ... c*eval_every), then evaluate. One program
-        for both: `index` is never batched, so the cond is a real branch."""
-        state, metrics = jax.lax.cond(index > 0, train_iterations, no_train, state, index - 1)
-        state, ret = evaluate_state(state)
+        """Call `index` of 0 .. num_calls - 1: start evaluating the current policy
+        (env step index * eval_every) in slot index % K, run one chunk of
+        iterations (training while index < num_chunks, else only the evaluations),
+        then read out the evaluation started K - 1 calls ago (NaN before any).
+        `index` is never batched: one program serves every call."""
+        k = cfg.eval_slots
+        key, k_eval = jax.random.split(state.key)
+        slots = jax.lax.cond(
+            index <= cfg.num_chunks,
+            lambda s: ev.slots_start(env, s, index % k, state.agent.actor, k_eval),
+            lambda s: s,
+            state.eval,
+        )
+        state = state._replace(key=key, eval=slots)
+        state, metrics = train_iterations(state, index)
+        done = index - (k - 1)
+        ret = jnp.where(done >= 0, state.eval.total[done % k], jnp.nan)
         return state, metrics, ret
 
     def train(key):
+        """The whole run in one program: (final state, {"eval_returns":
+        [num_chunks + 1, eval_episodes] at env steps 0, eval_every, ...,
+        "chunks": ChunkMetrics with leaves [num_chunks]})."""
+
         def body(state, index):
             state, metrics, ret = chunk(state, index)
             return state, (metrics, ret)
 
-        indices = jnp.arange(cfg.num_chunks + 1)
-        state, (metrics, rets) = jax.lax.scan(body, init(key), indices)
-        return state, {"eval_returns": rets, "chunks": metrics}
+        state, (metrics, rets) = jax.lax.scan(body, init(key), jnp.arange(cfg.num_calls))
+        chunks = jax.tree_util.tree_map(lambda x: x[: cfg.num_chunks], metrics)
+        return state, {"eval_returns": rets[cfg.eval_slots - 1 :], "chunks": chunks}
 
-    return Trainer(init, evaluate_state, chunk, train)
+    return Trainer(init, chunk, train)

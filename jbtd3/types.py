@@ -64,12 +64,25 @@ class EnvCarry(NamedTuple):
     ep_return: jax.Array  # [E], undiscounted return so far
 
 
+class EvalSlots(NamedTuple):
+    """K evaluations in flight, each N episodes of a frozen policy snapshot,
+    stepped in the same batched env call as the training envs."""
+
+    actor: Params  # leaves [K, ...]: the policy being evaluated in each slot
+    state: Any  # env state leaves [K, N, ...]
+    obs: jax.Array  # [K, N, O]
+    t: jax.Array  # [K], int32: steps taken in the slot's episodes
+    alive: jax.Array  # [K, N], bool: not yet terminated
+    total: jax.Array  # [K, N]: undiscounted return so far
+
+
 class TrainState(NamedTuple):
     """Everything that changes during a run, for one seed."""
 
     agent: AgentState
     buffer: ReplayState
     env: EnvCarry
+    eval: EvalSlots
     last_beta_row: jax.Array  # [], int32: buffer rows at the last beta update
     beta_updates: jax.Array  # [], int32
     key: jax.Array
