@@ -39,6 +39,42 @@ class Trainer(NamedTuple):
     train: Callable  # key -> (TrainState, metrics), the whole run in one program
 
 
+def maybe_update_beta(state: TrainState, cfg) -> tuple[TrainState, jax.Array]:
+    """Eq. 5 over all pairs of episodes finished since the last update, if at
+    least `beta_update_every` env steps passed and an episode ended since.
+
+    Pairs come from the last `beta_window_rows` rows of the replay buffer; R_t is
+    the observed discounted return to the episode's end (no bootstrap). Returns
+    the state and the gradient g (NaN where no update was made).
+    """
+    agent, buf = state.agent, state.buffer
+    window, rows = replay.recent(buf, cfg.beta_window_rows)  # leaves [W, E, ...]
+    since = rows >= state.last_beta_row  # [W]
+    ended = jnp.any((window.done > 0) & since[:, None])
+    due = ((buf.rows - state.last_beta_row) * cfg.num_envs >= cfg.beta_update_every) & ended
+    g_t = returns.discounted_returns(window.reward, window.done, agent.hyper.gamma)
+    end_row = returns.next_end(window.done, rows, NEVER)
+    mask = (end_row != NEVER) & (end_row >= state.last_beta_row) & (rows >= 0)[:, None]
+    w, e = window.reward.shape
+
+    def flat(x):
+        return x.reshape((w * e,) + x.shape[2:])
+
+    q = networks.critic_apply(agent.critic, flat(window.obs), flat(window.action))
+    g, n = losses.beta_gradient(jnp.mean(q, axis=0), flat(g_t), flat(mask))
+    apply = due & (n > 0)
+    h = agent.hyper
+    beta, scale = losses.beta_update(
+        agent.beta, agent.beta_scale, g, h.beta_lr, h.beta_normalize, apply
+    )
+    state = state._replace(
+        agent=agent._replace(beta=beta, beta_scale=scale),
+        last_beta_row=jnp.where(apply, buf.rows, state.last_beta_row),
+        beta_updates=state.beta_updates + apply.astype(jnp.int32),
+    )
+    return state, jnp.where(apply, g, jnp.nan)
+
+
 def make_train(cfg, env: envs_lib.Env | None = None) -> Trainer:
     env = env or envs_lib.make_env(cfg.env, cfg.physics)
     n_env, spi, d = cfg.num_envs, cfg.steps_per_iter, cfg.policy_delay
@@ -114,30 +150,6 @@ def make_train(cfg, env: envs_lib.Env | None = None) -> Trainer:
         zero = jnp.float32(0.0)
         return agent, {"critic_loss": zero, "q_mean": zero, "actor_loss": zero}
 
-    def beta_check(state: TrainState):
-        """Eq. 5 over all pairs of episodes finished since the last update, if at
-        least `beta_update_every` env steps passed and one episode ended."""
-        agent, buf = state.agent, state.buffer
-        window, rows = replay.recent(buf, cfg.beta_window_rows)  # [W, E]
-        since = rows >= state.last_beta_row  # [W]
-        ended = jnp.any((window.done > 0) & since[:, None])
-        due = ((buf.rows - state.last_beta_row) * n_env >= cfg.beta_update_every) & ended
-        g_t = returns.discounted_returns(window.reward, window.done, agent.hyper.gamma)
-        end_row = returns.next_end(window.done, rows, NEVER)
-        mask = (end_row != NEVER) & (end_row >= state.last_beta_row) & (rows >= 0)[:, None]
-        flat = lambda x: x.reshape((-1,) + x.shape[2:])  # noqa: E731
-        q = networks.critic_apply(agent.critic, flat(window.obs), flat(window.action))
-        g, n = losses.beta_gradient(jnp.mean(q, axis=0), flat(g_t), flat(mask))
-        apply = due & (n > 0)
-        beta, scale = losses.beta_update(
-            agent.beta, agent.beta_scale, g, agent.hyper.beta_lr, agent.hyper.beta_normalize, apply
-        )
-        return state._replace(
-            agent=agent._replace(beta=beta, beta_scale=scale),
-            last_beta_row=jnp.where(apply, buf.rows, state.last_beta_row),
-            beta_updates=state.beta_updates + apply.astype(jnp.int32),
-        ), jnp.where(apply, g, jnp.nan)
-
     def iteration(state: TrainState, it):
         key, k_collect, k_learn = jax.random.split(state.key, 3)
         state = state._replace(key=key)
@@ -147,7 +159,7 @@ def make_train(cfg, env: envs_lib.Env | None = None) -> Trainer:
         agent, m = jax.lax.cond(learning, learn, no_learn, state.agent, state.buffer, k_learn)
         state = state._replace(agent=agent)
         check = learning & (it % cfg.beta_check_iters == 0)
-        state, g = jax.lax.cond(check, beta_check, lambda s: (s, jnp.float32(jnp.nan)), state)
+        state, g = jax.lax.cond(check, lambda s: maybe_update_beta(s, cfg), lambda s: (s, jnp.float32(jnp.nan)), state)
         return state, {**m, "learning": learning, "episodes": episodes, "ret_sum": ret_sum,
                        "beta_g": g}
 

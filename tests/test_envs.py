@@ -1,0 +1,97 @@
+import numpy as np
+import jax
+import jax.numpy as jnp
+import pytest
+
+from jbtd3 import envs
+
+
+def counter_env(terminate_at=3):
+    """obs = [count, tag]; reward = new count; terminates when count hits terminate_at."""
+
+    def reset(key):
+        tag = jax.random.uniform(key)
+        return (jnp.float32(0.0), tag), jnp.stack([0.0, tag])
+
+    def step(state, action):
+        c, tag = state
+        c = c + 1.0
+        return (c, tag), jnp.stack([c, tag]), c, (c == terminate_at).astype(jnp.float32)
+
+    return envs.Env("counter", 2, 1, reset, step)
+
+
+def run(env, length, n_steps, num_envs=2):
+    carry = envs.vector_reset(env, jax.random.PRNGKey(0), num_envs)
+    out = []
+    for i in range(n_steps):
+        a = jnp.zeros((num_envs, 1))
+        new, tr, fin = envs.vector_step(env, length, carry, a, jax.random.PRNGKey(i + 1))
+        out.append((carry, new, tr, fin))
+        carry = new
+    return out
+
+
+def test_termination_keeps_true_next_obs_and_fresh_reset():
+    steps = run(counter_env(3), length=10, n_steps=3)
+    old, new, tr, fin = steps[-1]
+    np.testing.assert_array_equal(tr.terminal, [1, 1])
+    np.testing.assert_array_equal(tr.done, [1, 1])
+    np.testing.assert_array_equal(tr.next_obs[:, 0], [3, 3])  # the real s', not a reset
+    np.testing.assert_array_equal(tr.next_obs[:, 1], old.obs[:, 1])
+    np.testing.assert_array_equal(new.obs[:, 0], [0, 0])  # carry restarts
+    assert np.all(np.asarray(new.obs[:, 1]) != np.asarray(old.obs[:, 1]))  # fresh noise
+    np.testing.assert_array_equal(new.t, [0, 0])
+    np.testing.assert_allclose(fin, [6.0, 6.0])  # 1 + 2 + 3
+    for _, _, tr_early, fin_early in steps[:-1]:
+        np.testing.assert_array_equal(tr_early.done, [0, 0])
+        np.testing.assert_array_equal(fin_early, [0, 0])
+
+
+def test_time_limit_is_truncation_not_termination():
+    steps = run(counter_env(100), length=2, n_steps=4)
+    dones = [np.asarray(s[2].done) for s in steps]
+    terms = [np.asarray(s[2].terminal) for s in steps]
+    np.testing.assert_array_equal(dones, [[0, 0], [1, 1], [0, 0], [1, 1]])
+    np.testing.assert_array_equal(terms, np.zeros((4, 2)))
+    np.testing.assert_array_equal(steps[1][2].next_obs[:, 0], [2, 2])
+
+
+def test_step_together_matches_separate_steps():
+    env = envs.point_env()
+    s1, _ = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), 3))
+    s2, _ = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(1), 2))
+    a1, a2 = jnp.ones((3, 2)), -jnp.ones((2, 2))
+    o1, o2 = envs.step_together(env, [s1, s2], [a1, a2])
+    for got, (s, a) in zip([o1, o2], [(s1, a1), (s2, a2)]):
+        want = jax.vmap(env.step)(s, a)
+        for x, y in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(want)):
+            np.testing.assert_array_equal(x, y)
+
+
+@pytest.mark.slow
+def test_brax_hopper_adapter_true_terminal_obs():
+    """On MJX hopper: random actions until it falls; the stored s' is the fallen
+    state (unhealthy), the carried obs is a fresh reset, truncation stays apart."""
+    env = envs.make_env("hopper", "fast")
+    carry = envs.vector_reset(env, jax.random.PRNGKey(0), 2)
+    step = jax.jit(lambda c, a, k: envs.vector_step(env, 1000, c, a, k))
+    key = jax.random.PRNGKey(1)
+    for i in range(400):
+        key, ka, ks = jax.random.split(key, 3)
+        a = jax.random.uniform(ka, (2, env.action_size), minval=-1, maxval=1)
+        new, tr, fin = step(carry, a, ks)
+        if float(tr.terminal.max()) > 0:
+            e = int(np.argmax(np.asarray(tr.terminal)))
+            assert float(tr.done[e]) == 1.0
+            # s' is what the raw env step returns from the pre-step state ...
+            pre = jax.tree_util.tree_map(lambda x: x[e], carry.state)
+            np.testing.assert_allclose(tr.next_obs[e], jax.jit(env.step)(pre, a[e])[1], atol=1e-5)
+            # ... and the carried obs is a fresh reset from this step's key
+            fresh = jax.jit(env.reset)(jax.random.split(ks, 2)[e])[1]
+            np.testing.assert_allclose(new.obs[e], fresh, atol=1e-6)
+            assert not np.allclose(tr.next_obs[e], new.obs[e])
+            assert int(new.t[e]) == 0 and float(fin[e]) != 0.0
+            return
+        carry = new
+    pytest.fail("hopper never terminated under random actions")

@@ -1,0 +1,55 @@
+import numpy as np
+import jax.numpy as jnp
+
+from jbtd3 import bcdq_target, beta_gradient, beta_update
+
+
+def test_bcdq_target_hand():
+    r = jnp.array([1.0, 0.0])
+    disc = jnp.array([0.5, 0.0])  # second is terminal
+    q = jnp.array([[2.0, 10.0], [4.0, -3.0]])  # [K=2, B=2]
+    np.testing.assert_allclose(bcdq_target(r, disc, q, 0.0), [[2.0, 0.0], [2.0, 0.0]])
+    np.testing.assert_allclose(bcdq_target(r, disc, q, 1.0), [[2.0, 0.0], [3.0, 0.0]])
+    # beta .25: critic 1: .25*2 + .75*2 = 2 -> 1 + .5*2 = 2; critic 2: .25*4 + .75*2 = 2.5 -> 2.25
+    np.testing.assert_allclose(bcdq_target(r, disc, q, 0.25)[:, 0], [2.0, 2.25])
+
+
+def test_bcdq_beta0_is_min_and_beta1_is_own():
+    rng = np.random.default_rng(0)
+    q = jnp.asarray(rng.normal(size=(2, 16)), jnp.float32)
+    r = jnp.asarray(rng.normal(size=16), jnp.float32)
+    d = jnp.full(16, 0.99)
+    y0 = bcdq_target(r, d, q, 0.0)
+    np.testing.assert_allclose(y0[0], r + 0.99 * q.min(0), rtol=1e-6)
+    np.testing.assert_allclose(y0[1], y0[0])
+    np.testing.assert_allclose(bcdq_target(r, d, q, 1.0), r + 0.99 * q, rtol=1e-6)
+
+
+def test_beta_gradient_masked_mean():
+    g, n = beta_gradient(jnp.array([1.0, 5.0, 3.0]), jnp.array([0.0, 0.0, 1.0]),
+                         jnp.array([1, 0, 1]))
+    assert float(n) == 2
+    np.testing.assert_allclose(g, (1.0 + 2.0) / 2)
+
+
+def test_beta_step_sign_and_clip():
+    # overestimation (g > 0) lowers beta; underestimation raises it
+    b, _ = beta_update(0.5, 0.0, 2.0, 0.05, False)
+    np.testing.assert_allclose(b, 0.4)
+    b, _ = beta_update(0.5, 0.0, -2.0, 0.05, False)
+    np.testing.assert_allclose(b, 0.6)
+    # literal step with a large g clips at the bounds
+    assert float(beta_update(0.5, 0.0, 40.0, 0.05, False)[0]) == 0.0
+    assert float(beta_update(0.5, 0.0, -40.0, 0.05, False)[0]) == 1.0
+    # not applied: unchanged
+    b, s = beta_update(0.5, 3.0, 40.0, 0.05, False, apply=False)
+    assert float(b) == 0.5 and float(s) == 3.0
+
+
+def test_beta_step_normalized():
+    # first step: scale = |g| -> step of exactly lr * sign(g)
+    b, s = beta_update(0.5, 0.0, 40.0, 0.05, True)
+    np.testing.assert_allclose([b, s], [0.45, 40.0])
+    # running mean: .9 * 40 + .1 * 20 = 38; step = -20 / 38
+    b2, s2 = beta_update(b, s, -20.0, 0.05, True)
+    np.testing.assert_allclose([s2, b2], [38.0, 0.45 + 0.05 * 20 / 38], rtol=1e-6)

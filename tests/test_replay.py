@@ -1,0 +1,39 @@
+import numpy as np
+import jax
+import jax.numpy as jnp
+
+from jbtd3 import replay
+from jbtd3.types import Transition
+
+
+def row(v, e=2):
+    x = jnp.full((e,), float(v))
+    return Transition(x[:, None], x[:, None], x, x[:, None], x, x)
+
+
+def test_wraparound_and_recent():
+    buf = replay.init(row(0), 4)
+    for v in range(1, 7):  # 6 rows into capacity 4: rows 3..6 survive
+        buf = replay.add(buf, row(v))
+    assert int(buf.rows) == 6
+    np.testing.assert_array_equal(np.sort(np.unique(buf.data.reward)), [3, 4, 5, 6])
+    data, absolute = replay.recent(buf, 3)
+    np.testing.assert_array_equal(data.reward[:, 0], [4, 5, 6])
+    np.testing.assert_array_equal(absolute, [3, 4, 5])
+
+
+def test_recent_before_full_marks_unwritten_rows():
+    buf = replay.init(row(0), 8)
+    buf = replay.add(buf, row(1))
+    _, absolute = replay.recent(buf, 3)
+    np.testing.assert_array_equal(absolute, [-2, -1, 0])
+
+
+def test_sample_only_filled():
+    buf = replay.init(row(0), 100)
+    for v in range(1, 4):
+        buf = replay.add(buf, row(v))
+    batch = jax.jit(replay.sample, static_argnums=2)(buf, jax.random.PRNGKey(0), 500)
+    values = np.asarray(batch.reward)
+    assert set(np.unique(values)) == {1.0, 2.0, 3.0}
+    np.testing.assert_array_equal(batch.obs[:, 0], values)  # fields stay aligned

@@ -1,0 +1,56 @@
+import numpy as np
+import jax
+import jax.numpy as jnp
+
+from jbtd3 import discounted_returns
+from jbtd3.returns import next_end
+
+
+def loop_returns(rewards, ends, gamma):
+    """Plain Python oracle: running sum reset at episode ends, time first."""
+    rewards, ends = np.asarray(rewards, float), np.asarray(ends, float)
+    out = np.zeros_like(rewards)
+    g = np.zeros(rewards.shape[1:])
+    for t in reversed(range(len(rewards))):
+        g = rewards[t] + gamma * (1 - ends[t]) * g
+        out[t] = g
+    return out
+
+
+def test_hand_computed_single_episode_end_in_middle():
+    r = jnp.array([1.0, 2.0, 3.0, 4.0])
+    ends = jnp.array([0, 1, 0, 0])
+    g = discounted_returns(r, ends, 0.5)
+    # episode 1: [1, 2] -> G0 = 1 + .5*2 = 2, G1 = 2; episode 2 (unfinished): G3 = 4, G2 = 3 + 2
+    np.testing.assert_allclose(g, [2.0, 2.0, 5.0, 4.0])
+
+
+def test_matches_loop_several_envs():
+    key = jax.random.PRNGKey(0)
+    r = jax.random.normal(key, (50, 7))
+    ends = jax.random.bernoulli(jax.random.PRNGKey(1), 0.1, (50, 7))
+    np.testing.assert_allclose(
+        discounted_returns(r, ends, 0.99), loop_returns(r, ends, 0.99), rtol=1e-5, atol=1e-5
+    )
+
+
+def test_jit_and_vmap():
+    r = jax.random.normal(jax.random.PRNGKey(2), (3, 20))
+    ends = jax.random.bernoulli(jax.random.PRNGKey(3), 0.2, (3, 20))
+    out = jax.jit(jax.vmap(discounted_returns, in_axes=(0, 0, None)))(r, ends, 0.9)
+    for i in range(3):
+        np.testing.assert_allclose(out[i], loop_returns(r[i], ends[i], 0.9), rtol=1e-5, atol=1e-5)
+
+
+def test_next_end_oracle():
+    ends = np.array([[0, 1], [1, 0], [0, 0], [0, 1], [0, 0]])
+    times = np.arange(10, 15)
+    out = np.asarray(next_end(jnp.array(ends), jnp.array(times), -1))
+    expect = np.full(ends.shape, -1)
+    for e in range(2):
+        nxt = -1
+        for t in reversed(range(5)):
+            if ends[t, e]:
+                nxt = times[t]
+            expect[t, e] = nxt
+    np.testing.assert_array_equal(out, expect)
