@@ -19,7 +19,8 @@ from jbtd3.types import Params
 
 def mlp_init(key: jax.Array, sizes: tuple[int, ...]) -> Params:
     layers = []
-    for k, (fan_in, fan_out) in zip(jax.random.split(key, len(sizes) - 1), zip(sizes[:-1], sizes[1:])):
+    keys = jax.random.split(key, len(sizes) - 1)
+    for k, fan_in, fan_out in zip(keys, sizes[:-1], sizes[1:]):
         kw, kb = jax.random.split(k)
         bound = 1.0 / jnp.sqrt(fan_in)
         layers.append(

@@ -158,7 +158,8 @@ def main(argv: list[str] | None = None) -> int:
         "env_steps_per_s_total": steps_done * cfg.seeds / max(train_s, 1e-9),
         "final_beta": np.asarray(state.agent.beta).tolist(),
         "non_finite_seeds": {str(k): v for k, v in bad_seeds.items()},
-        "call_s": call_s, "interrupted": interrupted, "command": "python -m jbtd3.run " + " ".join(argv),
+        "call_s": call_s, "interrupted": interrupted,
+        "command": "python -m jbtd3.run " + " ".join(argv),
     })
     logio.write_json(folder / "summary.json", summary)
     print(f"\n{'seed':>4} {'max eval':>10} {'final eval':>11} {'beta':>7}")

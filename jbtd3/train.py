@@ -159,7 +159,9 @@ def make_train(cfg, env: envs_lib.Env | None = None) -> Trainer:
         agent, m = jax.lax.cond(learning, learn, no_learn, state.agent, state.buffer, k_learn)
         state = state._replace(agent=agent)
         check = learning & (it % cfg.beta_check_iters == 0)
-        state, g = jax.lax.cond(check, lambda s: maybe_update_beta(s, cfg), lambda s: (s, jnp.float32(jnp.nan)), state)
+        state, g = jax.lax.cond(
+            check, lambda s: maybe_update_beta(s, cfg), lambda s: (s, jnp.float32(jnp.nan)), state
+        )
         return state, {**m, "learning": learning, "episodes": episodes, "ret_sum": ret_sum,
                        "beta_g": g}
 

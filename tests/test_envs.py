@@ -1,6 +1,6 @@
-import numpy as np
 import jax
 import jax.numpy as jnp
+import numpy as np
 import pytest
 
 from jbtd3 import envs
@@ -77,7 +77,7 @@ def test_brax_hopper_adapter_true_terminal_obs():
     carry = envs.vector_reset(env, jax.random.PRNGKey(0), 2)
     step = jax.jit(lambda c, a, k: envs.vector_step(env, 1000, c, a, k))
     key = jax.random.PRNGKey(1)
-    for i in range(400):
+    for _ in range(400):
         key, ka, ks = jax.random.split(key, 3)
         a = jax.random.uniform(ka, (2, env.action_size), minval=-1, maxval=1)
         new, tr, fin = step(carry, a, ks)

@@ -1,5 +1,5 @@
-import numpy as np
 import jax.numpy as jnp
+import numpy as np
 
 from jbtd3 import bcdq_target, beta_gradient, beta_update
 

@@ -1,6 +1,6 @@
-import numpy as np
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jbtd3 import replay
 from jbtd3.types import Transition

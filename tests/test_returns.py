@@ -1,6 +1,6 @@
-import numpy as np
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jbtd3 import discounted_returns
 from jbtd3.returns import next_end

@@ -1,0 +1,81 @@
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jbtd3 import networks, resolve
+from jbtd3.types import Transition
+from jbtd3.update import critic_step, init_agent, update_block, update_step
+
+
+def setup(algo="btd3", B=32):
+    cfg = resolve({"env": "point", "algo": algo, "batch_size": B, "warmup_steps": B})
+    agent = init_agent(jax.random.PRNGKey(0), 4, 2, cfg)
+    k = jax.random.split(jax.random.PRNGKey(1), 6)
+    batch = Transition(
+        obs=jax.random.normal(k[0], (B, 4)),
+        action=jax.random.uniform(k[1], (B, 2), minval=-1, maxval=1),
+        reward=jax.random.normal(k[2], (B,)),
+        next_obs=jax.random.normal(k[3], (B, 4)),
+        terminal=jax.random.bernoulli(k[4], 0.2, (B,)).astype(jnp.float32),
+        done=jnp.zeros((B,)),
+    )
+    return cfg, agent, batch
+
+
+def test_critic_step_uses_eq4_target_oracle():
+    """One SGD-free check: the loss reported equals the hand-built BCDQ loss."""
+    cfg, agent, batch = setup()
+    key = jax.random.PRNGKey(7)
+    _, m = critic_step(agent, batch, key)
+    # oracle, step by step
+    a = networks.actor_apply(agent.actor_target, batch.next_obs)
+    eps = jnp.clip(0.2 * jax.random.normal(key, a.shape), -0.5, 0.5)
+    a = jnp.clip(a + eps, -1, 1)
+    q1, q2 = networks.critic_apply(agent.critic_target, batch.next_obs, a)
+    qmin = np.minimum(q1, q2)
+    disc = 0.99 * (1 - batch.terminal)
+    y1 = batch.reward + disc * (0.5 * q1 + 0.5 * qmin)
+    y2 = batch.reward + disc * (0.5 * q2 + 0.5 * qmin)
+    c1, c2 = networks.critic_apply(agent.critic, batch.obs, batch.action)
+    loss = np.mean((c1 - y1) ** 2) + np.mean((c2 - y2) ** 2)
+    np.testing.assert_allclose(m["critic_loss"], loss, rtol=1e-5)
+
+
+def test_update_block_equals_update_steps():
+    cfg, agent, batch = setup()
+    batches = jax.tree_util.tree_map(lambda x: jnp.stack([x, x[::-1]]), batch)
+    key = jax.random.PRNGKey(3)
+    blk, _ = jax.jit(update_block)(agent, batches, key)
+    step = jax.jit(update_step)
+    a = agent
+    for i in range(2):
+        a, _ = step(a, jax.tree_util.tree_map(lambda x: x[i], batches), jax.random.fold_in(key, i))
+    for x, y in zip(jax.tree_util.tree_leaves(blk), jax.tree_util.tree_leaves(a)):
+        np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-6)
+    # the actor moved exactly once, on the second call
+    assert not np.allclose(a.actor[0]["w"], agent.actor[0]["w"])
+
+
+def test_update_step_vmaps_over_seeds_and_learns():
+    cfg, _, batch = setup()
+    keys = jax.random.split(jax.random.PRNGKey(0), 3)
+    agents = jax.vmap(lambda k: init_agent(k, 4, 2, cfg))(keys)
+    step = jax.jit(jax.vmap(update_step, in_axes=(0, None, None)))
+    first = None
+    for i in range(200):
+        agents, m = step(agents, batch, jax.random.PRNGKey(i))
+        first = m["critic_loss"] if first is None else first
+    assert agents.beta.shape == (3,)
+    assert np.all(np.asarray(m["critic_loss"]) < 0.5 * np.asarray(first))
+
+
+def test_algorithm_settings():
+    _, btd3, _ = setup("btd3")
+    _, td3, _ = setup("td3")
+    _, ddpg, _ = setup("ddpg")
+    assert float(btd3.beta) == 0.5 and np.isclose(float(btd3.hyper.beta_lr), 0.05)
+    np.testing.assert_allclose(btd3.hyper.actor_weights, [0.5, 0.5])
+    assert float(td3.beta) == 0.0 and float(td3.hyper.beta_lr) == 0.0
+    np.testing.assert_allclose(td3.hyper.actor_weights, [1.0, 0.0])
+    assert jax.tree_util.tree_leaves(ddpg.critic)[0].shape[0] == 1
+    assert float(ddpg.hyper.policy_noise) == 0.0 and int(ddpg.hyper.policy_delay) == 1
