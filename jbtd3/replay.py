@@ -1,7 +1,9 @@
 """Replay buffer living in the train state: pure init / add / sample / recent.
 
-Time-major ring: `data` leaves are [R, E, ...]; each `add` writes one row (the E
-transitions of one vectorized step) at `rows % R`. Sampling draws flat indices
+Time-major ring: `data` leaves are [R + 1, E, ...]; each `add` writes one row
+(the E transitions of one vectorized step) at `rows % R`. Row R is scratch: a
+skipped `add` writes there, so no branch or read-back is needed (either would
+make XLA copy the whole buffer every step). Sampling draws flat indices
 uniformly over the filled R' x E entries: O(batch) per sample.
 """
 
@@ -16,33 +18,33 @@ from jbtd3.types import ReplayState, Transition
 def init(example_row: Transition, capacity_rows: int) -> ReplayState:
     """example_row: one row, leaves [E, ...]; storage is allocated once, zeroed."""
     data = jax.tree_util.tree_map(
-        lambda x: jnp.zeros((capacity_rows,) + x.shape, x.dtype), example_row
+        lambda x: jnp.zeros((capacity_rows + 1,) + x.shape, x.dtype), example_row
     )
     return ReplayState(data=data, rows=jnp.int32(0))
 
 
 def capacity(buf: ReplayState) -> int:
-    return buf.data.reward.shape[0]
+    return buf.data.reward.shape[0] - 1
 
 
-def add(buf: ReplayState, row: Transition) -> ReplayState:
-    pos = buf.rows % capacity(buf)
-    data = jax.tree_util.tree_map(
-        lambda store, x: jax.lax.dynamic_update_index_in_dim(store, x.astype(store.dtype), pos, 0),
-        buf.data,
-        row,
-    )
-    return ReplayState(data=data, rows=buf.rows + 1)
+def add(buf: ReplayState, row: Transition, skip=False) -> ReplayState:
+    """Write one row at `rows % R`; with `skip` (a traced bool) the row goes to
+    the scratch row and the buffer's contents and count stay as they were."""
+    pos = jnp.where(skip, capacity(buf), buf.rows % capacity(buf))
+
+    def put(store, x):
+        return jax.lax.dynamic_update_index_in_dim(store, x.astype(store.dtype), pos, 0)
+
+    data = jax.tree_util.tree_map(put, buf.data, row)
+    return ReplayState(data=data, rows=buf.rows + jnp.where(skip, 0, 1).astype(jnp.int32))
 
 
 def sample(buf: ReplayState, key: jax.Array, batch_size: int) -> Transition:
     """Uniform over stored transitions (with replacement): leaves [B, ...]."""
-    r, e = buf.data.reward.shape[:2]
-    filled = jnp.minimum(buf.rows, r) * e
+    r1, e = buf.data.reward.shape[:2]
+    filled = jnp.minimum(buf.rows, r1 - 1) * e
     idx = jax.random.randint(key, (batch_size,), 0, jnp.maximum(filled, 1))
-    return jax.tree_util.tree_map(
-        lambda x: x.reshape((r * e,) + x.shape[2:])[idx], buf.data
-    )
+    return jax.tree_util.tree_map(lambda x: x.reshape((r1 * e,) + x.shape[2:])[idx], buf.data)
 
 
 def recent(buf: ReplayState, n_rows: int) -> tuple[Transition, jax.Array]:

@@ -122,7 +122,7 @@ def make_train(cfg, env: envs_lib.Env | None = None) -> Trainer:
             env_carry, tr, finished = envs_lib.auto_reset(
                 env, cfg.episode_length, state.env, action, train_out, k_env
             )
-            buffer = jax.lax.cond(drain, lambda b: b, lambda b: replay.add(b, tr), state.buffer)
+            buffer = replay.add(state.buffer, tr, skip=drain)
             state = state._replace(
                 env=jax.tree_util.tree_map(lambda o, n: jnp.where(drain, o, n), state.env,
                                            env_carry),
@@ -159,8 +159,22 @@ def make_train(cfg, env: envs_lib.Env | None = None) -> Trainer:
         agent, m = jax.lax.cond(learning, learn, no_learn, state.agent, state.buffer, k_learn)
         state = state._replace(agent=agent)
         check = learning & (it % cfg.beta_check_iters == 0)
-        state, g = jax.lax.cond(
-            check, lambda s: maybe_update_beta(s, cfg), lambda s: (s, jnp.float32(jnp.nan)), state
+        # The cond returns only the small beta fields: a branch that returned the
+        # whole state (buffer included) would make XLA copy the buffer.
+        def small(s):
+            return s.agent.beta, s.agent.beta_scale, s.last_beta_row, s.beta_updates
+
+        def check_beta(s):
+            s, g = maybe_update_beta(s, cfg)
+            return small(s), g
+
+        (beta, scale, last_row, n_updates), g = jax.lax.cond(
+            check, check_beta, lambda s: (small(s), jnp.float32(jnp.nan)), state
+        )
+        state = state._replace(
+            agent=state.agent._replace(beta=beta, beta_scale=scale),
+            last_beta_row=last_row,
+            beta_updates=n_updates,
         )
         return state, {**m, "learning": learning, "episodes": episodes, "ret_sum": ret_sum,
                        "beta_g": g}

@@ -16,7 +16,7 @@ def test_wraparound_and_recent():
     for v in range(1, 7):  # 6 rows into capacity 4: rows 3..6 survive
         buf = replay.add(buf, row(v))
     assert int(buf.rows) == 6
-    np.testing.assert_array_equal(np.sort(np.unique(buf.data.reward)), [3, 4, 5, 6])
+    np.testing.assert_array_equal(np.sort(np.unique(buf.data.reward[:4])), [3, 4, 5, 6])
     data, absolute = replay.recent(buf, 3)
     np.testing.assert_array_equal(data.reward[:, 0], [4, 5, 6])
     np.testing.assert_array_equal(absolute, [3, 4, 5])
@@ -37,3 +37,15 @@ def test_sample_only_filled():
     values = np.asarray(batch.reward)
     assert set(np.unique(values)) == {1.0, 2.0, 3.0}
     np.testing.assert_array_equal(batch.obs[:, 0], values)  # fields stay aligned
+
+
+def test_skipped_add_changes_nothing_visible():
+    buf = replay.init(row(0), 3)
+    for v in range(1, 5):  # full and wrapped
+        buf = replay.add(buf, row(v))
+    skipped = jax.jit(replay.add)(buf, row(99), True)
+    assert int(skipped.rows) == int(buf.rows)
+    np.testing.assert_array_equal(skipped.data.reward[:3], buf.data.reward[:3])
+    batch = replay.sample(skipped, jax.random.PRNGKey(0), 300)
+    assert 99.0 not in np.asarray(batch.reward)
+    np.testing.assert_array_equal(replay.recent(skipped, 3)[0].reward[:, 0], [2, 3, 4])
