@@ -117,6 +117,9 @@ class Config:
     """MJX solver preset: fast (per-env validated settings) or accurate (Brax's)."""
     out: str = ""
     """Output folder (default runs/<env>-<algo>-<time>); never overwritten."""
+    time_limit: float = 0.0
+    """Stop after the chunk that passes this many seconds of training (0: none);
+    the summary then covers the evaluations made so far."""
     n_critics: int = field(default=2, repr=False)
     """Critic ensemble size (set by algo: 2; ddpg 1)."""
     actor_q: str = field(default="mean", repr=False)
@@ -193,7 +196,7 @@ _HINTS = typing.get_type_hints(Config)
 _POSITIVE = ("seeds", "total_steps", "num_envs", "batch_size", "buffer_size",
              "policy_delay", "beta_update_every", "beta_check_every", "eval_every",
              "eval_episodes", "episode_length")
-_NONNEG = ("warmup_steps", "lr", "beta_lr", "tau", "expl_noise", "policy_noise",
+_NONNEG = ("time_limit", "warmup_steps", "lr", "beta_lr", "tau", "expl_noise", "policy_noise",
            "noise_clip")
 
 

@@ -111,7 +111,7 @@ def main(argv: list[str] | None = None) -> int:
     curves, pending, last_print, bad_seeds, call_s = [], {}, 0.0, {}, []
     lag = cfg.eval_slots - 1  # calls between an evaluation's start and its result
     t_train = time.perf_counter()
-    interrupted = False
+    interrupted = stopped = False
     try:
         for c in range(cfg.num_calls):
             state, m, ret = chunk(state, np.int32(c))
@@ -131,7 +131,8 @@ def main(argv: list[str] | None = None) -> int:
             mstep = pending.pop(step, None)
             writer.write([_row(mstep, ret, s, step) for s in range(cfg.seeds)])
             now = time.perf_counter()
-            if step > 0 and (now - last_print > 5.0 or c == cfg.num_calls - 1):
+            stop = cfg.time_limit > 0 and now - t_train > cfg.time_limit
+            if step > 0 and (now - last_print > 5.0 or c == cfg.num_calls - 1 or stop):
                 last_print = now
                 elapsed = now - t_train
                 eta = elapsed / (c + 1) * (cfg.num_calls - c - 1)
@@ -141,6 +142,10 @@ def main(argv: list[str] | None = None) -> int:
                     f"  {beta}{step * cfg.seeds / elapsed:9,.0f} steps/s  eta {eta:6.0f} s",
                     flush=True,
                 )
+            if stop:
+                stopped = True
+                print(f"jbtd3: time_limit={cfg.time_limit:g} s reached; stopping", flush=True)
+                break
     except KeyboardInterrupt:
         interrupted = True
         print("jbtd3: interrupted; writing what was done", file=sys.stderr)
@@ -158,7 +163,7 @@ def main(argv: list[str] | None = None) -> int:
         "env_steps_per_s_total": steps_done * cfg.seeds / max(train_s, 1e-9),
         "final_beta": np.asarray(state.agent.beta).tolist(),
         "non_finite_seeds": {str(k): v for k, v in bad_seeds.items()},
-        "call_s": call_s, "interrupted": interrupted,
+        "call_s": call_s, "interrupted": interrupted, "stopped_by_time_limit": stopped,
         "command": "python -m jbtd3.run " + " ".join(argv),
     })
     logio.write_json(folder / "summary.json", summary)
