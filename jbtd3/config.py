@@ -117,6 +117,9 @@ class Config:
     """MJX solver preset: fast (per-env validated settings) or accurate (Brax's)."""
     out: str = ""
     """Output folder (default runs/<env>-<algo>-<time>); never overwritten."""
+    devices: str = "auto"
+    """Devices to shard the seeds over: auto (all) or a count N; seeds are padded
+    up to a multiple of N and the extra seeds' results dropped."""
     time_limit: float = 0.0
     """Stop after the chunk that passes this many seconds of training (0: none);
     the summary then covers the evaluations made so far."""
@@ -276,6 +279,8 @@ def validate(cfg: Config) -> None:
         raise ConfigError(f"gamma={cfg.gamma}: must be in (0, 1]")
     if cfg.beta_step not in ("literal", "normalized"):
         raise ConfigError(f"beta_step={cfg.beta_step!r}: allowed: literal, normalized")
+    if cfg.devices != "auto" and not (cfg.devices.isdigit() and int(cfg.devices) > 0):
+        raise ConfigError(f"devices={cfg.devices!r}: allowed: auto or a positive count")
     if cfg.physics not in ("fast", "accurate"):
         raise ConfigError(f"physics={cfg.physics!r}: allowed: fast, accurate")
     if cfg.batch_size > cfg.buffer_size:

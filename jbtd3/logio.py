@@ -60,8 +60,9 @@ def config_record(cfg) -> dict:
 class MetricsWriter:
     """Appends metrics rows as JSON lines; flushed after every chunk."""
 
-    def __init__(self, folder: Path):
-        self.file = open(folder / "metrics.jsonl", "a")
+    def __init__(self, folder: Path, process: int | None = None):
+        name = "metrics.jsonl" if process is None else f"metrics.process{process}.jsonl"
+        self.file = open(folder / name, "a")
 
     def write(self, rows: list[dict]) -> None:
         for row in rows:

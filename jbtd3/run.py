@@ -69,45 +69,53 @@ def main(argv: list[str] | None = None) -> int:
     import jax
     import numpy as np
 
-    from jbtd3 import envs, stats
+    from jbtd3 import envs, parallel, stats
     from jbtd3.train import make_train
 
+    parallel.maybe_initialize_distributed()
+    try:
+        layout = parallel.make_layout(cfg.seeds, parallel.resolve_devices(cfg.devices))
+    except ValueError as e:
+        return fail(str(e))
+    n_dev = 1 if layout.mesh is None else layout.mesh.size
     env = envs.make_env(cfg.env, cfg.physics)
     per_seed = replay_bytes_per_seed(cfg, env.obs_size, env.action_size)
+    per_device = per_seed * layout.padded // n_dev
     limit = device_memory_limit()
-    if limit is not None and per_seed * cfg.seeds > 0.8 * limit:
+    if limit is not None and per_device > 0.8 * limit:
         return fail(
-            f"replay buffers need {per_seed * cfg.seeds / 2**30:.1f} GiB "
-            f"({per_seed / 2**20:.0f} MiB per seed x {cfg.seeds} seeds) but the device has "
-            f"{limit / 2**30:.1f} GiB; lower seeds or buffer_size"
+            f"replay buffers need {per_device / 2**30:.1f} GiB per device "
+            f"({per_seed / 2**20:.0f} MiB per seed x {layout.padded // n_dev} seeds) but a "
+            f"device has {limit / 2**30:.1f} GiB; lower seeds or buffer_size, or add devices"
         )
+    main_process = jax.process_index() == 0
     try:
-        folder = logio.claim_folder(out)
+        folder = logio.claim_folder(out) if main_process else Path(out)
     except logio.RunFolderError as e:
         return fail(str(e))
-    logio.write_json(folder / "config.json", logio.config_record(cfg))
+    if main_process:
+        logio.write_json(folder / "config.json", logio.config_record(cfg))
 
     device = jax.devices()[0]
     print(
         f"jbtd3: {cfg.algo} on {cfg.env} ({env.obs_size} obs, {env.action_size} act), "
         f"{cfg.seeds} seeds x {cfg.num_chunks * cfg.env_steps_per_chunk:,} steps, "
-        f"{cfg.num_envs} envs/seed, on {device.device_kind}; replay "
+        f"{cfg.num_envs} envs/seed, on {n_dev} x {device.device_kind}"
+        f"{f' ({layout.padded} seeds run, padded)' if layout.padded != cfg.seeds else ''}; replay "
         f"{per_seed / 2**20:.0f} MiB/seed; writing {folder}",
         flush=True,
     )
     trainer = make_train(cfg, env)
-    keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(cfg.seed), i))(
-        np.arange(cfg.seeds)
-    )
+    keys = parallel.seed_keys(cfg.seed, layout.padded)
     t_start = time.perf_counter()
-    init = jax.jit(jax.vmap(trainer.init))
-    chunk = jax.jit(jax.vmap(trainer.chunk, in_axes=(0, None)), donate_argnums=0)
+    init, chunk = parallel.programs(trainer, layout)
     state = init(keys)
     chunk = chunk.lower(state, np.int32(0)).compile()
     compile_s = time.perf_counter() - t_start
     print(f"jbtd3: compiled in {compile_s:.1f} s", flush=True)
 
-    writer = logio.MetricsWriter(folder)
+    writer = logio.MetricsWriter(folder, jax.process_index() if jax.process_count() > 1 else None)
+    mine = parallel.own_seeds(layout)  # this process writes these seeds' rows
     curves, pending, last_print, bad_seeds, call_s = [], {}, 0.0, {}, []
     lag = cfg.eval_slots - 1  # calls between an evaluation's start and its result
     t_train = time.perf_counter()
@@ -115,7 +123,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         for c in range(cfg.num_calls):
             state, m, ret = chunk(state, np.int32(c))
-            m, ret = jax.device_get((m, ret))
+            m, ret = parallel.gather((m, ret))
+            m, ret = jax.tree_util.tree_map(lambda x: np.asarray(x)[: cfg.seeds], (m, ret))
             call_s.append(time.perf_counter() - t_train - sum(call_s))
             if c < cfg.num_chunks:  # chunk c trained env steps c*E .. (c+1)*E
                 pending[(c + 1) * cfg.env_steps_per_chunk] = m
@@ -129,7 +138,7 @@ def main(argv: list[str] | None = None) -> int:
             step = (c - lag) * cfg.env_steps_per_chunk  # the evaluated policy's step
             curves.append(ret.mean(axis=1))
             mstep = pending.pop(step, None)
-            writer.write([_row(mstep, ret, s, step) for s in range(cfg.seeds)])
+            writer.write([_row(mstep, ret, s, step) for s in mine])
             now = time.perf_counter()
             stop = cfg.time_limit > 0 and now - t_train > cfg.time_limit
             if step > 0 and (now - last_print > 5.0 or c == cfg.num_calls - 1 or stop):
@@ -161,12 +170,14 @@ def main(argv: list[str] | None = None) -> int:
         "device": device.device_kind, "jax": jax.__version__, "compile_s": compile_s,
         "train_s": train_s, "wall_s": wall,
         "env_steps_per_s_total": steps_done * cfg.seeds / max(train_s, 1e-9),
-        "final_beta": np.asarray(state.agent.beta).tolist(),
+        "final_beta": np.asarray(parallel.gather(state.agent.beta))[: cfg.seeds].tolist(),
+        "devices": n_dev, "seeds_run": layout.padded,
         "non_finite_seeds": {str(k): v for k, v in bad_seeds.items()},
         "call_s": call_s, "interrupted": interrupted, "stopped_by_time_limit": stopped,
         "command": "python -m jbtd3.run " + " ".join(argv),
     })
-    logio.write_json(folder / "summary.json", summary)
+    if main_process:
+        logio.write_json(folder / "summary.json", summary)
     print(f"\n{'seed':>4} {'max eval':>10} {'final eval':>11} {'beta':>7}")
     for s in range(cfg.seeds):
         print(f"{s:>4} {summary['per_seed_max'][s]:10.2f} {summary['per_seed_final'][s]:11.2f} "

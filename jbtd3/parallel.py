@@ -1,0 +1,107 @@
+"""Seeds sharded over devices: a 1-D mesh over the seed axis of the train state.
+
+Every seed's computation is independent, so sharding the leading (seed) axis of
+every state leaf over a `Mesh(devices, ("seed",))` splits the vmapped program
+into per-device pieces with no communication. The number of seeds is padded up
+to a multiple of the device count with extra seeds (keys fold_in(base, i) for
+i >= seeds) whose results are dropped: seed i gets the same key, hence the same
+result, on any number of devices.
+
+Multi-host: `maybe_initialize_distributed()` calls `jax.distributed.initialize()`
+when JAX_COORDINATOR_ADDRESS, JAX_NUM_PROCESSES and JAX_PROCESS_ID are set; the
+mesh then spans every process's devices, and each process owns the seeds that
+live on its local devices.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import NamedTuple
+
+import jax
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+
+class Layout(NamedTuple):
+    mesh: Mesh | None  # None: one device, no sharding
+    seeds: int  # seeds asked for
+    padded: int  # seeds run (a multiple of the device count)
+
+
+def maybe_initialize_distributed() -> bool:
+    keys = ("JAX_COORDINATOR_ADDRESS", "JAX_NUM_PROCESSES", "JAX_PROCESS_ID")
+    if not all(k in os.environ for k in keys):
+        return False
+    jax.distributed.initialize(
+        coordinator_address=os.environ["JAX_COORDINATOR_ADDRESS"],
+        num_processes=int(os.environ["JAX_NUM_PROCESSES"]),
+        process_id=int(os.environ["JAX_PROCESS_ID"]),
+    )
+    return True
+
+
+def resolve_devices(spec: str) -> int:
+    """'auto' -> all devices (every process's); 'N' -> N, checked against them."""
+    available = jax.device_count()
+    if spec == "auto":
+        return available
+    n = int(spec)
+    if not 1 <= n <= available:
+        raise ValueError(f"devices={spec}: must be between 1 and {available} (devices present)")
+    return n
+
+
+def make_layout(seeds: int, n_devices: int) -> Layout:
+    if n_devices == 1:
+        return Layout(None, seeds, seeds)
+    mesh = Mesh(np.asarray(jax.devices()[:n_devices]), ("seed",))
+    padded = -(-seeds // n_devices) * n_devices
+    return Layout(mesh, seeds, padded)
+
+
+def seed_keys(base_seed: int, n: int) -> jax.Array:
+    return jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(base_seed), i))(
+        np.arange(n)
+    )
+
+
+def programs(trainer, layout: Layout):
+    """jit(vmap(init)) and jit(vmap(chunk)) with the seed axis sharded over the mesh."""
+    init = jax.vmap(trainer.init)
+    chunk = jax.vmap(trainer.chunk, in_axes=(0, None))
+    if layout.mesh is None:
+        return jax.jit(init), jax.jit(chunk, donate_argnums=0)
+    by_seed = NamedSharding(layout.mesh, PartitionSpec("seed"))
+    replicated = NamedSharding(layout.mesh, PartitionSpec())
+    return (
+        jax.jit(init, in_shardings=by_seed, out_shardings=by_seed),
+        jax.jit(
+            chunk,
+            in_shardings=(by_seed, replicated),
+            out_shardings=by_seed,
+            donate_argnums=0,
+        ),
+    )
+
+
+def gather(x):
+    """A seed-sharded pytree as host numpy arrays holding every seed (across
+    processes on a multi-host mesh)."""
+    if jax.process_count() == 1:
+        return jax.device_get(x)
+    from jax.experimental import multihost_utils
+
+    return multihost_utils.process_allgather(x, tiled=True)
+
+
+def own_seeds(layout: Layout) -> list[int]:
+    """Seeds whose state lives on this process's devices (padding excluded)."""
+    if layout.mesh is None or jax.process_count() == 1:
+        return list(range(layout.seeds))
+    per_device = layout.padded // layout.mesh.size
+    mine = []
+    for pos, d in enumerate(layout.mesh.devices.flat):
+        if d.process_index == jax.process_index():
+            mine += range(pos * per_device, (pos + 1) * per_device)
+    return [s for s in mine if s < layout.seeds]

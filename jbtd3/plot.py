@@ -1,0 +1,202 @@
+"""Figures from run folders: `python -m jbtd3.plot RUN [RUN ...] [--out DIR] [--smooth N]`.
+
+Writes returns.png (eval return), beta.png and q_estimate.png (critic estimate on training
+batches), each the mean over seeds +- one std over seeds (population std, ddof=0; NaN values
+are skipped), one line per run, and plot_data.json with the plotted arrays. Only the env steps
+that every seed has reached are used, so a partial run plots fine. --smooth N applies a moving
+average of width N to the return curves (mean and std), like the paper's Fig. 3.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+USAGE = "python -m jbtd3.plot RUN [RUN ...] [--out DIR] [--smooth N]"
+FIGURES = {  # metric key -> (file, y label, title)
+    "eval_return": ("returns.png", "eval return", "Evaluation return"),
+    "beta": ("beta.png", "beta", "beta (eq. 4)"),
+    "q_mean": ("q_estimate.png", "mean Q estimate", "Critic estimate on training batches"),
+}
+
+
+class PlotError(ValueError):
+    pass
+
+
+def load_run(folder) -> dict:
+    """Read a run folder: {"steps": [E], "seeds": [S], "metrics": {key: [S, E]}, "config"}.
+
+    Keeps the env steps all seeds share; a key missing from a row (e.g. beta at step 0) is NaN.
+    """
+    folder = Path(folder)
+    path = folder / "metrics.jsonl"
+    if not folder.is_dir():
+        raise PlotError(f"{str(folder)!r} is not a folder")
+    if not path.is_file():
+        raise PlotError(f"{str(folder)!r} has no metrics.jsonl")
+    lines = [x for x in path.read_text().splitlines() if x.strip()]
+    rows = []
+    for i, line in enumerate(lines):
+        try:
+            rows.append(json.loads(line))
+        except json.JSONDecodeError:
+            if i < len(lines) - 1:  # only the last line may be cut by an interrupted write
+                raise PlotError(f"{str(path)!r} line {i + 1} is not JSON") from None
+    by_seed: dict[int, dict[int, dict]] = {}
+    for r in rows:
+        if not isinstance(r, dict) or "seed" not in r or "env_step" not in r:
+            raise PlotError(f"{str(path)!r}: a row lacks seed or env_step")
+        by_seed.setdefault(int(r["seed"]), {})[int(r["env_step"])] = r
+    if not by_seed:
+        raise PlotError(f"{str(path)!r} has no rows")
+    seeds = sorted(by_seed)
+    steps = sorted(set.intersection(*(set(by_seed[s]) for s in seeds)))
+    if not steps:
+        raise PlotError(f"{str(path)!r}: the seeds share no env step")
+    keys = sorted({k for r in rows for k in r} - {"seed", "env_step"})
+    metrics = {k: np.array([[_num(by_seed[s][t].get(k)) for t in steps] for s in seeds])
+               for k in keys}
+    cfg_path = folder / "config.json"
+    config = json.loads(cfg_path.read_text()) if cfg_path.is_file() else {}
+    return {"steps": np.array(steps), "seeds": np.array(seeds), "metrics": metrics,
+            "config": config, "folder": folder}
+
+
+def _num(x) -> float:
+    return math.nan if x is None else float(x)
+
+
+def seed_stats(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and std over seeds (axis 0) of [seeds, evals], ignoring NaN; all-NaN gives NaN."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return np.nanmean(values, axis=0), np.nanstd(values, axis=0)
+
+
+def smooth(x: np.ndarray, n: int) -> np.ndarray:
+    """Moving average of width n (edges repeat the end values, as uniform_filter1d with
+    mode="nearest"); NaN entries are left out of each window's average."""
+    x = np.asarray(x, dtype=float)
+    if n <= 1 or x.size == 0:
+        return x.copy()
+    ok = np.isfinite(x)
+    total, count = _uniform(np.where(ok, x, 0.0), n), _uniform(ok.astype(float), n)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(count > 1e-9, total / np.maximum(count, 1e-300), np.nan)
+
+
+def _uniform(x: np.ndarray, n: int) -> np.ndarray:
+    try:
+        from scipy.ndimage import uniform_filter1d
+    except ImportError:  # same window as scipy: x[i - n//2 .. i - n//2 + n - 1]
+        pad = np.pad(x, (n // 2, n - 1 - n // 2), mode="edge")
+        c = np.concatenate([[0.0], np.cumsum(pad)])
+        return (c[n:] - c[:-n]) / n
+    return uniform_filter1d(x, size=n, mode="nearest")
+
+
+def run_label(run: dict) -> str:
+    cfg = run["config"]
+    if "algo" not in cfg or "env" not in cfg:
+        return run["folder"].name
+    label = f"{cfg['algo']} {cfg['env']}"
+    if cfg.get("beta_lr") == 0 and cfg.get("beta") is not None:
+        label += f" beta={cfg['beta']:g}"
+    return label
+
+
+def curves(runs: list[dict], n: int = 1) -> list[dict]:
+    """Per run: label, steps and {metric: (mean, std)}; return curves smoothed with width n."""
+    labels = [run_label(r) for r in runs]
+    out = []
+    for run, label in zip(runs, labels):
+        if labels.count(label) > 1:
+            label = f"{label} ({run['folder'].name})"
+        stats = {}
+        for key in FIGURES:
+            vals = run["metrics"].get(key, np.full((len(run["seeds"]), len(run["steps"])), np.nan))
+            mean, std = seed_stats(vals)
+            if key == "eval_return":
+                mean, std = smooth(mean, n), smooth(std, n)
+            stats[key] = (mean, std)
+        out.append({"label": label, "folder": str(run["folder"]), "seeds": len(run["seeds"]),
+                    "steps": run["steps"], "stats": stats})
+    return out
+
+
+def _jsonable(a) -> list:
+    return [None if not math.isfinite(v) else v for v in np.asarray(a, dtype=float).tolist()]
+
+
+def draw(data: list[dict], out: Path, n: int) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    written = []
+    for key, (fname, ylabel, title) in FIGURES.items():
+        fig, ax = plt.subplots(figsize=(7, 4.5))
+        for d in data:
+            mean, std = d["stats"][key]
+            (line,) = ax.plot(d["steps"], mean, label=f"{d['label']} ({d['seeds']} seeds)")
+            ax.fill_between(d["steps"], mean - std, mean + std, color=line.get_color(), alpha=0.2)
+        ax.set_xlabel("env step")
+        ax.set_ylabel(ylabel)
+        ax.set_title(title + (f" (moving average {n})" if key == "eval_return" and n > 1 else "")
+                     + ", mean +- std over seeds")
+        ax.grid(True, alpha=0.3)
+        ax.legend()
+        fig.tight_layout()
+        fig.savefig(out / fname, dpi=120)
+        plt.close(fig)
+        written.append(out / fname)
+    record = {"smooth": n, "runs": [
+        {"label": d["label"], "folder": d["folder"], "seeds": d["seeds"],
+         "steps": np.asarray(d["steps"]).tolist(),
+         **{k: {"mean": _jsonable(m), "std": _jsonable(s)} for k, (m, s) in d["stats"].items()}}
+        for d in data]}
+    (out / "plot_data.json").write_text(json.dumps(record, indent=1) + "\n")
+    return written + [out / "plot_data.json"]
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        raise PlotError(message)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    p = _Parser(prog="python -m jbtd3.plot", usage=USAGE, description=__doc__.split("\n")[0])
+    p.add_argument("runs", nargs="+", metavar="RUN", help="run folders (written by jbtd3.run)")
+    p.add_argument("--out", help="folder for the figures (default: the first RUN)")
+    p.add_argument("--smooth", type=int, default=1, help="moving-average width for returns")
+    try:
+        args = p.parse_args(argv)
+        if args.smooth < 1:
+            raise PlotError(f"--smooth {args.smooth}: must be at least 1")
+        runs = [load_run(f) for f in args.runs]
+        out = Path(args.out or args.runs[0])
+        if out.exists() and not out.is_dir():
+            raise PlotError(f"--out {str(out)!r} is not a folder")
+        out.mkdir(parents=True, exist_ok=True)
+        written = draw(curves(runs, args.smooth), out, args.smooth)
+    except SystemExit as e:  # --help
+        return e.code if isinstance(e.code, int) else 0
+    except (PlotError, OSError, KeyError, TypeError, ValueError) as e:
+        msg = " ".join(str(e).split()) or type(e).__name__
+        print(f"jbtd3.plot: error: {msg}", file=sys.stderr)
+        return 2
+    print("jbtd3.plot: wrote " + ", ".join(str(w) for w in written))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

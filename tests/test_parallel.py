@@ -1,0 +1,56 @@
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+HERE = Path(__file__).parent
+
+
+def four_devices(*args):
+    env = {**os.environ, "JAX_PLATFORMS": "cpu",
+           "XLA_FLAGS": "--xla_force_host_platform_device_count=4"}
+    r = subprocess.run([sys.executable, *args], capture_output=True, text=True, env=env,
+                       timeout=900, cwd=HERE.parent)
+    assert r.returncode == 0, r.stderr[-3000:]
+    return r
+
+
+@pytest.mark.parametrize("seeds,per_device", [(4, 1), (6, 2)])
+def test_sharded_run_matches_unsharded(seeds, per_device):
+    """Seed i gets the same key on any layout; with the same per-device batch
+    the sharded run reproduces the unsharded one up to float rounding (the two
+    programs are compiled apart, so fusion can differ; over long runs training
+    amplifies such differences, hence the short run: 200 gradient steps).
+    seeds=6 on 4 devices runs 8 (padded), 2 per device."""
+    out = json.loads(four_devices(str(HERE / "sharded_check.py"), str(seeds),
+                                  str(per_device)).stdout.strip().splitlines()[-1])
+    assert out["n_devices"] == 4 and out["devices"] == [0, 1, 2, 3]
+    assert out["padded"] == (4 if seeds == 4 else 8)
+    rets = np.asarray(out["rets"])
+    np.testing.assert_array_equal(rets[:, 0], np.asarray(out["ref_rets"])[:, 0])  # untrained
+    np.testing.assert_allclose(rets, out["ref_rets"], rtol=1e-4)
+    assert out["actor_max_diff"] < 1e-4
+    assert len({tuple(r) for r in rets.round(3)}) == rets.shape[0]  # seeds differ
+
+
+def test_cli_pads_and_drops_seeds(tmp_path):
+    r = four_devices("-m", "jbtd3.run", "env=point", "seeds=6", "total_steps=1000",
+                     "eval_every=500", "warmup_steps=300", f"out={tmp_path / 'r'}")
+    assert "8 seeds run, padded" in r.stdout
+    summary = json.loads((tmp_path / "r" / "summary.json").read_text())
+    assert summary["devices"] == 4 and summary["seeds_run"] == 8
+    assert len(summary["per_seed_max"]) == 6
+    rows = [json.loads(x) for x in (tmp_path / "r" / "metrics.jsonl").read_text().splitlines()]
+    assert sorted({r["seed"] for r in rows}) == list(range(6))
+
+
+def test_devices_count_checked(tmp_path):
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    r = subprocess.run([sys.executable, "-m", "jbtd3.run", "env=point", "devices=3",
+                        f"out={tmp_path / 'r'}"], capture_output=True, text=True, env=env)
+    assert r.returncode == 2 and "devices=3: must be between 1 and 1" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1

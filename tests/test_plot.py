@@ -1,0 +1,149 @@
+import json
+import math
+import sys
+
+import numpy as np
+import pytest
+
+from jbtd3 import plot
+
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+def fake_run(folder, algo="btd3", env="hopper", beta=0.5, beta_lr=0.05, seeds=3, evals=4,
+             offset=0.0):
+    """Seeds x evals rows at steps 0, 1000, ...; the last seed lacks its last row, seed 1 has a
+    NaN q_mean at step 2000 and step-0 rows carry only the returns (like jbtd3.run)."""
+    folder.mkdir(parents=True)
+    cfg = {"env": env, "algo": algo, "seeds": seeds, "beta": beta, "beta_lr": beta_lr,
+           "out": str(folder)}
+    (folder / "config.json").write_text(json.dumps(cfg))
+    lines = []
+    for t in range(evals):
+        for s in range(seeds):
+            if s == seeds - 1 and t == evals - 1:
+                continue
+            row = {"seed": s, "env_step": 1000 * t, "eval_return": offset + 10 * t + s,
+                   "eval_return_std": 1.0}
+            if t > 0:
+                row.update(beta=beta - 0.01 * t * s, beta_g=-1.0, beta_updates=t,
+                           q_mean=float("nan") if (s, t) == (1, 2) else 2.0 * t + s,
+                           critic_loss=1.0, actor_loss=-1.0, train_return=5.0,
+                           train_episodes=t)
+            lines.append(json.dumps(row))
+    (folder / "metrics.jsonl").write_text("\n".join(lines) + "\n")
+    return folder
+
+
+def test_load_run_keeps_shared_steps(tmp_path):
+    run = plot.load_run(fake_run(tmp_path / "a"))
+    np.testing.assert_array_equal(run["steps"], [0, 1000, 2000])
+    np.testing.assert_array_equal(run["seeds"], [0, 1, 2])
+    m = run["metrics"]
+    np.testing.assert_array_equal(m["eval_return"], [[0, 10, 20], [1, 11, 21], [2, 12, 22]])
+    q = m["q_mean"]
+    assert q.shape == (3, 3) and np.isnan(q[:, 0]).all() and np.isnan(q[1, 2])
+    np.testing.assert_array_equal(q[[0, 2], 1:], [[2, 4], [4, 6]])
+    np.testing.assert_allclose(m["beta"][:, 1:], [[0.5, 0.5], [0.49, 0.48], [0.48, 0.46]])
+    assert run["config"]["algo"] == "btd3"
+
+
+def test_load_run_ignores_cut_last_line(tmp_path):
+    f = fake_run(tmp_path / "a")
+    with open(f / "metrics.jsonl", "a") as fh:
+        fh.write('{"seed": 2, "env_st')
+    np.testing.assert_array_equal(plot.load_run(f)["steps"], [0, 1000, 2000])
+
+
+def test_seed_stats_match_numpy():
+    x = np.array([[1.0, 2.0, np.nan], [3.0, np.nan, np.nan], [8.0, 4.0, np.nan]])
+    mean, std = plot.seed_stats(x)
+    np.testing.assert_allclose(mean[:2], [4.0, 3.0])
+    np.testing.assert_allclose(std[:2], [np.std([1, 3, 8]), 1.0])
+    assert np.isnan(mean[2]) and np.isnan(std[2])
+    y = np.arange(12.0).reshape(3, 4) ** 2
+    np.testing.assert_allclose(plot.seed_stats(y)[0], y.mean(0))
+    np.testing.assert_allclose(plot.seed_stats(y)[1], y.std(0))
+
+
+@pytest.mark.parametrize("scipy", [True, False])
+def test_smooth_by_hand(monkeypatch, scipy):
+    if not scipy:  # force the numpy fallback
+        monkeypatch.setitem(sys.modules, "scipy.ndimage", None)
+    x = np.array([1.0, 2.0, 4.0, 8.0, 16.0])
+    # width 3, edges repeated: [1,1,2], [1,2,4], [2,4,8], [4,8,16], [8,16,16]
+    np.testing.assert_allclose(plot.smooth(x, 3), [4 / 3, 7 / 3, 14 / 3, 28 / 3, 40 / 3])
+    # width 2 (scipy's even window): [x[i-1], x[i]]
+    np.testing.assert_allclose(plot.smooth(x, 2), [1.0, 1.5, 3.0, 6.0, 12.0])
+    np.testing.assert_array_equal(plot.smooth(x, 1), x)
+    # NaN entries are left out of the window average
+    y = np.array([1.0, np.nan, 3.0, 5.0])
+    np.testing.assert_allclose(plot.smooth(y, 3), [1.0, 2.0, 4.0, 13 / 3])
+
+
+def test_labels_fixed_beta_and_duplicates(tmp_path):
+    runs = [plot.load_run(fake_run(tmp_path / n, **kw)) for n, kw in [
+        ("r1", {}), ("r2", {}), ("t", dict(algo="td3", beta=0.0, beta_lr=0.0))]]
+    labels = [d["label"] for d in plot.curves(runs)]
+    assert labels == ["btd3 hopper (r1)", "btd3 hopper (r2)", "td3 hopper beta=0"]
+
+
+def image_ok(path):
+    import matplotlib.image
+
+    assert path.read_bytes()[:8] == PNG
+    img = matplotlib.image.imread(path)
+    assert img.ndim == 3 and img.shape[0] > 100 and img[..., :3].var() > 0
+
+
+def test_main_two_runs_writes_figures_and_data(tmp_path, capsys):
+    a = fake_run(tmp_path / "a")
+    b = fake_run(tmp_path / "b", algo="td3", beta=0.0, beta_lr=0.0, seeds=2, evals=5,
+                 offset=100.0)
+    out = tmp_path / "figs"
+    assert plot.main([str(a), str(b), "--out", str(out), "--smooth", "2"]) == 0
+    assert "returns.png" in capsys.readouterr().out
+    for name in ("returns.png", "beta.png", "q_estimate.png"):
+        image_ok(out / name)
+    data = json.loads((out / "plot_data.json").read_text())
+    assert data["smooth"] == 2
+    ra, rb = data["runs"]
+    assert ra["label"] == "btd3 hopper" and rb["label"] == "td3 hopper beta=0"
+    assert ra["steps"] == [0, 1000, 2000] and rb["steps"] == [0, 1000, 2000, 3000]
+    # returns of run a: seed means 1, 11, 21 (std sqrt(2/3)), smoothed with width 2
+    np.testing.assert_allclose(ra["eval_return"]["mean"], [1, 6, 16])
+    np.testing.assert_allclose(ra["eval_return"]["std"], [math.sqrt(2 / 3)] * 3)
+    # q of run a: step 0 has none (null), step 2000 has seeds 0 and 2 only (4 and 6)
+    assert ra["q_mean"]["mean"] == [None, 3.0, 5.0] and ra["q_mean"]["std"][2] == 1.0
+    assert rb["beta"]["mean"][1:] == [pytest.approx(-0.005), pytest.approx(-0.01),
+                                      pytest.approx(-0.015)]
+
+
+def test_main_default_out_is_first_run(tmp_path):
+    a = fake_run(tmp_path / "a")
+    assert plot.main([str(a)]) == 0
+    assert {"returns.png", "beta.png", "q_estimate.png", "plot_data.json"} <= {
+        p.name for p in a.iterdir()}
+
+
+@pytest.mark.parametrize("case,needle", [
+    ("missing", "is not a folder"),
+    ("no_metrics", "has no metrics.jsonl"),
+    ("smooth0", "--smooth 0: must be at least 1"),
+    ("smooth_text", "--smooth"),
+    ("no_args", "required"),
+])
+def test_bad_input_one_line_exit_2(tmp_path, capsys, case, needle):
+    good = fake_run(tmp_path / "good")
+    (tmp_path / "empty").mkdir()
+    argv = {"missing": [str(good), str(tmp_path / "nope")],
+            "no_metrics": [str(tmp_path / "empty")],
+            "smooth0": [str(good), "--smooth", "0"],
+            "smooth_text": [str(good), "--smooth", "x"],
+            "no_args": []}[case]
+    assert plot.main(argv) == 2
+    err = capsys.readouterr().err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("jbtd3.plot: error: ") and needle in lines[0]
+    assert "Traceback" not in err
+    assert not (good / "returns.png").exists()
