@@ -78,13 +78,14 @@ def main(argv=None) -> int:
     if args.out:
         with open(args.out, "w") as f:
             json.dump(result, f, indent=2, default=str)
-        md = [f"| seeds | compile s | env steps/s per seed | total | us/step | 1M steps s |",
+        md = ["| seeds | compile s | env steps/s per seed | total | us/step | 1M steps s |",
               "|---|---|---|---|---|---|"]
         md += [f"| {r['seeds']} | {r['compile_s']:.1f} | {r['env_steps_per_s_per_seed']:,.0f} | "
                f"{r['env_steps_per_s_total']:,.0f} | {r['us_per_update_step']:.1f} | "
                f"{r['est_1M_steps_s']:.0f} |" for r in rows]
         with open(args.out.replace(".json", ".md"), "w") as f:
-            f.write(f"{dev}, jax {jax.__version__}: `{' '.join(sys.argv)}`\n\n" + "\n".join(md) + "\n")
+            head = f"{dev}, jax {jax.__version__}: `{' '.join(sys.argv)}`\n\n"
+            f.write(head + "\n".join(md) + "\n")
     return 0
 
 
