@@ -120,6 +120,12 @@ class Config:
     devices: str = "auto"
     """Devices to shard the seeds over: auto (all) or a count N; seeds are padded
     up to a multiple of N and the extra seeds' results dropped."""
+    checkpoint_every: int = 20
+    """Evaluations between checkpoints of the whole train state (also written at
+    the end, at time_limit and on Ctrl-C); 0: only those."""
+    resume: str = ""
+    """A run folder to continue from its checkpoint (other keys: only
+    time_limit and checkpoint_every may be given with it)."""
     time_limit: float = 0.0
     """Stop after the chunk that passes this many seconds of training (0: none);
     the summary then covers the evaluations made so far."""
@@ -199,7 +205,7 @@ _HINTS = typing.get_type_hints(Config)
 _POSITIVE = ("seeds", "total_steps", "num_envs", "batch_size", "buffer_size",
              "policy_delay", "beta_update_every", "beta_check_every", "eval_every",
              "eval_episodes", "episode_length")
-_NONNEG = ("time_limit", "warmup_steps", "lr", "beta_lr", "tau", "expl_noise", "policy_noise",
+_NONNEG = ("checkpoint_every", "time_limit", "warmup_steps", "lr", "beta_lr", "tau", "expl_noise", "policy_noise",
            "noise_clip")
 
 
@@ -260,6 +266,16 @@ def resolve(overrides: dict | None = None) -> Config:
     merged.setdefault("total_steps", 1_000_000)
     merged.setdefault("beta_update_every", merged.get("episode_length", 1_000))
     cfg = Config(**merged)
+    validate(cfg)
+    return cfg
+
+
+def from_record(rec: dict, overrides: dict | None = None) -> Config:
+    """The Config of a run folder's config.json, with resume-time overrides."""
+    values = {k: v for k, v in rec.items() if k in _FIELDS}
+    values["hidden"] = tuple(values["hidden"])
+    values["time_limit"] = 0.0  # a limit applies to the session that set it
+    cfg = Config(**{**values, **(overrides or {})})
     validate(cfg)
     return cfg
 

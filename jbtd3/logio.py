@@ -74,5 +74,55 @@ class MetricsWriter:
 
 
 def read_metrics(folder) -> list[dict]:
-    with open(Path(folder) / "metrics.jsonl") as f:
+    return read_metrics_file(Path(folder) / "metrics.jsonl")
+
+
+def read_json(path) -> dict:
+    with open(path) as f:
+        return json.load(f)
+
+
+def save_checkpoint(folder: Path, state, progress: dict) -> None:
+    """The whole (vmapped, possibly sharded) train state with orbax, plus the
+    host loop's progress, replacing the previous checkpoint only once complete."""
+    import shutil
+
+    import orbax.checkpoint as ocp
+
+    final, tmp, old = (folder / n for n in ("checkpoint", "checkpoint.tmp", "checkpoint.old"))
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir()
+    ckpt = ocp.StandardCheckpointer()
+    ckpt.save((tmp / "state").absolute(), state)
+    ckpt.wait_until_finished()
+    write_json(tmp / "progress.json", progress)
+    if final.exists():
+        final.rename(old)
+    tmp.rename(final)
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def load_checkpoint(folder: Path, like_state) -> tuple[object, dict]:
+    """Restore onto the structure, shapes and shardings of `like_state`."""
+    import jax
+    import orbax.checkpoint as ocp
+
+    abstract = jax.tree_util.tree_map(ocp.utils.to_shape_dtype_struct, like_state)
+    state = ocp.StandardCheckpointer().restore((folder / "checkpoint" / "state").absolute(),
+                                               abstract)
+    return state, read_json(folder / "checkpoint" / "progress.json")
+
+
+def read_curves(folder: Path, seeds: int) -> tuple[list[int], list]:
+    """Evaluation steps and per-seed mean returns [seeds] already written."""
+    by_step: dict[int, dict[int, float]] = {}
+    for path in sorted(folder.glob("metrics*.jsonl")):
+        for row in read_metrics_file(path):
+            by_step.setdefault(row["env_step"], {})[row["seed"]] = row["eval_return"]
+    steps = sorted(s for s, v in by_step.items() if len(v) == seeds)
+    return steps, [np.array([by_step[s][i] for i in range(seeds)]) for s in steps]
+
+
+def read_metrics_file(path) -> list[dict]:
+    with open(path) as f:
         return [json.loads(line) for line in f if line.strip()]

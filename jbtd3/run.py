@@ -1,19 +1,23 @@
 """The CLI: `python -m jbtd3.run env=hopper seeds=10 [key=value ...]`.
 
-Parses overrides, builds one program for all seeds (jit of vmap), loops over
-chunks on the host to print progress and write metrics, and prints a per-seed
-table and the Table 1 statistic at the end.
+Parses overrides, builds one program for all seeds (jit of vmap, seeds sharded
+over the devices), loops over chunk calls on the host to print progress, write
+metrics and checkpoints, and prints a per-seed table and the Table 1 statistic.
+`resume=<folder>` continues a stopped run from its checkpoint.
 """
 
 from __future__ import annotations
 
 import sys
 import time
+from pathlib import Path
 
 USAGE = """usage: python -m jbtd3.run [key=value ...]
   e.g. python -m jbtd3.run env=hopper seeds=10
        python -m jbtd3.run env=walker2d algo=td3 total_steps=200000 out=runs/w
+       python -m jbtd3.run resume=runs/w
 Every field of jbtd3.config.Config can be set; see README.md."""
+RESUME_KEYS = ("resume", "time_limit", "checkpoint_every")
 
 
 def fail(msg: str) -> int:
@@ -33,17 +37,32 @@ def device_memory_limit():
     return stats.get("bytes_limit")
 
 
-def _row(m, ret, s: int, step: int) -> dict:
-    row = {"seed": s, "env_step": step, "eval_return": float(ret[s].mean()),
-           "eval_return_std": float(ret[s].std())}
-    if m is not None:
-        row.update({
-            "beta": float(m.beta[s]), "beta_updates": int(m.beta_updates[s]),
-            "beta_g": float(m.beta_g[s]), "critic_loss": float(m.critic_loss[s]),
-            "actor_loss": float(m.actor_loss[s]), "q_mean": float(m.q_mean[s]),
-            "train_return": float(m.train_return[s]), "train_episodes": int(m.episodes[s]),
-        })
-    return row
+def train_row(m, s: int) -> dict:
+    """Training metrics of seed s for one chunk (JSON-ready)."""
+    return {
+        "beta": float(m.beta[s]), "beta_updates": int(m.beta_updates[s]),
+        "beta_g": float(m.beta_g[s]), "critic_loss": float(m.critic_loss[s]),
+        "actor_loss": float(m.actor_loss[s]), "q_mean": float(m.q_mean[s]),
+        "train_return": float(m.train_return[s]), "train_episodes": int(m.episodes[s]),
+    }
+
+
+def load_config(argv):
+    """(cfg, resume folder or None); ConfigError on bad input."""
+    from jbtd3 import config, logio
+
+    overrides = config.parse_overrides(argv)
+    if not overrides.get("resume"):
+        return config.resolve(overrides), None
+    folder = Path(overrides["resume"])
+    extra = sorted(set(overrides) - set(RESUME_KEYS))
+    if extra:
+        raise config.ConfigError(f"{extra[0]}: only {', '.join(RESUME_KEYS)} go with resume=")
+    if not (folder / "config.json").is_file() or not (folder / "checkpoint").is_dir():
+        raise config.ConfigError(f"resume={str(folder)!r}: no run folder with a checkpoint")
+    rec = logio.read_json(folder / "config.json")
+    keep = {k: v for k, v in overrides.items() if k != "resume"}
+    return config.from_record(rec, keep), folder
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -51,20 +70,15 @@ def main(argv: list[str] | None = None) -> int:
     if any(a in ("-h", "--help", "help") for a in argv):
         print(USAGE)
         return 0
-    from jbtd3 import config
+    from jbtd3 import config, logio
 
     try:
-        cfg = config.resolve(config.parse_overrides(argv))
+        cfg, resume = load_config(argv)
     except config.ConfigError as e:
         return fail(str(e))
-
-    from jbtd3 import logio
-
-    out = cfg.out or time.strftime(f"runs/{cfg.env}-{cfg.algo}-%Y%m%d-%H%M%S")
-    from pathlib import Path
-
-    if cfg.out and Path(out).exists() and (not Path(out).is_dir() or any(Path(out).iterdir())):
-        return fail(f"out={out!r} already exists and is not empty; choose another out")
+    folder = resume or Path(cfg.out or time.strftime(f"runs/{cfg.env}-{cfg.algo}-%Y%m%d-%H%M%S"))
+    if resume is None and folder.exists() and (not folder.is_dir() or any(folder.iterdir())):
+        return fail(f"out={str(folder)!r} already exists and is not empty; choose another out")
 
     import jax
     import numpy as np
@@ -89,11 +103,8 @@ def main(argv: list[str] | None = None) -> int:
             f"device has {limit / 2**30:.1f} GiB; lower seeds or buffer_size, or add devices"
         )
     main_process = jax.process_index() == 0
-    try:
-        folder = logio.claim_folder(out) if main_process else Path(out)
-    except logio.RunFolderError as e:
-        return fail(str(e))
-    if main_process:
+    if resume is None and main_process:
+        folder.mkdir(parents=True, exist_ok=True)
         logio.write_json(folder / "config.json", logio.config_record(cfg))
 
     device = jax.devices()[0]
@@ -102,78 +113,121 @@ def main(argv: list[str] | None = None) -> int:
         f"{cfg.seeds} seeds x {cfg.num_chunks * cfg.env_steps_per_chunk:,} steps, "
         f"{cfg.num_envs} envs/seed, on {n_dev} x {device.device_kind}"
         f"{f' ({layout.padded} seeds run, padded)' if layout.padded != cfg.seeds else ''}; replay "
-        f"{per_seed / 2**20:.0f} MiB/seed; writing {folder}",
+        f"{per_seed / 2**20:.0f} MiB/seed; {'resuming' if resume else 'writing'} {folder}",
         flush=True,
     )
     trainer = make_train(cfg, env)
-    keys = parallel.seed_keys(cfg.seed, layout.padded)
     t_start = time.perf_counter()
     init, chunk = parallel.programs(trainer, layout)
-    state = init(keys)
+    state = init(parallel.seed_keys(cfg.seed, layout.padded))
     chunk = chunk.lower(state, np.int32(0)).compile()
     compile_s = time.perf_counter() - t_start
     print(f"jbtd3: compiled in {compile_s:.1f} s", flush=True)
 
+    progress = {"next_call": 0, "pending": {}, "bad_seeds": {}, "call_s": [],
+                "compile_s": [compile_s]}
+    steps, curves = [], []
+    if resume is not None:
+        state, progress = logio.load_checkpoint(folder, state)
+        progress["compile_s"].append(compile_s)
+        steps, curves = logio.read_curves(folder, cfg.seeds)
+        if progress["next_call"] >= cfg.num_calls:
+            print(f"jbtd3: {folder} is already complete; nothing to resume")
+            return 0
+        print(f"jbtd3: resuming at call {progress['next_call']} of {cfg.num_calls}", flush=True)
+
     writer = logio.MetricsWriter(folder, jax.process_index() if jax.process_count() > 1 else None)
     mine = parallel.own_seeds(layout)  # this process writes these seeds' rows
-    curves, pending, last_print, bad_seeds, call_s = [], {}, 0.0, {}, []
     lag = cfg.eval_slots - 1  # calls between an evaluation's start and its result
-    t_train = time.perf_counter()
+    pending, bad_seeds = progress["pending"], progress["bad_seeds"]
+    last_print, evals_since_ckpt, t_train = 0.0, 0, time.perf_counter()
     interrupted = stopped = False
+    latest = {}
+
+    def absorb(c, m, ret):
+        """Host work for call c's outputs; returns the evaluated step or None."""
+        m, ret = parallel.gather((m, ret))
+        m, ret = jax.tree_util.tree_map(lambda x: np.asarray(x)[: cfg.seeds], (m, ret))
+        latest["beta"] = m.beta
+        if c < cfg.num_chunks:  # call c trained env steps c*E .. (c+1)*E
+            rows = [train_row(m, s) for s in range(cfg.seeds)]
+            pending[str((c + 1) * cfg.env_steps_per_chunk)] = rows
+            for s in np.flatnonzero(~m.finite):
+                if str(s) not in bad_seeds:
+                    bad_seeds[str(s)] = (c + 1) * cfg.env_steps_per_chunk
+                    print(f"jbtd3: warning: seed {s} produced non-finite losses or Q values "
+                          f"by env step {bad_seeds[str(s)]}", file=sys.stderr, flush=True)
+        progress["next_call"] = c + 1
+        if c < lag:
+            return None
+        step = (c - lag) * cfg.env_steps_per_chunk  # the evaluated policy's step
+        steps.append(step)
+        curves.append(ret.mean(axis=1))
+        trained = pending.pop(str(step), None)
+        writer.write([{"seed": s, "env_step": step, "eval_return": float(ret[s].mean()),
+                       "eval_return_std": float(ret[s].std()),
+                       **(trained[s] if trained else {})} for s in mine])
+        return step
+
+    def checkpoint():
+        jax.block_until_ready(state)
+        logio.save_checkpoint(folder, state, progress)
+
+    first_call = progress["next_call"]
     try:
-        for c in range(cfg.num_calls):
+        for c in range(first_call, cfg.num_calls):
+            t_call = time.perf_counter()
             state, m, ret = chunk(state, np.int32(c))
-            m, ret = parallel.gather((m, ret))
-            m, ret = jax.tree_util.tree_map(lambda x: np.asarray(x)[: cfg.seeds], (m, ret))
-            call_s.append(time.perf_counter() - t_train - sum(call_s))
-            if c < cfg.num_chunks:  # chunk c trained env steps c*E .. (c+1)*E
-                pending[(c + 1) * cfg.env_steps_per_chunk] = m
-                for s in np.flatnonzero(~m.finite):
-                    if s not in bad_seeds:
-                        bad_seeds[int(s)] = (c + 1) * cfg.env_steps_per_chunk
-                        print(f"jbtd3: warning: seed {s} produced non-finite losses or Q "
-                              f"values by env step {bad_seeds[s]}", file=sys.stderr, flush=True)
-            if c < lag:
+            try:
+                step = absorb(c, m, ret)
+            except KeyboardInterrupt:  # the state is call c's: finish its bookkeeping
+                absorb(c, m, ret)
+                raise
+            finally:
+                progress["call_s"].append(time.perf_counter() - t_call)
+            if step is None:
                 continue
-            step = (c - lag) * cfg.env_steps_per_chunk  # the evaluated policy's step
-            curves.append(ret.mean(axis=1))
-            mstep = pending.pop(step, None)
-            writer.write([_row(mstep, ret, s, step) for s in mine])
+            evals_since_ckpt += 1
+            if cfg.checkpoint_every and evals_since_ckpt >= cfg.checkpoint_every:
+                checkpoint()
+                evals_since_ckpt = 0
             now = time.perf_counter()
-            stop = cfg.time_limit > 0 and now - t_train > cfg.time_limit
-            if step > 0 and (now - last_print > 5.0 or c == cfg.num_calls - 1 or stop):
+            stopped = cfg.time_limit > 0 and now - t_train > cfg.time_limit
+            if step > 0 and (now - last_print > 5.0 or c == cfg.num_calls - 1 or stopped):
                 last_print = now
                 elapsed = now - t_train
-                eta = elapsed / (c + 1) * (cfg.num_calls - c - 1)
-                beta = f"beta {mstep.beta.mean():.3f}  q {np.nanmean(mstep.q_mean):8.2f}  "
+                per_call = elapsed / (c + 1 - first_call)
+                rate = cfg.env_steps_per_chunk * cfg.seeds / per_call
+                beta = float(np.mean(latest["beta"]))
                 print(
                     f"step {step:>9,}  eval {curves[-1].mean():9.2f} +- {curves[-1].std():7.2f}"
-                    f"  {beta}{step * cfg.seeds / elapsed:9,.0f} steps/s  eta {eta:6.0f} s",
+                    f"  beta {beta:.3f}  {rate:9,.0f} steps/s  "
+                    f"eta {per_call * (cfg.num_calls - c - 1):6.0f} s",
                     flush=True,
                 )
-            if stop:
-                stopped = True
-                print(f"jbtd3: time_limit={cfg.time_limit:g} s reached; stopping", flush=True)
+            if stopped:
+                print(f"jbtd3: time_limit={cfg.time_limit:g} s reached; stopping "
+                      f"(resume={folder})", flush=True)
                 break
     except KeyboardInterrupt:
         interrupted = True
-        print("jbtd3: interrupted; writing what was done", file=sys.stderr)
+        print(f"jbtd3: interrupted; checkpointing (resume={folder})", file=sys.stderr)
     writer.close()
-    jax.block_until_ready(state)
+    checkpoint()
     wall = time.perf_counter() - t_start
-    train_s = time.perf_counter() - t_train
-    curves = np.stack(curves, axis=1)  # [seeds, evals]
-    summary = stats.summarize(curves)
-    steps_done = max(curves.shape[1] - 1, 0) * cfg.env_steps_per_chunk
+    train_s = sum(progress["call_s"])
+    summary = stats.summarize(np.stack(curves, axis=1))  # curves: [seeds, evals]
+    steps_done = steps[-1] if steps else 0
     summary.update({
         "env": cfg.env, "algo": cfg.algo, "seeds": cfg.seeds, "env_steps_per_seed": steps_done,
-        "device": device.device_kind, "jax": jax.__version__, "compile_s": compile_s,
-        "train_s": train_s, "wall_s": wall,
+        "device": device.device_kind, "devices": n_dev, "seeds_run": layout.padded,
+        "jax": jax.__version__, "compile_s": progress["compile_s"], "train_s": train_s,
+        "wall_s_this_process": wall,
         "env_steps_per_s_total": steps_done * cfg.seeds / max(train_s, 1e-9),
         "final_beta": np.asarray(parallel.gather(state.agent.beta))[: cfg.seeds].tolist(),
-        "devices": n_dev, "seeds_run": layout.padded,
-        "non_finite_seeds": {str(k): v for k, v in bad_seeds.items()},
-        "call_s": call_s, "interrupted": interrupted, "stopped_by_time_limit": stopped,
+        "non_finite_seeds": bad_seeds, "call_s": progress["call_s"],
+        "complete": progress["next_call"] >= cfg.num_calls,
+        "interrupted": interrupted, "stopped_by_time_limit": stopped,
         "command": "python -m jbtd3.run " + " ".join(argv),
     })
     if main_process:
