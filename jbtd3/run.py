@@ -8,6 +8,7 @@ metrics and checkpoints, and prints a per-seed table and the Table 1 statistic.
 
 from __future__ import annotations
 
+import signal
 import sys
 import time
 from pathlib import Path
@@ -174,17 +175,27 @@ def main(argv: list[str] | None = None) -> int:
         logio.save_checkpoint(folder, state, progress)
 
     first_call = progress["next_call"]
+    # Ctrl-C: finish the call in flight, checkpoint, write the summary, exit 130.
+    # A second Ctrl-C aborts at once.
+    sigint = {"seen": False}
+
+    def on_sigint(signum, frame):
+        if sigint["seen"]:
+            raise KeyboardInterrupt
+        sigint["seen"] = True
+        print("jbtd3: Ctrl-C: stopping after this chunk (again to abort)", file=sys.stderr)
+
+    previous = signal.signal(signal.SIGINT, on_sigint)
     try:
         for c in range(first_call, cfg.num_calls):
             t_call = time.perf_counter()
             state, m, ret = chunk(state, np.int32(c))
-            try:
-                step = absorb(c, m, ret)
-            except KeyboardInterrupt:  # the state is call c's: finish its bookkeeping
-                absorb(c, m, ret)
-                raise
-            finally:
-                progress["call_s"].append(time.perf_counter() - t_call)
+            step = absorb(c, m, ret)
+            progress["call_s"].append(time.perf_counter() - t_call)
+            if sigint["seen"]:
+                interrupted = True
+                print(f"jbtd3: interrupted; checkpointing (resume={folder})", file=sys.stderr)
+                break
             if step is None:
                 continue
             evals_since_ckpt += 1
@@ -209,9 +220,8 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"jbtd3: time_limit={cfg.time_limit:g} s reached; stopping "
                       f"(resume={folder})", flush=True)
                 break
-    except KeyboardInterrupt:
-        interrupted = True
-        print(f"jbtd3: interrupted; checkpointing (resume={folder})", file=sys.stderr)
+    finally:
+        signal.signal(signal.SIGINT, previous)
     writer.close()
     checkpoint()
     wall = time.perf_counter() - t_start

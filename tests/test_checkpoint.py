@@ -1,0 +1,85 @@
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import jax
+import numpy as np
+
+from jbtd3 import logio, resolve
+from jbtd3.train import make_train
+
+ARGS = ["env=point", "seeds=2", "total_steps=4000", "eval_every=500", "checkpoint_every=3",
+        "warmup_steps=500"]
+
+
+def cli(*args):
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    return subprocess.run([sys.executable, "-m", "jbtd3.run", *args], capture_output=True,
+                          text=True, env=env, timeout=600)
+
+
+def final_state(folder):
+    rec = logio.read_json(folder / "config.json")
+    keys = ("env", "seeds", "total_steps", "eval_every", "warmup_steps")
+    cfg = resolve({k: rec[k] for k in keys})
+    like = jax.jit(jax.vmap(make_train(cfg).init))(jax.random.split(jax.random.PRNGKey(0), 2))
+    state, progress = logio.load_checkpoint(folder, like)
+    return state, progress
+
+
+def same_runs(a, b):
+    rows_a = sorted(logio.read_metrics(a), key=lambda r: (r["seed"], r["env_step"]))
+    rows_b = sorted(logio.read_metrics(b), key=lambda r: (r["seed"], r["env_step"]))
+    assert json.dumps(rows_a) == json.dumps(rows_b)
+    sa, pa = final_state(a)
+    sb, pb = final_state(b)
+    assert pa["next_call"] == pb["next_call"]
+    for x, y in zip(jax.tree_util.tree_leaves(sa), jax.tree_util.tree_leaves(sb)):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_stopped_and_resumed_equals_straight(tmp_path):
+    straight, split = tmp_path / "straight", tmp_path / "split"
+    assert cli(*ARGS, f"out={straight}").returncode == 0
+    r = cli(*ARGS, "time_limit=0.001", f"out={split}")
+    assert r.returncode == 0 and "time_limit" in r.stdout
+    assert len(logio.read_metrics(split)) < len(logio.read_metrics(straight))
+    r = cli(f"resume={split}")
+    assert r.returncode == 0, r.stderr
+    assert "resuming at call" in r.stdout
+    same_runs(straight, split)
+    # a finished run has nothing to resume
+    r = cli(f"resume={split}")
+    assert r.returncode == 0 and "already complete" in r.stdout
+
+
+def test_ctrl_c_checkpoints_and_resumes(tmp_path):
+    straight, cut = tmp_path / "straight", tmp_path / "cut"
+    assert cli(*ARGS, "total_steps=30000", f"out={straight}").returncode == 0
+    env = {**os.environ, "JAX_PLATFORMS": "cpu", "PYTHONUNBUFFERED": "1"}
+    p = subprocess.Popen([sys.executable, "-m", "jbtd3.run", *ARGS, "total_steps=30000",
+                          f"out={cut}"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         text=True, env=env)
+    for line in p.stdout:
+        if line.startswith("step"):  # training is under way
+            break
+    time.sleep(0.5)
+    p.send_signal(signal.SIGINT)
+    out, err = p.communicate(timeout=300)
+    assert p.returncode == 130, err
+    assert "interrupted" in err and "Traceback" not in err
+    summary = json.loads((cut / "summary.json").read_text())
+    assert summary["interrupted"] and not summary["complete"]
+    r = cli(f"resume={cut}")
+    assert r.returncode == 0, r.stderr
+    same_runs(straight, cut)
+
+
+def test_resume_errors(tmp_path):
+    r = cli(f"resume={tmp_path / 'nothing'}")
+    assert r.returncode == 2 and "no run folder with a checkpoint" in r.stderr
+    r = cli(f"resume={tmp_path}", "seeds=3")
+    assert r.returncode == 2 and "only resume, time_limit, checkpoint_every" in r.stderr
