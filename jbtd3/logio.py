@@ -102,6 +102,19 @@ def save_checkpoint(folder: Path, state, progress: dict) -> None:
     shutil.rmtree(old, ignore_errors=True)
 
 
+def keep_last_finite(folder: Path) -> Path | None:
+    """Copy the latest checkpoint (written before any seed went non-finite) aside,
+    once; returns its path, or None if there is none."""
+    import shutil
+
+    src, dst = folder / "checkpoint", folder / "checkpoint_last_finite"
+    if not src.is_dir():
+        return None
+    if not dst.exists():
+        shutil.copytree(src, dst)
+    return dst
+
+
 def load_checkpoint(folder: Path, like_state) -> tuple[object, dict]:
     """Restore onto the structure, shapes and shardings of `like_state`."""
     import jax

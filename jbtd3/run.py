@@ -156,8 +156,11 @@ def main(argv: list[str] | None = None) -> int:
             for s in np.flatnonzero(~m.finite):
                 if str(s) not in bad_seeds:
                     bad_seeds[str(s)] = (c + 1) * cfg.env_steps_per_chunk
+                    kept = logio.keep_last_finite(folder) if main_process else None
                     print(f"jbtd3: warning: seed {s} produced non-finite losses or Q values "
-                          f"by env step {bad_seeds[str(s)]}", file=sys.stderr, flush=True)
+                          f"by env step {bad_seeds[str(s)]}; the other seeds go on"
+                          + (f"; last finite checkpoint kept in {kept}" if kept else ""),
+                          file=sys.stderr, flush=True)
         progress["next_call"] = c + 1
         if c < lag:
             return None
@@ -226,7 +229,12 @@ def main(argv: list[str] | None = None) -> int:
     checkpoint()
     wall = time.perf_counter() - t_start
     train_s = sum(progress["call_s"])
-    summary = stats.summarize(np.stack(curves, axis=1))  # curves: [seeds, evals]
+    curves = np.stack(curves, axis=1)  # [seeds, evals]
+    finite_seeds = [s for s in range(cfg.seeds) if str(s) not in bad_seeds]
+    summary = stats.summarize(curves)
+    if bad_seeds and finite_seeds:  # the table statistic over the seeds that stayed finite
+        summary.update({f"{k}_finite_seeds": v for k, v in
+                        stats.summarize(curves[finite_seeds]).items() if "table1" in k})
     steps_done = steps[-1] if steps else 0
     summary.update({
         "env": cfg.env, "algo": cfg.algo, "seeds": cfg.seeds, "env_steps_per_seed": steps_done,

@@ -9,3 +9,6 @@ nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
 python3 -c "import jax; print('jax', jax.__version__, jax.devices())"
 tl=$1; shift
 python3 -m jbtd3.run env=hopper seeds=10 time_limit=$tl "$@" out=$OUT/hopper10 2>&1 | grep -v -i "warp" | tee $OUT/log.txt
+if [ -n "${CHECK_PHYSICS:-}" ]; then
+  python3 experiments/physics_check.py $OUT/hopper10 --batch 4096 --steps 1000 --out $OUT/physics_check.json 2>&1 | grep -v -i warp | tail -40
+fi

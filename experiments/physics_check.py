@@ -1,0 +1,68 @@
+"""Validate a `physics=fast` solver preset: re-evaluate a run's trained policies
+with Brax's default ("accurate") MJX solver and compare returns; also roll out
+random actions at a large batch and check that states stay finite.
+
+    python experiments/physics_check.py RUN_FOLDER [--batch 4096] [--out check.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jbtd3 import config, envs, logio, parallel
+from jbtd3.evaluate import evaluate
+from jbtd3.train import make_train
+
+
+def random_rollout_finite(env, batch: int, steps: int, key) -> dict:
+    state, _ = jax.vmap(env.reset)(jax.random.split(key, batch))
+
+    def body(state, k):
+        a = jax.random.uniform(k, (batch, env.action_size), minval=-1, maxval=1)
+        state, obs, reward, term = jax.vmap(env.step)(state, a)
+        return state, (jnp.all(jnp.isfinite(obs)), jnp.mean(reward))
+
+    _, (finite, reward) = jax.jit(lambda s, k: jax.lax.scan(body, s, jax.random.split(k, steps)))(
+        state, key)
+    return {"batch": batch, "steps": steps, "all_finite": bool(np.all(finite)),
+            "mean_reward": float(np.nanmean(reward))}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser()
+    p.add_argument("run")
+    p.add_argument("--batch", type=int, default=4096)
+    p.add_argument("--steps", type=int, default=1000)
+    p.add_argument("--out", default="")
+    args = p.parse_args(argv)
+    folder = Path(args.run)
+    cfg = config.from_record(logio.read_json(folder / "config.json"))
+    trainer = make_train(cfg)
+    like = jax.jit(jax.vmap(trainer.init))(parallel.seed_keys(cfg.seed, cfg.seeds))
+    state, _ = logio.load_checkpoint(folder, like)
+    result = {"run": str(folder), "env": cfg.env, "device": jax.devices()[0].device_kind}
+    keys = jax.random.split(jax.random.PRNGKey(123), cfg.seeds)
+    for physics in ("fast", "accurate"):
+        env = envs.make_env(cfg.env, physics)
+        ev = jax.jit(jax.vmap(lambda a, k, env=env: evaluate(env, a, k, 10, cfg.episode_length)))
+        result[f"returns_{physics}"] = np.asarray(ev(state.agent.actor, keys)).mean(-1).tolist()
+        result[f"random_{physics}"] = random_rollout_finite(env, args.batch, args.steps,
+                                                            jax.random.PRNGKey(7))
+    f, a = np.array(result["returns_fast"]), np.array(result["returns_accurate"])
+    result["mean_abs_diff"] = float(np.abs(f - a).mean())
+    result["rel_diff_of_means"] = float(abs(f.mean() - a.mean()) / max(abs(a.mean()), 1e-9))
+    print(json.dumps(result, indent=1))
+    if args.out:
+        Path(args.out).write_text(json.dumps(result, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
