@@ -205,8 +205,8 @@ _HINTS = typing.get_type_hints(Config)
 _POSITIVE = ("seeds", "total_steps", "num_envs", "batch_size", "buffer_size",
              "policy_delay", "beta_update_every", "beta_check_every", "eval_every",
              "eval_episodes", "episode_length")
-_NONNEG = ("checkpoint_every", "time_limit", "warmup_steps", "lr", "beta_lr", "tau", "expl_noise", "policy_noise",
-           "noise_clip")
+_NONNEG = ("checkpoint_every", "time_limit", "warmup_steps", "lr", "beta_lr", "tau",
+           "expl_noise", "policy_noise", "noise_clip")
 
 
 def _convert(name: str, text: str):
