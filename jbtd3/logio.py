@@ -93,7 +93,7 @@ def save_checkpoint(folder: Path, state, progress: dict) -> None:
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir()
     ckpt = ocp.StandardCheckpointer()
-    ckpt.save((tmp / "state").absolute(), state)
+    ckpt.save((tmp / "state").absolute(), _storable(state))
     ckpt.wait_until_finished()
     write_json(tmp / "progress.json", progress)
     if final.exists():
@@ -120,10 +120,23 @@ def load_checkpoint(folder: Path, like_state) -> tuple[object, dict]:
     import jax
     import orbax.checkpoint as ocp
 
-    abstract = jax.tree_util.tree_map(ocp.utils.to_shape_dtype_struct, like_state)
-    state = ocp.StandardCheckpointer().restore((folder / "checkpoint" / "state").absolute(),
-                                               abstract)
-    return state, read_json(folder / "checkpoint" / "progress.json")
+    like = _storable(like_state)
+    abstract = jax.tree_util.tree_map(ocp.utils.to_shape_dtype_struct, like)
+    stored = ocp.StandardCheckpointer().restore((folder / "checkpoint" / "state").absolute(),
+                                                abstract)
+    leaves, treedef = jax.tree_util.tree_flatten(like_state)
+    leaves = [stored.get(str(i), x) for i, x in enumerate(leaves)]
+    return jax.tree_util.tree_unflatten(treedef, leaves), read_json(
+        folder / "checkpoint" / "progress.json")
+
+
+def _storable(state) -> dict:
+    """The state's leaves by flat index, without the zero-size ones (MJX states
+    hold some; orbax refuses to save them, and they carry no data)."""
+    import jax
+
+    leaves = jax.tree_util.tree_leaves(state)
+    return {str(i): x for i, x in enumerate(leaves) if x.size > 0}
 
 
 def read_curves(folder: Path, seeds: int) -> tuple[list[int], list]:

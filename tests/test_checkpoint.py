@@ -7,6 +7,7 @@ import time
 
 import jax
 import numpy as np
+import pytest
 
 from jbtd3 import logio, resolve
 from jbtd3.train import make_train
@@ -83,3 +84,18 @@ def test_resume_errors(tmp_path):
     assert r.returncode == 2 and "no run folder with a checkpoint" in r.stderr
     r = cli(f"resume={tmp_path}", "seeds=3")
     assert r.returncode == 2 and "only resume, time_limit, checkpoint_every" in r.stderr
+
+
+@pytest.mark.slow
+def test_mjx_state_round_trip(tmp_path):
+    """MJX states hold zero-size arrays, which orbax refuses: they are left out
+    of the checkpoint and rebuilt from the target structure."""
+    cfg = resolve({"env": "hopper", "seeds": 1, "buffer_size": 5000, "warmup_steps": 1000})
+    state = jax.jit(make_train(cfg).init)(jax.random.PRNGKey(3))
+    assert any(x.size == 0 for x in jax.tree_util.tree_leaves(state))
+    logio.save_checkpoint(tmp_path, state, {"next_call": 1})
+    like = jax.jit(make_train(cfg).init)(jax.random.PRNGKey(4))
+    back, progress = logio.load_checkpoint(tmp_path, like)
+    assert progress == {"next_call": 1}
+    for x, y in zip(jax.tree_util.tree_leaves(state), jax.tree_util.tree_leaves(back)):
+        np.testing.assert_array_equal(x, y)
