@@ -7,9 +7,17 @@ one vmap (one batched matmul per layer, not K).
 
 Initialization follows the PyTorch nn.Linear default used by the TD3 reference
 code: weights and biases uniform in +-1/sqrt(fan_in).
+
+The SAC actor is the same MLP with 2*A outputs (mean, log_std) wrapped in
+`GaussianActor`. The wrapper type is part of the pytree structure, so it is a
+static flag that survives jit, vmap, scan, tree_map and checkpoints: every
+function that takes actor parameters (`actor_apply`, `update.update_step`) can
+tell a stochastic actor from a deterministic one without a config.
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -38,12 +46,43 @@ def mlp_apply(params: Params, x: jax.Array) -> jax.Array:
     return x @ params[-1]["w"] + params[-1]["b"]
 
 
-def actor_init(key, obs_size: int, action_size: int, hidden: tuple[int, ...]) -> Params:
+# Range of the Gaussian actor's log-std, reached by a tanh squash (smooth, so the
+# log-std head keeps its gradient everywhere, unlike a hard clip).
+LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
+
+
+class GaussianActor(NamedTuple):
+    """SAC actor parameters: MLP layers with a final layer of 2*A outputs."""
+
+    layers: Params
+
+
+def is_stochastic(params: Params) -> bool:
+    """Static (pytree-structure) test: True for a `GaussianActor`."""
+    return isinstance(params, GaussianActor)
+
+
+def actor_init(key, obs_size: int, action_size: int, hidden: tuple[int, ...],
+               stochastic: bool = False) -> Params:
+    """Deterministic actor (A outputs), or a `GaussianActor` (2*A) if stochastic."""
+    if stochastic:
+        return GaussianActor(mlp_init(key, (obs_size, *hidden, 2 * action_size)))
     return mlp_init(key, (obs_size, *hidden, action_size))
 
 
+def gaussian_apply(params: GaussianActor, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Pre-tanh Gaussian: obs [..., O] -> (mean [..., A], log_std [..., A]),
+    log_std squashed into [LOG_STD_MIN, LOG_STD_MAX]."""
+    mean, raw = jnp.split(mlp_apply(params.layers, obs), 2, axis=-1)
+    log_std = LOG_STD_MIN + 0.5 * (LOG_STD_MAX - LOG_STD_MIN) * (jnp.tanh(raw) + 1.0)
+    return mean, log_std
+
+
 def actor_apply(params: Params, obs: jax.Array) -> jax.Array:
-    """Deterministic policy: obs [..., O] -> action [..., A] in [-1, 1]."""
+    """Deterministic policy: obs [..., O] -> action [..., A] in [-1, 1];
+    tanh(mean) for a `GaussianActor`."""
+    if is_stochastic(params):
+        return jnp.tanh(gaussian_apply(params, obs)[0])
     return jnp.tanh(mlp_apply(params, obs))
 
 
