@@ -29,7 +29,7 @@ BRAX_ENVS = (
 )
 TOY_ENVS = ("point", "pendulum")
 ENVS = BRAX_ENVS + TOY_ENVS
-ALGOS = ("btd3", "td3", "ddpg")
+ALGOS = ("btd3", "td3", "ddpg", "sac")
 ARCHS = {
     # TD3 2018 code, which the paper extended (lr 1e-3 per the paper).
     "paper": dict(hidden=(400, 300), lr=1e-3, batch_size=100),
@@ -62,7 +62,8 @@ class Config:
     env: str = "hopper"
     """Environment: a Brax env (MJX backend) or a toy pure-JAX env."""
     algo: str = "btd3"
-    """btd3 (learned beta), td3 (beta fixed at 0, actor on Q1), ddpg (one critic)."""
+    """btd3 (learned beta), td3 (beta fixed at 0, actor on Q1), ddpg (one critic),
+    sac (tanh-Gaussian actor, learned temperature; beta fixed at 0 unless set)."""
     seeds: int | None = None
     """Number of seeds, vmapped in one program (paper: 10; humanoid 5)."""
     seed: int = 0
@@ -88,7 +89,8 @@ class Config:
     tau: float = 0.005
     """Target network Polyak rate."""
     expl_noise: float = 0.1
-    """Std of the Gaussian exploration noise added to actions."""
+    """Std of the Gaussian exploration noise added to actions (not sac: it samples
+    its policy)."""
     policy_noise: float | None = None
     """Std of the target policy smoothing noise (TD3: 0.2; ddpg: 0)."""
     noise_clip: float = 0.5
@@ -105,6 +107,8 @@ class Config:
     """Env steps between beta updates (default: the max episode length)."""
     beta_check_every: int = 100
     """Env steps (per env) between checks whether a beta update is due."""
+    alpha: float = 1.0
+    """Initial SAC temperature (learned, log_alpha = log(alpha); sac only)."""
     warmup_steps: int = 1_000
     """Random-action steps before learning (10k for halfcheetah, ant, humanoid)."""
     eval_every: int = 5_000
@@ -132,7 +136,7 @@ class Config:
     n_critics: int = field(default=2, repr=False)
     """Critic ensemble size (set by algo: 2; ddpg 1)."""
     actor_q: str = field(default="mean", repr=False)
-    """Actor objective over critics: mean (BTD3) or first (TD3's Q1)."""
+    """Actor objective over critics: mean (BTD3), first (TD3's Q1) or min (SAC)."""
 
     # ------------------------------------------------------------------
     @property
@@ -199,14 +203,17 @@ ALGO_SETTINGS = {
                 policy_delay=2, actor_q="first"),
     "ddpg": dict(beta=1.0, beta_lr=0.0, n_critics=1, policy_noise=0.0,
                  policy_delay=1, actor_q="mean"),
+    # SAC: the clipped double-Q (min) soft target; beta=0.5 beta_lr=0.05 gives BSAC.
+    "sac": dict(beta=0.0, beta_lr=0.0, n_critics=2, policy_noise=0.0,
+                policy_delay=1, actor_q="min"),
 }
 _FIELDS = {f.name: f for f in dataclasses.fields(Config)}
 _HINTS = typing.get_type_hints(Config)
 _POSITIVE = ("seeds", "total_steps", "num_envs", "batch_size", "buffer_size",
              "policy_delay", "beta_update_every", "beta_check_every", "eval_every",
-             "eval_episodes", "episode_length")
-_NONNEG = ("checkpoint_every", "time_limit", "warmup_steps", "lr", "beta_lr", "tau", "expl_noise", "policy_noise",
-           "noise_clip")
+             "eval_episodes", "episode_length", "alpha")
+_NONNEG = ("checkpoint_every", "time_limit", "warmup_steps", "lr", "beta_lr", "tau",
+           "expl_noise", "policy_noise", "noise_clip")
 
 
 def _convert(name: str, text: str):

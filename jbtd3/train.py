@@ -2,7 +2,8 @@
 
 One iteration (static shapes, no per-seed conds):
   1. `steps_per_iter` vectorized env steps of `num_envs` envs (random actions in
-     the warm-up phase, pi(s) + N(0, expl_noise) after), stored in the ring buffer;
+     the warm-up phase, pi(s) + N(0, expl_noise) after; SAC samples its policy),
+     stored in the ring buffer;
   2. as many gradient steps as transitions collected (UTD 1), as blocks of
      `policy_delay` critic steps + 1 actor/target step;
   3. every `beta_check_iters` iterations, the beta update of eq. 5 if due.
@@ -27,7 +28,7 @@ import jax.numpy as jnp
 
 from jbtd3 import envs as envs_lib
 from jbtd3 import evaluate as ev
-from jbtd3 import losses, networks, replay, returns, update
+from jbtd3 import losses, networks, replay, returns, sac, update
 from jbtd3.types import ChunkMetrics, TrainState, Transition
 
 NEVER = jnp.iinfo(jnp.int32).max
@@ -101,10 +102,15 @@ def make_train(cfg, env: envs_lib.Env | None = None) -> Trainer:
     def act(state: TrainState, key, warm):
         k_noise, k_rand = jax.random.split(key)
         shape = (n_env, env.action_size)
-        policy = networks.actor_apply(state.agent.actor, state.env.obs)
-        noisy = jnp.clip(policy + cfg.expl_noise * jax.random.normal(k_noise, shape), -1, 1)
+        actor = state.agent.actor
+        if networks.is_stochastic(actor):  # SAC: a ~ pi(.|s), no extra noise
+            explore, _ = sac.policy_sample(actor, state.env.obs, k_noise)
+        else:
+            policy = networks.actor_apply(actor, state.env.obs)
+            noise = cfg.expl_noise * jax.random.normal(k_noise, shape)
+            explore = jnp.clip(policy + noise, -1, 1)
         random = jax.random.uniform(k_rand, shape, minval=-1.0, maxval=1.0)
-        return jnp.where(warm, random, noisy)
+        return jnp.where(warm, random, explore)
 
     def collect(state: TrainState, key, warm, drain):
         """spi env steps of the training envs and the evaluation slots in one
@@ -194,6 +200,8 @@ def make_train(cfg, env: envs_lib.Env | None = None) -> Trainer:
             q_mean=wmean(m["q_mean"]),
             beta=state.agent.beta,
             beta_g=jnp.where(jnp.any(g_seen), m["beta_g"][last], jnp.nan),
+            alpha=(jnp.exp(state.agent.log_alpha) if networks.is_stochastic(state.agent.actor)
+                   else jnp.float32(jnp.nan)),
             beta_updates=state.beta_updates,
             episodes=episodes,
             train_return=jnp.sum(m["ret_sum"]) / jnp.maximum(episodes, 1.0),

@@ -31,17 +31,23 @@ class Hyper(NamedTuple):
     beta_lr: jax.Array  # []
     beta_normalize: jax.Array  # [], bool: divide g by a running mean of |g|
     actor_weights: jax.Array  # [K], weights of each critic in the actor objective
+    target_entropy: jax.Array  # [], SAC's temperature target (-A); unused otherwise
 
 
 class AgentState(NamedTuple):
-    """Networks, targets, optimizers and beta: what `update_step` advances."""
+    """Networks, targets, optimizers, beta and SAC's temperature: what
+    `update_step` advances. One type for every algorithm: a SAC agent has a
+    `networks.GaussianActor` and no target actor (`actor_target = ()`); a
+    TD3-family agent carries an unused log_alpha and its (scalar) Adam state."""
 
-    actor: Params
+    actor: Params  # a GaussianActor for SAC (a static flag in the pytree structure)
     critic: Params  # leaves with a leading [K] ensemble axis
-    actor_target: Params
+    actor_target: Params  # () for SAC
     critic_target: Params
     actor_opt: Any
     critic_opt: Any
+    log_alpha: jax.Array  # [], SAC temperature alpha = exp(log_alpha)
+    alpha_opt: Any  # Adam state of log_alpha
     beta: jax.Array  # [], in [0, 1]
     beta_scale: jax.Array  # [], running mean of |g| (normalized step); 0 = unset
     updates: jax.Array  # [], int32: critic gradient steps taken
@@ -96,6 +102,7 @@ class ChunkMetrics(NamedTuple):
     q_mean: jax.Array  # mean online Q on the training batches
     beta: jax.Array  # beta at the end of the chunk
     beta_g: jax.Array  # last beta gradient g = mean(Q - R)
+    alpha: jax.Array  # SAC temperature at the end of the chunk (NaN for other algos)
     beta_updates: jax.Array
     episodes: jax.Array  # training episodes finished in the chunk
     train_return: jax.Array  # mean undiscounted return of those episodes

@@ -2,16 +2,21 @@
 
 All hyperparameters live in `AgentState.hyper` and the learning rates in the
 optimizer states (optax.inject_hyperparams), so `update_step(agent, batch, key)`
-needs no config and jits / vmaps as it is.
+needs no config and jits / vmaps as it is. A SAC agent (its actor a
+`networks.GaussianActor`, a static property of the pytree) takes the SAC steps
+instead: soft critic targets with a' ~ pi(.|s'), and an actor step that also
+updates the temperature and the target critics (there is no target actor).
 """
 
 from __future__ import annotations
+
+import math
 
 import jax
 import jax.numpy as jnp
 import optax
 
-from jbtd3 import losses, networks
+from jbtd3 import losses, networks, sac
 from jbtd3.types import AgentState, Hyper, Transition
 
 
@@ -25,9 +30,11 @@ _OPT = _adam(0.0)
 
 
 def init_agent(key, obs_size: int, action_size: int, cfg) -> AgentState:
-    """Fresh networks (targets = copies), Adam states and beta for one seed."""
+    """Fresh networks (targets = copies), Adam states, beta and the temperature
+    (used by SAC only: log_alpha = log(cfg.alpha), Adam at cfg.lr) for one seed."""
     ka, kc = jax.random.split(key)
-    actor = networks.actor_init(ka, obs_size, action_size, cfg.hidden)
+    stochastic = cfg.algo == "sac"
+    actor = networks.actor_init(ka, obs_size, action_size, cfg.hidden, stochastic)
     critic = networks.critic_init(kc, obs_size, action_size, cfg.hidden, cfg.n_critics)
     k = cfg.n_critics
     weights = [1.0] + [0.0] * (k - 1) if cfg.actor_q == "first" else [1.0 / k] * k
@@ -40,14 +47,18 @@ def init_agent(key, obs_size: int, action_size: int, cfg) -> AgentState:
         beta_lr=jnp.float32(cfg.beta_lr),
         beta_normalize=jnp.bool_(cfg.beta_step == "normalized"),
         actor_weights=jnp.asarray(weights, jnp.float32),
+        target_entropy=jnp.float32(-action_size),
     )
+    log_alpha = jnp.float32(math.log(cfg.alpha))
     return AgentState(
         actor=actor,
         critic=critic,
-        actor_target=actor,
+        actor_target=() if stochastic else actor,
         critic_target=critic,
         actor_opt=_adam(cfg.lr).init(actor),
         critic_opt=_adam(cfg.lr).init(critic),
+        log_alpha=log_alpha,
+        alpha_opt=_adam(cfg.lr).init(log_alpha),
         beta=jnp.float32(cfg.beta),
         beta_scale=jnp.float32(0.0),
         updates=jnp.int32(0),
@@ -64,6 +75,11 @@ def critic_step(agent: AgentState, batch: Transition, key) -> tuple[AgentState, 
     next_q = networks.critic_apply(agent.critic_target, batch.next_obs, next_a)
     discount = h.gamma * (1.0 - batch.terminal)
     target = losses.bcdq_target(batch.reward, discount, next_q, agent.beta)
+    return _fit_critic(agent, batch, target)
+
+
+def _fit_critic(agent: AgentState, batch: Transition, target) -> tuple[AgentState, dict]:
+    """One Adam step of the critics towards target [K, B]."""
     (loss, q), grads = jax.value_and_grad(losses.critic_loss, has_aux=True)(
         agent.critic, target, batch
     )
@@ -93,14 +109,58 @@ def actor_step(agent: AgentState, obs) -> tuple[AgentState, dict]:
     return agent, {"actor_loss": loss}
 
 
+def sac_critic_step(agent: AgentState, batch: Transition, key) -> tuple[AgentState, dict]:
+    """One soft critic step: targets of eq. 4's mixing minus alpha log pi(a'|s'),
+    a' ~ pi(.|s') from the current actor, q' from the target critics."""
+    h = agent.hyper
+    next_a, next_log_prob = sac.policy_sample(agent.actor, batch.next_obs, key)
+    next_q = networks.critic_apply(agent.critic_target, batch.next_obs, next_a)
+    discount = h.gamma * (1.0 - batch.terminal)
+    target = sac.sac_critic_target(
+        batch.reward, discount, next_q, next_log_prob, jnp.exp(agent.log_alpha), agent.beta
+    )
+    return _fit_critic(agent, batch, target)
+
+
+def sac_actor_step(agent: AgentState, obs, key) -> tuple[AgentState, dict]:
+    """One SAC actor step (alpha log pi - min_k Q_k, reparameterized), one
+    temperature step on the same samples' log pi, then Polyak target critics."""
+    h = agent.hyper
+    (loss, log_prob), grads = jax.value_and_grad(sac.sac_actor_loss, has_aux=True)(
+        agent.actor, agent.critic, obs, jnp.exp(agent.log_alpha), key
+    )
+    upd, opt = _OPT.update(grads, agent.actor_opt, agent.actor)
+    alpha_grad = jax.grad(sac.temperature_loss)(agent.log_alpha, log_prob, h.target_entropy)
+    alpha_upd, alpha_opt = _OPT.update(alpha_grad, agent.alpha_opt, agent.log_alpha)
+    agent = agent._replace(
+        actor=optax.apply_updates(agent.actor, upd),
+        actor_opt=opt,
+        log_alpha=optax.apply_updates(agent.log_alpha, alpha_upd),
+        alpha_opt=alpha_opt,
+        critic_target=optax.incremental_update(agent.critic, agent.critic_target, h.tau),
+    )
+    return agent, {"actor_loss": loss}
+
+
+def _steps(agent: AgentState, key):
+    """(critic step, its key, actor step of (agent, obs)) for the agent's algorithm;
+    a SAC agent splits the key between its critic and actor steps."""
+    if networks.is_stochastic(agent.actor):
+        k_critic, k_actor = jax.random.split(key)
+        return sac_critic_step, k_critic, lambda a, obs: sac_actor_step(a, obs, k_actor)
+    return critic_step, key, actor_step
+
+
 def update_step(agent: AgentState, batch: Transition, key) -> tuple[AgentState, dict]:
     """One gradient step on a batch [B]: a critic step, and every
-    `policy_delay`-th call an actor + target step (lax.cond)."""
-    agent, metrics = critic_step(agent, batch, key)
+    `policy_delay`-th call an actor + target step (lax.cond); SAC's steps for a
+    SAC agent (its policy_delay is 1)."""
+    critic, k_critic, actor = _steps(agent, key)
+    agent, metrics = critic(agent, batch, k_critic)
     do_actor = agent.updates % agent.hyper.policy_delay == 0
 
     def with_actor(a):
-        return actor_step(a, batch.obs)
+        return actor(a, batch.obs)
 
     def without(a):
         return a, {"actor_loss": jnp.float32(0.0)}
@@ -117,8 +177,9 @@ def update_block(agent: AgentState, batches: Transition, key) -> tuple[AgentStat
     metrics = []
     for i in range(d):
         batch = jax.tree_util.tree_map(lambda x: x[i], batches)
-        agent, m = critic_step(agent, batch, jax.random.fold_in(key, i))
+        critic, k_critic, actor = _steps(agent, jax.random.fold_in(key, i))
+        agent, m = critic(agent, batch, k_critic)
         metrics.append(m)
-    agent, am = actor_step(agent, batch.obs)
+    agent, am = actor(agent, batch.obs)
     mean = jax.tree_util.tree_map(lambda *x: jnp.mean(jnp.stack(x)), *metrics)
     return agent, {**mean, **am}
