@@ -130,6 +130,7 @@ def test_variants_run(over):
     cfg = resolve({**POINT, "total_steps": 1_000, **over})
     state, out = jax.jit(make_train(cfg).train)(jax.random.PRNGKey(1))
     assert np.all(np.isfinite(out["eval_returns"]))
+    assert np.all(np.isnan(out["chunks"].alpha))  # SAC's temperature only
     if "beta" in over:
         assert float(state.agent.beta) == 0.25
     if over.get("algo") == "td3":
