@@ -45,6 +45,7 @@ def train_row(m, s: int) -> dict:
         "beta_g": float(m.beta_g[s]), "critic_loss": float(m.critic_loss[s]),
         "actor_loss": float(m.actor_loss[s]), "q_mean": float(m.q_mean[s]),
         "train_return": float(m.train_return[s]), "train_episodes": int(m.episodes[s]),
+        "alpha": float(m.alpha[s]),  # SAC's temperature; NaN for the TD3 family
     }
 
 
