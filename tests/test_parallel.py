@@ -54,3 +54,19 @@ def test_devices_count_checked(tmp_path):
                         f"out={tmp_path / 'r'}"], capture_output=True, text=True, env=env)
     assert r.returncode == 2 and "devices=3: must be between 1 and 1" in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
+
+
+def test_sharded_stop_and_resume_equals_straight(tmp_path):
+    """Checkpoints hold seed-sharded arrays: a 4-device run stopped by time_limit
+    and resumed ends with the metrics of a 4-device run that went straight."""
+    args = ["-m", "jbtd3.run", "env=point", "seeds=6", "total_steps=1500", "eval_every=500",
+            "warmup_steps=300"]
+    four_devices(*args, f"out={tmp_path / 'a'}")
+    r = four_devices(*args, "time_limit=0.001", f"out={tmp_path / 'b'}")
+    assert "time_limit" in r.stdout
+    four_devices("-m", "jbtd3.run", f"resume={tmp_path / 'b'}")
+    rows = [sorted((json.loads(x) for x in (tmp_path / n / "metrics.jsonl").read_text()
+                    .splitlines()), key=lambda d: (d["seed"], d["env_step"]))
+            for n in ("a", "b")]
+    assert json.dumps(rows[0]) == json.dumps(rows[1])
+    assert len(rows[0]) == 6 * 4
