@@ -6,28 +6,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import agent_and_batch
 
 from jbtd3 import networks, resolve, sac
 from jbtd3.train import make_train
-from jbtd3.types import Transition
 from jbtd3.update import init_agent, sac_critic_step, update_block, update_step
 
 POINT = {"env": "point", "buffer_size": 20_000, "warmup_steps": 500, "eval_every": 1_000}
 
 
 def setup(B=32, **over):
-    cfg = resolve({"env": "point", "algo": "sac", "batch_size": B, "warmup_steps": B, **over})
-    agent = init_agent(jax.random.PRNGKey(0), 4, 2, cfg)
-    k = jax.random.split(jax.random.PRNGKey(1), 6)
-    batch = Transition(
-        obs=jax.random.normal(k[0], (B, 4)),
-        action=jax.random.uniform(k[1], (B, 2), minval=-1, maxval=1),
-        reward=jax.random.normal(k[2], (B,)),
-        next_obs=jax.random.normal(k[3], (B, 4)),
-        terminal=jax.random.bernoulli(k[4], 0.2, (B,)).astype(jnp.float32),
-        done=jnp.zeros((B,)),
-    )
-    return cfg, agent, batch
+    return agent_and_batch("sac", B, **over)
 
 
 # ------------------------------------------------------------ tanh-Gaussian
