@@ -130,6 +130,8 @@ class Config:
     resume: str = ""
     """A run folder to continue from its checkpoint (other keys: only
     time_limit and checkpoint_every may be given with it)."""
+    tensorboard: bool = True
+    """Also write TensorBoard event files under <out>/tb (tensorboardX)."""
     time_limit: float = 0.0
     """Stop after the chunk that passes this many seconds of training (0: none);
     the summary then covers the evaluations made so far."""

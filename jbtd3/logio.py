@@ -58,19 +58,33 @@ def config_record(cfg) -> dict:
 
 
 class MetricsWriter:
-    """Appends metrics rows as JSON lines; flushed after every chunk."""
+    """Appends metrics rows as JSON lines, and optionally TensorBoard scalars
+    (`tb/seed<k>/<metric>` against env step); flushed after every chunk."""
 
-    def __init__(self, folder: Path, process: int | None = None):
+    def __init__(self, folder: Path, process: int | None = None, tensorboard: bool = False):
         name = "metrics.jsonl" if process is None else f"metrics.process{process}.jsonl"
         self.file = open(folder / name, "a")
+        self.tb = None
+        if tensorboard:
+            from tensorboardX import SummaryWriter
+
+            self.tb = SummaryWriter(str(folder / "tb"))
 
     def write(self, rows: list[dict]) -> None:
         for row in rows:
             self.file.write(json.dumps(row, default=_plain) + "\n")
+            if self.tb is not None:
+                for k, v in row.items():
+                    if k not in ("seed", "env_step") and np.isfinite(v):
+                        self.tb.add_scalar(f"seed{row['seed']}/{k}", v, row["env_step"])
         self.file.flush()
+        if self.tb is not None:
+            self.tb.flush()
 
     def close(self) -> None:
         self.file.close()
+        if self.tb is not None:
+            self.tb.close()
 
 
 def read_metrics(folder) -> list[dict]:

@@ -138,7 +138,8 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         print(f"jbtd3: resuming at call {progress['next_call']} of {cfg.num_calls}", flush=True)
 
-    writer = logio.MetricsWriter(folder, jax.process_index() if jax.process_count() > 1 else None)
+    writer = logio.MetricsWriter(folder, jax.process_index() if jax.process_count() > 1 else None,
+                                 tensorboard=cfg.tensorboard)
     mine = parallel.own_seeds(layout)  # this process writes these seeds' rows
     lag = cfg.eval_slots - 1  # calls between an evaluation's start and its result
     pending, bad_seeds = progress["pending"], progress["bad_seeds"]

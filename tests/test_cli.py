@@ -61,6 +61,9 @@ def test_tiny_run_writes_config_metrics_summary(tmp_path):
                for r in rows if r["env_step"] > 0)
     summary = json.loads((out / "summary.json").read_text())
     assert len(summary["per_seed_max"]) == 2
+    assert (out / "checkpoint" / "progress.json").is_file()
+    events = list((out / "tb").glob("events.out.tfevents*"))
+    assert len(events) == 1 and events[0].stat().st_size > 500  # TensorBoard scalars
     for s in (0, 1):
         mine = [r["eval_return"] for r in rows if r["seed"] == s]
         assert summary["per_seed_max"][s] == pytest.approx(max(mine))
