@@ -44,7 +44,7 @@ ENV_PRESETS = {
     "ant": dict(warmup_steps=10_000),
     "humanoid": dict(warmup_steps=10_000, lr=1e-4, total_steps=2_000_000, seeds=5),
     "point": dict(arch="tiny", total_steps=20_000, eval_every=2_000, episode_length=50),
-    "pendulum": dict(arch="tiny", total_steps=20_000, eval_every=2_000),
+    "pendulum": dict(arch="tiny", total_steps=20_000, eval_every=2_000, episode_length=200),
 }
 # MJX solver settings: "fast" per env; "accurate" keeps Brax's defaults.
 # hopper/walker2d: iterations 1, ls 4 (6x faster on an H100); halfcheetah needs
