@@ -82,7 +82,7 @@ def make_train(cfg, env: envs_lib.Env | None = None) -> Trainer:
     n_blocks = cfg.transitions_per_iter // d
 
     def init(key) -> TrainState:
-        k_agent, k_env, k_key = jax.random.split(key, 3)
+        k_agent, k_env, k_eval, k_key = jax.random.split(key, 4)
         agent = update.init_agent(k_agent, env.obs_size, env.action_size, cfg)
         env_carry = envs_lib.vector_reset(env, k_env, n_env)
         zeros = jnp.zeros((n_env,), jnp.float32)
@@ -92,7 +92,7 @@ def make_train(cfg, env: envs_lib.Env | None = None) -> Trainer:
             agent=agent,
             buffer=replay.init(row, cfg.buffer_rows),
             env=env_carry,
-            eval=ev.slots_init(env, agent.actor, cfg.eval_slots, cfg.eval_episodes, k_env),
+            eval=ev.slots_init(env, agent.actor, cfg.eval_slots, cfg.eval_episodes, k_eval),
             # Beta waits for episodes that finish after learning starts.
             last_beta_row=jnp.int32(cfg.warmup_iters * spi),
             beta_updates=jnp.int32(0),
@@ -165,8 +165,8 @@ def make_train(cfg, env: envs_lib.Env | None = None) -> Trainer:
         agent, m = jax.lax.cond(learning, learn, no_learn, state.agent, state.buffer, k_learn)
         state = state._replace(agent=agent)
         check = learning & (it % cfg.beta_check_iters == 0)
-        # The cond returns only the small beta fields: a branch that returned the
-        # whole state (buffer included) would make XLA copy the buffer.
+        # The cond returns only the beta fields, keeping the buffer out of its
+        # outputs (the buffer must never be copied per step; see NOTES.md 2).
         def small(s):
             return s.agent.beta, s.agent.beta_scale, s.last_beta_row, s.beta_updates
 
