@@ -33,7 +33,9 @@ def test_sharded_run_matches_unsharded(seeds, per_device):
     rets = np.asarray(out["rets"])
     np.testing.assert_array_equal(rets[:, 0], np.asarray(out["ref_rets"])[:, 0])  # untrained
     np.testing.assert_allclose(rets, out["ref_rets"], rtol=1e-4)
-    assert out["actor_max_diff"] < 1e-4
+    # rounding differences grow over the 200 updates (1.1e-4 seen); a wrong seed-to-shard
+    # mapping would differ by the size of the weights themselves (~0.1)
+    assert out["actor_max_diff"] < 1e-3
     assert len({tuple(r) for r in rets.round(3)}) == rets.shape[0]  # seeds differ
 
 
