@@ -16,17 +16,9 @@ from pathlib import Path
 import numpy as np
 
 
-class RunFolderError(ValueError):
-    pass
-
-
-def claim_folder(path: str) -> Path:
-    """Create a new run folder; refuse one that already holds files."""
-    p = Path(path)
-    if p.exists() and (not p.is_dir() or any(p.iterdir())):
-        raise RunFolderError(f"out={path!r} already exists and is not empty; choose another out")
-    p.mkdir(parents=True, exist_ok=True)
-    return p
+def folder_taken(path: Path) -> bool:
+    """A run never writes into an existing non-empty folder (or over a file)."""
+    return path.exists() and (not path.is_dir() or any(path.iterdir()))
 
 
 def write_json(path: Path, obj) -> None:

@@ -79,7 +79,7 @@ def main(argv: list[str] | None = None) -> int:
     except config.ConfigError as e:
         return fail(str(e))
     folder = resume or Path(cfg.out or time.strftime(f"runs/{cfg.env}-{cfg.algo}-%Y%m%d-%H%M%S"))
-    if resume is None and folder.exists() and (not folder.is_dir() or any(folder.iterdir())):
+    if resume is None and logio.folder_taken(folder):
         return fail(f"out={str(folder)!r} already exists and is not empty; choose another out")
 
     import jax
