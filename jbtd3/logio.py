@@ -1,8 +1,10 @@
-"""Disk I/O of a run folder: config, per-seed metrics (JSON lines), summary.
+"""Disk I/O of a run folder (with `run` and `plot`, the only modules touching disk).
 
-The only module besides `run` that touches disk. A run folder holds:
+A run folder holds:
   config.json    the resolved Config (and derived schedule figures)
-  metrics.jsonl  one line per seed per evaluation
+  metrics.jsonl  one line per seed per evaluation (metrics.process<k>.jsonl multi-host)
+  tb/            TensorBoard scalars per seed
+  checkpoint/    the whole train state (orbax) and the host loop's progress.json
   summary.json   per-seed max / final returns, Table 1 statistic, timings
 """
 
