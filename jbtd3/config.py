@@ -84,6 +84,8 @@ class Config:
     """Minibatch size of each gradient step."""
     buffer_size: int = 1_000_000
     """Replay capacity per seed (transitions)."""
+    store_sim_state: bool = False
+    """Keep each transition's simulator state (qpos, qvel) for the bias probe (Fig. 1)."""
     gamma: float = 0.99
     """Discount."""
     tau: float = 0.005
@@ -132,6 +134,18 @@ class Config:
     time_limit and checkpoint_every may be given with it)."""
     tensorboard: bool = True
     """Also write TensorBoard event files under <out>/tb (tensorboardX)."""
+    progress: str = "auto"
+    """Per-chunk progress: bar (a rich progress bar), lines (plain lines, at most
+    every 5 s), off, or auto (bar when stdout is a terminal, else lines)."""
+    wandb: bool = False
+    """Also log the TensorBoard scalars to Weights & Biases (needs the wandb
+    package; WANDB_MODE=offline/disabled as usual)."""
+    wandb_project: str = "jbtd3"
+    """W&B project."""
+    wandb_entity: str = ""
+    """W&B entity (team or user; default: the account's default)."""
+    wandb_name: str = ""
+    """W&B run name (default: the run folder's name)."""
     time_limit: float = 0.0
     """Stop after the chunk that passes this many seconds of training (0: none);
     the summary then covers the evaluations made so far."""
@@ -308,6 +322,8 @@ def validate(cfg: Config) -> None:
         raise ConfigError(f"devices={cfg.devices!r}: allowed: auto or a positive count")
     if cfg.physics not in ("fast", "accurate"):
         raise ConfigError(f"physics={cfg.physics!r}: allowed: fast, accurate")
+    if cfg.progress not in ("auto", "bar", "lines", "off"):
+        raise ConfigError(f"progress={cfg.progress!r}: allowed: auto, bar, lines, off")
     if cfg.batch_size > cfg.buffer_size:
         raise ConfigError(
             f"batch_size={cfg.batch_size} is larger than buffer_size={cfg.buffer_size}"

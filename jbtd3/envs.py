@@ -4,6 +4,8 @@ the vectorized auto-reset step that keeps the true s' and draws fresh resets.
 An `Env` is a pair of pure functions over a single (unbatched) env:
     reset(key) -> (state, obs [O])
     step(state, action [A]) -> (state, obs [O], reward [], terminated [])
+    sim_state(state) -> sim [S]         the simulator state as one flat array
+    restore(sim [S]) -> (state, obs [O]) rebuild a state from it (bias probe)
 Time limits are not the env's business: `vector_step` counts steps and marks
 truncation separately from termination (truncation bootstraps, SPEC.md 4.4).
 """
@@ -25,6 +27,8 @@ class Env(NamedTuple):
     action_size: int
     reset: Callable[[jax.Array], tuple[Any, jax.Array]]
     step: Callable[[Any, jax.Array], tuple[Any, jax.Array, jax.Array, jax.Array]]
+    sim_state: Callable[[Any], jax.Array] | None = None  # None: no bias probe
+    restore: Callable[[jax.Array], tuple[Any, jax.Array]] | None = None
 
 
 def make_env(name: str, physics: str = "fast") -> Env:
@@ -60,7 +64,36 @@ def brax_env(name: str, physics: str = "fast") -> Env:
         s = env.step(s, action)
         return s, s.obs, s.reward, s.done
 
-    return Env(name, env.observation_size, env.action_size, reset, step)
+    template = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
+    nq = template.pipeline_state.q.shape[-1]
+
+    def sim_state(s):
+        return jnp.concatenate([s.pipeline_state.q, s.pipeline_state.qd])
+
+    def restore(sim):
+        """qpos/qvel -> a Brax State: positions, velocities and everything mj_forward
+        derives from them are exact; the solver's warm start is not kept (it is
+        a starting guess, so only solver-tolerance differences follow). Where an
+        obs reads body positions (hopper's height), the restored obs is the exact
+        one; after a step Brax's lags q by one physics substep."""
+        ps = env.pipeline_init(sim[:nq], sim[nq:])
+        obs = _brax_obs(env, ps)
+        zero = jnp.zeros_like(template.reward)
+        metrics = jax.tree_util.tree_map(jnp.zeros_like, template.metrics)
+        info = jax.tree_util.tree_map(jnp.zeros_like, template.info)
+        return template.__class__(ps, obs, zero, zero, metrics, info), obs
+
+    return Env(name, env.observation_size, env.action_size, reset, step, sim_state, restore)
+
+
+def _brax_obs(env, pipeline_state):
+    """The env's own observation of a pipeline state (humanoid's also takes the
+    last action, zero after a reset)."""
+    import inspect
+
+    if len(inspect.signature(env._get_obs).parameters) == 2:
+        return env._get_obs(pipeline_state, jnp.zeros(env.action_size))
+    return env._get_obs(pipeline_state)
 
 
 # --------------------------------------------------------------------- toy envs
@@ -83,7 +116,10 @@ def point_env() -> Env:
         terminated = (dist < 0.1).astype(jnp.float32)
         return (pos, goal), jnp.concatenate([pos, goal]), -dist, terminated
 
-    return Env("point", 4, 2, reset, step)
+    def restore(sim):
+        return (sim[:2], sim[2:]), sim
+
+    return Env("point", 4, 2, reset, step, lambda s: jnp.concatenate(s), restore)
 
 
 def pendulum_env() -> Env:
@@ -109,7 +145,10 @@ def pendulum_env() -> Env:
         th = th + thdot * dt
         return (th, thdot), obs_of(th, thdot), -cost, jnp.float32(0.0)
 
-    return Env("pendulum", 3, 1, reset, step)
+    def restore(sim):
+        return (sim[0], sim[1]), obs_of(sim[0], sim[1])
+
+    return Env("pendulum", 3, 1, reset, step, lambda s: jnp.stack(s), restore)
 
 
 TOY_ENVS = {"point": point_env, "pendulum": pendulum_env}
@@ -139,9 +178,11 @@ def vector_step(
     return auto_reset(env, episode_length, carry, action, stepped, key)
 
 
-def auto_reset(env: Env, episode_length: int, carry: EnvCarry, action, stepped, key):
+def auto_reset(env: Env, episode_length: int, carry: EnvCarry, action, stepped, key,
+               store_sim: bool = False):
     """Turn E raw env steps `stepped` = (state, obs, reward, terminated) into
-    transitions, resetting finished envs with fresh noise.
+    transitions, resetting finished envs with fresh noise. With `store_sim` the
+    transitions carry the simulator state behind their obs (Transition.sim).
 
     Returns the new carry, the E transitions (with the true s' and separate
     termination / episode-end flags), and the finished episodes' returns [E]
@@ -160,7 +201,8 @@ def auto_reset(env: Env, episode_length: int, carry: EnvCarry, action, stepped, 
         t=jnp.where(is_done, 0, t),
         ep_return=jnp.where(is_done, 0.0, ep_return),
     )
-    tr = Transition(carry.obs, action, reward, next_obs, terminated, done)
+    sim = jax.vmap(env.sim_state)(carry.state) if store_sim else None
+    tr = Transition(carry.obs, action, reward, next_obs, terminated, done, sim)
     return new, tr, jnp.where(is_done, ep_return, 0.0)
 
 

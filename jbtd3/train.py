@@ -86,8 +86,9 @@ def make_train(cfg, env: envs_lib.Env | None = None) -> Trainer:
         agent = update.init_agent(k_agent, env.obs_size, env.action_size, cfg)
         env_carry = envs_lib.vector_reset(env, k_env, n_env)
         zeros = jnp.zeros((n_env,), jnp.float32)
+        sim = jax.vmap(env.sim_state)(env_carry.state) if cfg.store_sim_state else None
         row = Transition(env_carry.obs, jnp.zeros((n_env, env.action_size)), zeros,
-                         env_carry.obs, zeros, zeros)
+                         env_carry.obs, zeros, zeros, sim)
         return TrainState(
             agent=agent,
             buffer=replay.init(row, cfg.buffer_rows),
@@ -126,7 +127,8 @@ def make_train(cfg, env: envs_lib.Env | None = None) -> Trainer:
                 [action, ev.slots_actions(state.eval)],
             )
             env_carry, tr, finished = envs_lib.auto_reset(
-                env, cfg.episode_length, state.env, action, train_out, k_env
+                env, cfg.episode_length, state.env, action, train_out, k_env,
+                cfg.store_sim_state,
             )
             buffer = replay.add(state.buffer, tr, skip=drain)
             state = state._replace(

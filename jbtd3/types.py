@@ -18,6 +18,9 @@ class Transition(NamedTuple):
     next_obs: jax.Array  # [..., O], the true s' (before any reset)
     terminal: jax.Array  # [...], 1.0 only on true termination (no bootstrap)
     done: jax.Array  # [...], 1.0 when the episode ended (termination or time limit)
+    # The simulator state behind `obs` (Env.sim_state, e.g. qpos ++ qvel), kept
+    # only with store_sim_state=true for the bias probe; None (no leaf) otherwise.
+    sim: Any = None  # [..., S]
 
 
 class Hyper(NamedTuple):

@@ -1,0 +1,70 @@
+"""The value-bias probe of Fig. 1: critic estimates against true discounted returns.
+
+Sample (s, a) pairs from the replay buffer (stored with their simulator state,
+`store_sim_state=true`), rebuild each env state from it, take the stored action,
+then follow the current deterministic policy and sum discounted rewards until
+the env terminates or `horizon` steps pass. All pairs roll out in one vmapped
+scan. The critics' estimates of the same pairs are reported both ways: the mean
+of the critics (what BTD3's actor maximizes) and their min (TD3's convention).
+
+Time limits are ignored on purpose: the critics bootstrap through truncation
+(SPEC.md 4.4), so they estimate the untruncated discounted return; `horizon`
+only bounds the sum (gamma**horizon of the tail is left out).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from jbtd3 import networks, replay
+from jbtd3.envs import Env
+from jbtd3.types import ReplayState
+
+
+class BiasProbe(NamedTuple):
+    """Means over the probed pairs."""
+
+    q_mean: jax.Array  # [], mean over pairs of the critics' mean estimate
+    q_min: jax.Array  # [], ... of the min over critics
+    true_return: jax.Array  # [], ... of the rolled-out discounted return
+    pairs: jax.Array  # [], int32: pairs probed (0 when the buffer is empty)
+
+
+def true_returns(env: Env, actor, sim, action, gamma, horizon: int) -> jax.Array:
+    """Discounted return of taking `action` [N, A] in the states `sim` [N, S], then
+    the deterministic policy `actor`, for at most `horizon` steps: [N]."""
+    if env.restore is None:
+        raise ValueError(f"env {env.name!r} cannot rebuild a state (no restore)")
+    state, _ = jax.vmap(env.restore)(sim)
+    state, obs, reward, term = jax.vmap(env.step)(state, action)
+    alive = 1.0 - term.astype(jnp.float32)
+
+    def step(carry, _):
+        state, obs, ret, alive, disc = carry
+        a = networks.actor_apply(actor, obs)
+        state, obs, reward, term = jax.vmap(env.step)(state, a)
+        ret = ret + alive * disc * reward
+        return (state, obs, ret, alive * (1.0 - term.astype(jnp.float32)), disc * gamma), None
+
+    init = (state, obs, reward.astype(jnp.float32), alive, jnp.float32(gamma))
+    (_, _, ret, _, _), _ = jax.lax.scan(step, init, None, length=horizon - 1)
+    return ret
+
+
+def probe(env: Env, agent, buffer: ReplayState, key, pairs: int, horizon: int) -> BiasProbe:
+    """Fig. 1's measurement for one seed: `pairs` uniform draws from the buffer."""
+    if buffer.data.sim is None:
+        raise ValueError("the bias probe needs store_sim_state=true")
+    batch = replay.sample(buffer, key, pairs)
+    q = networks.critic_apply(agent.critic, batch.obs, batch.action)  # [K, N]
+    true = true_returns(env, agent.actor, batch.sim, batch.action, agent.hyper.gamma, horizon)
+    filled = (buffer.rows > 0).astype(jnp.float32)
+    return BiasProbe(
+        q_mean=jnp.mean(q.mean(0)) * filled,
+        q_min=jnp.mean(q.min(0)) * filled,
+        true_return=jnp.mean(true) * filled,
+        pairs=jnp.where(buffer.rows > 0, pairs, 0).astype(jnp.int32),
+    )

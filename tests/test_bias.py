@@ -1,0 +1,115 @@
+"""The Fig. 1 bias probe: rollouts from restored simulator states."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jbtd3 import bias, envs, networks, replay, resolve
+from jbtd3.train import make_train
+from jbtd3.types import Transition
+
+
+def direct_return(env, actor, state, action, gamma, horizon):
+    """Oracle: a plain Python loop from the ORIGINAL state (no restore)."""
+    ret, disc, a = 0.0, 1.0, action
+    for _ in range(horizon):
+        state, obs, r, term = env.step(state, a)
+        ret += disc * float(r)
+        if float(term) > 0:
+            break
+        disc *= gamma
+        a = networks.actor_apply(actor, obs)
+    return ret
+
+
+@pytest.mark.parametrize("name", ["point", "pendulum"])
+def test_rollout_from_restored_state_matches_direct_rollout(name):
+    env = envs.make_env(name)
+    actor = networks.actor_init(jax.random.PRNGKey(3), env.obs_size, env.action_size, (16, 16))
+    states, obs = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), 4))
+    # walk a few steps so the states are not fresh resets
+    for _ in range(3):
+        states, obs, _, _ = jax.vmap(env.step)(states, networks.actor_apply(actor, obs))
+    sim = jax.vmap(env.sim_state)(states)
+    restored, robs = jax.vmap(env.restore)(sim)
+    np.testing.assert_allclose(robs, obs, atol=1e-6)
+    action = jax.random.uniform(jax.random.PRNGKey(5), (4, env.action_size), minval=-1, maxval=1)
+    got = bias.true_returns(env, actor, sim, action, 0.9, 30)
+    for i in range(4):
+        s_i = jax.tree_util.tree_map(lambda x, i=i: x[i], states)
+        want = direct_return(env, actor, s_i, action[i], 0.9, 30)
+        np.testing.assert_allclose(float(got[i]), want, rtol=1e-5, atol=1e-5)
+
+
+def test_true_returns_stop_at_termination():
+    """Counter env: reward 1 per step, terminates on the 3rd step from x=0."""
+
+    def step(x, a):
+        return x + 1, jnp.stack([x + 1]), jnp.float32(1.0), (x + 1 >= 3).astype(jnp.float32)
+
+    env = envs.Env("counter", 1, 1, None, step, lambda x: jnp.stack([x]),
+                   lambda s: (s[0], s))
+    actor = networks.actor_init(jax.random.PRNGKey(0), 1, 1, (4,))
+    got = bias.true_returns(env, actor, jnp.array([[0.0], [2.0], [5.0]]),
+                            jnp.zeros((3, 1)), 0.5, 10)
+    # from 0: 1 + .5 + .25 (ends); from 2: 1 (ends at once); from 5: ends at once too
+    np.testing.assert_allclose(got, [1.75, 1.0, 1.0])
+
+
+def test_training_stores_the_state_behind_each_obs():
+    """Point env: its sim state is its obs, so the stored sim must equal the
+    stored obs row by row (not s', not a reset)."""
+    cfg = resolve({"env": "point", "total_steps": 2_000, "eval_every": 1_000,
+                   "warmup_steps": 500, "store_sim_state": True})
+    trainer = make_train(cfg)
+    state = jax.jit(trainer.init)(jax.random.PRNGKey(0))
+    state, _, _ = jax.jit(trainer.chunk)(state, np.int32(0))
+    n = int(state.buffer.rows)
+    assert n > 0
+    np.testing.assert_array_equal(state.buffer.data.sim[:n], state.buffer.data.obs[:n])
+    assert not np.array_equal(state.buffer.data.sim[:n], state.buffer.data.next_obs[:n])
+    out = jax.jit(lambda s, k: bias.probe(envs.make_env("point"), s.agent, s.buffer, k, 64, 20))(
+        state, jax.random.PRNGKey(1))
+    assert int(out.pairs) == 64
+    assert np.isfinite([out.q_mean, out.q_min, out.true_return]).all()
+    assert float(out.q_min) <= float(out.q_mean)
+    # point rewards are -distance, at most 20 steps: the truth lies in (-20 * 3, 0]
+    assert -60.0 < float(out.true_return) <= 0.0
+
+
+def test_probe_without_sim_state_is_refused():
+    cfg = resolve({"env": "point", "total_steps": 2_000, "eval_every": 1_000})
+    state = make_train(cfg).init(jax.random.PRNGKey(0))
+    with pytest.raises(ValueError, match="store_sim_state"):
+        bias.probe(envs.make_env("point"), state.agent, state.buffer, jax.random.PRNGKey(0), 8, 5)
+
+
+def test_replay_carries_optional_sim_leaf():
+    row = Transition(jnp.zeros((2, 3)), jnp.zeros((2, 1)), jnp.zeros(2), jnp.zeros((2, 3)),
+                     jnp.zeros(2), jnp.zeros(2), jnp.arange(8.0).reshape(2, 4))
+    buf = replay.add(replay.init(row, 5), row)
+    assert buf.data.sim.shape == (6, 2, 4)
+    np.testing.assert_array_equal(buf.data.sim[0], row.sim)
+    assert replay.sample(buf, jax.random.PRNGKey(0), 3).sim.shape == (3, 4)
+
+
+@pytest.mark.slow
+def test_brax_hopper_restore_reproduces_state():
+    """qpos/qvel -> State: same obs, and the same next step as the original."""
+    env = envs.make_env("hopper", "fast")
+    s, _ = jax.jit(env.reset)(jax.random.PRNGKey(0))
+    step = jax.jit(env.step)
+    for k in range(5):
+        s, *_ = step(s, jnp.full((env.action_size,), 0.3 * (-1) ** k))
+    r, robs = jax.jit(lambda x: env.restore(env.sim_state(x)))(s)
+    np.testing.assert_array_equal(env.sim_state(r), env.sim_state(s))
+    # obs[0] is Brax's torso height from x.pos, which after a step lags q by one
+    # physics substep; restored, it is exact. Everything else is q and qd.
+    np.testing.assert_allclose(robs[1:], s.obs[1:], atol=1e-6)
+    np.testing.assert_allclose(robs[0], s.obs[0], atol=2e-3)
+    a = jnp.full((env.action_size,), 0.5)
+    s1, o1, rew1, _ = step(s, a)
+    s2, o2, rew2, _ = step(r, a)
+    np.testing.assert_allclose(o2, o1, atol=1e-3)
+    np.testing.assert_allclose(rew2, rew1, atol=1e-3)
