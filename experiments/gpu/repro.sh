@@ -13,8 +13,8 @@ sync_out() { find $OUT -type d -name 'checkpoint*' -prune -exec rm -rf {} +; }
 python3 experiments/table1.py --envs $envs --algos $algos --out $OUT/table1 seeds=10 num_envs=16 \
   total_steps=$steps buffer_size=$steps time_limit=$tl checkpoint_every=0 2>&1 | grep -v -i warp | tee -a $OUT/log.txt
 sync_out
-for env in ${envs//,/ }; do
-  timeout $abl python3 experiments/beta_ablation.py env=$env seeds=5 num_envs=16 total_steps=$steps buffer_size=$steps \
-    --out $OUT/fig4_$env 2>&1 | grep -v -i warp | tee -a $OUT/log.txt
-done
+if [ "$abl" != 0 ]; then
+  timeout $abl python3 experiments/beta_ablation.py --envs $envs seeds=5 num_envs=16 total_steps=$steps \
+    buffer_size=$steps --out $OUT/fig4 2>&1 | grep -v -i warp | tee -a $OUT/log.txt
+fi
 sync_out

@@ -1,0 +1,93 @@
+"""The paper's literal beta step against the normalized one (SPEC.md 4, point 2),
+both learned, as ONE compiled program per env (experiments/grid.py): which keeps
+beta off the bounds, and which learns better.
+
+    python experiments/beta_step.py --envs hopper,walker2d seeds=10 num_envs=16 \
+        --out experiments/results/beta_step
+
+Writes <out>/<env>/results.json, <out>/summary.md and <out>/beta_step.png (beta
+and eval return over training, one column per env).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import grid
+import numpy as np
+
+from jbtd3 import stats
+
+SETTINGS = [("literal step", 0.5, 0.05, "literal"), ("normalized step", 0.5, 0.05, "normalized")]
+
+
+def at_bounds(beta: np.ndarray, tol: float = 1e-3) -> float:
+    """Fraction of (seed, chunk) entries with beta within tol of 0 or 1."""
+    return float(np.mean((beta <= tol) | (beta >= 1 - tol)))
+
+
+def main(argv=None) -> int:
+    args, cfgs = grid.parse(argv, "literal vs normalized beta step",
+                            "experiments/results/beta_step")
+    out = Path(args.out)
+    command = "python experiments/beta_step.py " + " ".join(sys.argv[1:] if argv is None
+                                                              else argv)
+    records = {}
+    lines = ["| env | beta step | time at a bound | final beta (mean +- std) | max eval "
+             "(mean +- std) | final eval |", "|---" * 6 + "|"]
+    for env, cfg in cfgs.items():
+        res = grid.run_grid(cfg, SETTINGS, cfg.seeds)
+        rec = {"env": env, "seeds": cfg.seeds, "device": grid.device_kind(),
+               "members": res["members"], "compile_s": res["compile_s"], "wall_s": res["wall_s"],
+               "command": command, "eval_steps": res["eval_steps"].tolist(), "settings": {}}
+        for i, (name, *_) in enumerate(SETTINGS):
+            s = stats.summarize(res["eval"][i])
+            b = res["beta"][i]
+            rec["settings"][name] = {"eval": res["eval"][i].tolist(), "beta": b.tolist(),
+                                     "at_bounds": at_bounds(b), **s}
+            lines.append(f"| {env} | {name} | {at_bounds(b):.0%} | {b[:, -1].mean():.3f} +- "
+                         f"{b[:, -1].std():.3f} | {s['table1_mean']:.1f} +- "
+                         f"{s['table1_std']:.1f} | {s['final_mean']:.1f} |")
+        (out / env).mkdir(parents=True, exist_ok=True)
+        (out / env / "results.json").write_text(json.dumps(rec, indent=1) + "\n")
+        records[env] = rec
+    head = ", ".join(f"{e}: {r['members']} members, {r['eval_steps'][-1]:,} steps, "
+                     f"{r['wall_s']:.0f} s" for e, r in records.items())
+    text = f"Beta step on {grid.device_kind()} ({head}); `{command}`\n\n" + "\n".join(lines) + "\n"
+    (out / "summary.md").write_text(text)
+    draw(records, out / "beta_step.png")
+    print(text)
+    return 0
+
+
+def draw(records: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, len(records), figsize=(5 * len(records), 7), squeeze=False)
+    for j, (env, rec) in enumerate(records.items()):
+        steps = np.array(rec["eval_steps"])
+        for name, s in rec["settings"].items():
+            b, r = np.array(s["beta"]), np.array(s["eval"])
+            chunk_steps = steps[1:1 + b.shape[1]]
+            axes[0][j].plot(chunk_steps, b.mean(0), label=name)
+            axes[0][j].fill_between(chunk_steps, b.mean(0) - b.std(0) / 2,
+                                    b.mean(0) + b.std(0) / 2, alpha=0.2)
+            axes[1][j].plot(steps, r.mean(0), label=name)
+            axes[1][j].fill_between(steps, r.mean(0) - r.std(0) / 2, r.mean(0) + r.std(0) / 2,
+                                    alpha=0.2)
+        axes[0][j].set(title=f"{env}: beta", ylim=(-0.02, 1.02))
+        axes[1][j].set(title=f"{env}: eval return", xlabel="env steps")
+        for ax in axes[:, j]:
+            ax.grid(alpha=0.3)
+    axes[0][0].legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

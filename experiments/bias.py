@@ -1,0 +1,88 @@
+"""Figure 1: value bias over training. DDPG-style (beta=1), TD3 (beta=0) and BTD3
+(learned beta) are one compiled program per env (experiments/grid.py); every
+--probe-every chunks, --pairs (s, a) pairs per member are drawn from the replay
+buffer and their critic estimates (mean of the critics, and their min) are
+compared with the discounted return of rolling the current policy out from the
+pair's stored simulator state (jbtd3/bias.py).
+
+    python experiments/bias.py --envs hopper,walker2d,halfcheetah seeds=5 \
+        num_envs=16 --out experiments/results/fig1
+
+Writes <out>/<env>/results.json, <out>/summary.md and <out>/fig1.png.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import grid
+import numpy as np
+
+SETTINGS = [("DDPG-style (beta=1)", 1.0, 0.0), ("TD3 (beta=0)", 0.0, 0.0),
+            ("BTD3 (learned beta)", 0.5, 0.05)]
+
+
+def main(argv=None) -> int:
+    args, cfgs = grid.parse(
+        argv, "Fig. 1 value-bias probe", "experiments/results/fig1",
+        probe_every=(int, 4, "chunks between probes (a chunk is eval_every env steps)"),
+        pairs=(int, 1000, "(s, a) pairs per member and probe"),
+        horizon=(int, 1000, "rollout steps (gamma**horizon of the tail is left out)"))
+    if args.probe_every <= 0 or args.pairs <= 0 or args.horizon <= 0:
+        print("bias: error: --probe-every, --pairs and --horizon must be positive",
+              file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    command = "python experiments/bias.py " + " ".join(sys.argv[1:] if argv is None else argv)
+    records = {}
+    lines = ["| env | setting | final estimate (mean of critics) | min of critics | true return "
+             "| bias (mean - true) |", "|---" * 6 + "|"]
+    for env, cfg in cfgs.items():
+        res = grid.run_grid(cfg, SETTINGS, cfg.seeds, args.probe_every, args.pairs, args.horizon)
+        rec = {"env": env, "seeds": cfg.seeds, "device": grid.device_kind(),
+               "members": res["members"], "compile_s": res["compile_s"],
+               "wall_s": res["wall_s"], "pairs": args.pairs, "horizon": args.horizon,
+               "command": command, "probe_steps": res["probe_steps"].tolist(), "settings": {}}
+        for i, (name, _, _) in enumerate(SETTINGS):
+            s = {k: res[k][i].tolist() for k in ("q_mean", "q_min", "true_return")}
+            s["eval"] = res["eval"][i].tolist()
+            rec["settings"][name] = s
+            qm, qn, tr = (res[k][i][:, -1].mean() for k in ("q_mean", "q_min", "true_return"))
+            lines.append(f"| {env} | {name} | {qm:.1f} | {qn:.1f} | {tr:.1f} | {qm - tr:+.1f} |")
+        (out / env).mkdir(parents=True, exist_ok=True)
+        (out / env / "results.json").write_text(json.dumps(rec, indent=1) + "\n")
+        records[env] = rec
+    head = ", ".join(f"{e}: {r['members']} members, {r['probe_steps'][-1]:,} steps, "
+                     f"{r['wall_s']:.0f} s" for e, r in records.items())
+    text = f"Fig. 1 bias probe on {grid.device_kind()} ({head}); `{command}`\n\n" + \
+        "\n".join(lines) + "\n"
+    (out / "summary.md").write_text(text)
+    draw(records, out / "fig1.png")
+    print(text)
+    return 0
+
+
+def draw(records: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(records), figsize=(5 * len(records), 4), squeeze=False)
+    for ax, (env, rec) in zip(axes[0], records.items()):
+        steps = np.array(rec["probe_steps"])
+        for name, s in rec["settings"].items():
+            est, true = np.array(s["q_mean"]).mean(0), np.array(s["true_return"]).mean(0)
+            (line,) = ax.plot(steps, est, label=f"{name}: estimate")
+            ax.plot(steps, true, ls="--", color=line.get_color(), label=f"{name}: true")
+        ax.set(xlabel="env steps", ylabel="value", title=f"{env}: critic estimate vs true return")
+        ax.grid(alpha=0.3)
+    axes[0][0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

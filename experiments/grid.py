@@ -1,0 +1,110 @@
+"""Shared by the figure scripts: a grid of beta settings x seeds as ONE compiled
+program, with an optional bias probe (Fig. 1) between chunks.
+
+beta and its step size are array leaves of the agent state, so fixed and learned
+beta are the same program with different data: the grid is one wider vmap axis.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jbtd3 import bias, config, envs, parallel
+from jbtd3.train import make_train
+
+
+def parse(argv, description: str, default_out: str, **extra):
+    """--out, --envs and the script's own options, then key=value overrides.
+    Returns (args, {env: Config}); a bad override exits 2 with one line."""
+    p = argparse.ArgumentParser(description=description)
+    p.add_argument("--out", default=default_out)
+    p.add_argument("--envs", default="", help="comma list; default: env= or the preset's env")
+    for name, (kind, default, text) in extra.items():
+        p.add_argument(f"--{name.replace('_', '-')}", type=kind, default=default, help=text)
+    args, rest = p.parse_known_args(argv)
+    try:
+        over = config.parse_overrides(rest)
+        names = args.envs.split(",") if args.envs else [over.get("env", "hopper")]
+        cfgs = {e: config.resolve({**over, "env": e, **extra_overrides(args)}) for e in names}
+    except config.ConfigError as e:
+        print(f"{p.prog}: error: {e}", file=sys.stderr)
+        sys.exit(2)
+    return args, cfgs
+
+
+def extra_overrides(args) -> dict:
+    return {"store_sim_state": True} if getattr(args, "probe_every", 0) else {}
+
+
+def run_grid(cfg, settings, seeds: int, probe_every: int = 0, probe_pairs: int = 1000,
+             probe_horizon: int = 1000, log=print) -> dict:
+    """settings: [(name, beta0, beta_lr)] or [(name, beta0, beta_lr, beta_step)]
+    (beta_step "literal" | "normalized"; default cfg.beta_step). Members =
+    settings x seeds (the same seed keys for every setting). Returns numpy
+    arrays shaped [S, seeds, ...]: eval [.., evals], beta [.., chunks], and with
+    probe_every > 0 the probe's q_mean / q_min / true_return [.., probes] at
+    probe_steps."""
+    env = envs.make_env(cfg.env, cfg.physics)
+    trainer = make_train(cfg, env)
+    n_set = len(settings)
+    beta0 = np.repeat([s[1] for s in settings], seeds).astype(np.float32)
+    lr = np.repeat([s[2] for s in settings], seeds).astype(np.float32)
+    norm = np.repeat([(s[3] if len(s) > 3 else cfg.beta_step) == "normalized"
+                      for s in settings], seeds)
+    keys = jnp.concatenate([parallel.seed_keys(cfg.seed, seeds)] * n_set)
+
+    def init(key, b, r, nz):
+        s = trainer.init(key)
+        hyper = s.agent.hyper._replace(beta_lr=r, beta_normalize=nz)
+        return s._replace(agent=s.agent._replace(beta=b, hyper=hyper))
+
+    t0 = time.perf_counter()
+    state = jax.jit(jax.vmap(init))(keys, beta0, lr, norm)
+    chunk = jax.jit(jax.vmap(trainer.chunk, in_axes=(0, None)), donate_argnums=0)
+    chunk = chunk.lower(state, np.int32(0)).compile()
+    probe = None
+    if probe_every:
+        probe = jax.jit(jax.vmap(
+            lambda s, k: bias.probe(env, s.agent, s.buffer, k, probe_pairs, probe_horizon)))
+        probe = probe.lower(state, keys).compile()
+    compile_s = time.perf_counter() - t0
+    log(f"{cfg.env}: {n_set * seeds} members compiled in {compile_s:.0f} s")
+    rets, betas, probes, probe_steps = [], [], [], []
+    probe_key = jax.random.PRNGKey(cfg.seed + 7919)
+    for c in range(cfg.num_calls):
+        state, m, ret = chunk(state, np.int32(c))
+        if c < cfg.num_chunks:
+            betas.append(np.asarray(m.beta))
+            if probe is not None and (c + 1) % probe_every == 0:
+                probe_key, k = jax.random.split(probe_key)
+                out = probe(state, jax.random.split(k, n_set * seeds))
+                probes.append(jax.tree_util.tree_map(np.asarray, out))
+                probe_steps.append((c + 1) * cfg.env_steps_per_chunk)
+        if c >= cfg.eval_slots - 1:
+            rets.append(np.asarray(ret).mean(-1))
+        if (c + 1) % max(1, cfg.num_calls // 10) == 0:
+            log(f"{cfg.env}: call {c + 1}/{cfg.num_calls}, {time.perf_counter() - t0:.0f} s")
+    shape = (n_set, seeds, -1)
+    result = {
+        "eval": np.stack(rets, 1).reshape(shape),
+        "beta": np.stack(betas, 1).reshape(shape),
+        "eval_steps": np.arange(len(rets)) * cfg.env_steps_per_chunk,
+        "compile_s": compile_s,
+        "wall_s": time.perf_counter() - t0,
+        "members": n_set * seeds,
+    }
+    if probes:
+        for field in bias.BiasProbe._fields[:3]:
+            result[field] = np.stack([getattr(p, field) for p in probes], 1).reshape(shape)
+        result["probe_steps"] = np.array(probe_steps)
+    return result
+
+
+def device_kind() -> str:
+    return jax.devices()[0].device_kind
