@@ -9,7 +9,9 @@ writing to <out>/<env>-<algo>; a finished folder is skipped, a stopped one is
 resumed. The table (table1.md, table1.json) reports per cell the paper's
 statistic (mean +- std over seeds of each seed's max evaluation), the TD3
 paper's (max over time of the seed-mean curve) and the final evaluation; the
-best mean per env is bold.
+best mean per env is bold. From the same run folders: fig3.png (learning
+curves, mean over seeds with half-std shading, uniform filter of 15, every
+algorithm, a panel per env) and fig2.png (BTD3's beta, mean over seeds, per env).
 """
 
 from __future__ import annotations
@@ -19,6 +21,8 @@ import json
 import subprocess
 import sys
 from pathlib import Path
+
+from jbtd3 import plot
 
 ENVS = ["hopper", "walker2d", "halfcheetah", "ant", "humanoid", "reacher"]
 ALGOS = ["btd3", "td3", "ddpg", "sac"]
@@ -63,6 +67,50 @@ def table(out: Path, envs, algos) -> tuple[str, dict]:
     return "\n".join(lines) + "\n", data
 
 
+def figures(out: Path, envs, algos, width: int = 15) -> list[Path]:
+    """fig3.png (returns) and fig2.png (BTD3 beta) from the cells that exist."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    runs = {(e, a): plot.load_run(out / f"{e}-{a}") for e in envs for a in algos
+            if (out / f"{e}-{a}" / "metrics.jsonl").is_file()}
+    envs = [e for e in envs if any((e, a) in runs for a in algos)]
+    if not envs:
+        return []
+    written = []
+    fig3, ax3 = plt.subplots(1, len(envs), figsize=(4.5 * len(envs), 3.6), squeeze=False)
+    fig2, ax2 = plt.subplots(1, len(envs), figsize=(4.5 * len(envs), 3.2), squeeze=False)
+    for j, env in enumerate(envs):
+        for algo in algos:
+            run = runs.get((env, algo))
+            if run is None:
+                continue
+            mean, std = plot.seed_stats(run["metrics"]["eval_return"])
+            n = min(width, max(1, len(mean) // 8))  # short runs: a narrower window
+            mean, std = plot.smooth(mean, n), plot.smooth(std, n)
+            (line,) = ax3[0][j].plot(run["steps"], mean, label=algo)
+            ax3[0][j].fill_between(run["steps"], mean - std / 2, mean + std / 2,
+                                   color=line.get_color(), alpha=0.2)
+            beta = run["metrics"].get("beta")
+            if algo == "btd3" and beta is not None:
+                b, bs = plot.seed_stats(beta)
+                ax2[0][j].plot(run["steps"], b, color="C0")
+                ax2[0][j].fill_between(run["steps"], b - bs / 2, b + bs / 2, alpha=0.2)
+        ax3[0][j].set(title=f"{env} (uniform filter {n})", xlabel="env steps", ylabel="eval return")
+        ax2[0][j].set(title=f"{env}: BTD3 beta", xlabel="env steps", ylim=(-0.02, 1.02))
+        ax3[0][j].grid(alpha=0.3)
+        ax2[0][j].grid(alpha=0.3)
+    ax3[0][0].legend(fontsize=8)
+    for fig, name in ((fig3, "fig3.png"), (fig2, "fig2.png")):
+        fig.tight_layout()
+        fig.savefig(out / name, dpi=110)
+        plt.close(fig)
+        written.append(out / name)
+    return written
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser()
     p.add_argument("--envs", default=",".join(ENVS))
@@ -81,6 +129,7 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     (out / "table1.md").write_text(md)
     (out / "table1.json").write_text(json.dumps(data, indent=1) + "\n")
+    figures(out, envs, algos)
     print(md)
     if failed:
         print(f"table1: failed cells: {', '.join(failed)}", file=sys.stderr)
