@@ -4,6 +4,8 @@ A run folder holds:
   config.json    the resolved Config (and derived schedule figures)
   metrics.jsonl  one line per seed per evaluation (metrics.process<k>.jsonl multi-host)
   tb/            TensorBoard scalars per seed
+  wandb/         Weights & Biases' local files, wandb_id.txt its run id (wandb=true only)
+  checkpoint_last_finite/  the last checkpoint before a seed went non-finite (if one did)
   checkpoint/    the whole train state (orbax) and the host loop's progress.json
   summary.json   per-seed max / final returns, Table 1 statistic, timings
 """
@@ -68,9 +70,8 @@ class MetricsWriter:
         for row in rows:
             self.file.write(json.dumps(row, default=_plain) + "\n")
             if self.tb is not None:
-                for k, v in row.items():
-                    if k not in ("seed", "env_step") and np.isfinite(v):
-                        self.tb.add_scalar(f"seed{row['seed']}/{k}", v, row["env_step"])
+                for k, v in scalars([row]).items():
+                    self.tb.add_scalar(k, v, row["env_step"])
         self.file.flush()
         if self.tb is not None:
             self.tb.flush()
@@ -79,6 +80,55 @@ class MetricsWriter:
         self.file.close()
         if self.tb is not None:
             self.tb.close()
+
+
+def scalars(rows: list[dict]) -> dict[str, float]:
+    """The finite metrics of metrics rows as `seed<k>/<metric>` scalars (what
+    TensorBoard and W&B get; NaN marks 'not measured this chunk')."""
+    return {f"seed{row['seed']}/{k}": v for row in rows for k, v in row.items()
+            if k not in ("seed", "env_step") and np.isfinite(v)}
+
+
+WANDB_MISSING = "wandb=true needs the wandb package (pip install wandb)"
+
+
+def import_wandb():
+    """The wandb module, imported only when asked for; ImportError if absent."""
+    import wandb
+
+    return wandb
+
+
+class WandbSink:
+    """Weights & Biases: the config at init, one `log` per evaluation step with
+    the same scalars as TensorBoard (step = env steps per seed), the summary's
+    headline numbers at `finish`. Its files go to <folder>/wandb; the run id is
+    kept in <folder>/wandb_id.txt so a resumed run continues the same W&B run."""
+
+    def __init__(self, folder: Path, cfg, name: str = ""):
+        wandb = import_wandb()
+        id_file = folder / "wandb_id.txt"
+        run_id = id_file.read_text().strip() if id_file.is_file() else None
+        (folder / "wandb").mkdir(exist_ok=True)
+        self.run = wandb.init(
+            project=cfg.wandb_project, entity=cfg.wandb_entity or None,
+            name=cfg.wandb_name or name or folder.name, config=config_record(cfg),
+            dir=str(folder), id=run_id, resume="allow" if run_id else None,
+        )
+        if run_id is None and getattr(self.run, "id", None):
+            id_file.write_text(f"{self.run.id}\n")
+
+    def log(self, rows: list[dict]) -> None:
+        """Rows of one evaluation step (any seeds)."""
+        if rows:
+            self.run.log(scalars(rows), step=int(rows[0]["env_step"]))
+
+    def finish(self, summary: dict | None = None, exit_code: int | None = None) -> None:
+        if summary:
+            self.run.summary.update({k: v for k, v in summary.items()
+                                     if isinstance(v, (int, float)) and not isinstance(v, bool)
+                                     and np.isfinite(v)})
+        self.run.finish(exit_code=exit_code)
 
 
 def read_metrics(folder) -> list[dict]:
@@ -123,19 +173,19 @@ def keep_last_finite(folder: Path) -> Path | None:
     return dst
 
 
-def load_checkpoint(folder: Path, like_state) -> tuple[object, dict]:
-    """Restore onto the structure, shapes and shardings of `like_state`."""
+def load_checkpoint(folder: Path, like_state, name: str = "checkpoint") -> tuple[object, dict]:
+    """Restore <folder>/<name> (e.g. checkpoint_last_finite) onto the structure,
+    shapes and shardings of `like_state`."""
     import jax
     import orbax.checkpoint as ocp
 
     like = _storable(like_state)
     abstract = jax.tree_util.tree_map(ocp.utils.to_shape_dtype_struct, like)
-    stored = ocp.StandardCheckpointer().restore((folder / "checkpoint" / "state").absolute(),
-                                                abstract)
+    stored = ocp.StandardCheckpointer().restore((folder / name / "state").absolute(), abstract)
     leaves, treedef = jax.tree_util.tree_flatten(like_state)
     leaves = [stored.get(str(i), x) for i, x in enumerate(leaves)]
     return jax.tree_util.tree_unflatten(treedef, leaves), read_json(
-        folder / "checkpoint" / "progress.json")
+        folder / name / "progress.json")
 
 
 def _storable(state) -> dict:

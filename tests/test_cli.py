@@ -25,6 +25,7 @@ def cli(*args, cwd=None):
     (["algo=ppo"], "algo='ppo'"),
     (["seeds"], "expected key=value"),
     (["beta=1.5"], "beta=1.5"),
+    (["progress=fancy"], "progress='fancy': allowed: auto, bar, lines, off"),
 ])
 def test_bad_input_one_line_exit_2_no_folder(tmp_path, args, needle):
     out = tmp_path / "run"
