@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: install run test lint clean
+.PHONY: install run test lint clean viewer-assets
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -23,6 +23,17 @@ test: $(STAMP)
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check jbtd3 tests experiments
+
+# Optional: local copies of the scripts Brax's viewer page loads (three.js, lil-gui,
+# pako, the versions Brax asks for), so `python -m jbtd3.render` writes a page that
+# works offline. Needs npm and the npm registry.
+VIEWER_ASSETS := .viewer-assets
+viewer-assets: $(VIEWER_ASSETS)/.installed
+
+$(VIEWER_ASSETS)/.installed:
+	npm install --prefix $(VIEWER_ASSETS) --no-save --no-audit --no-fund --loglevel=error \
+		three@0.150.1 lil-gui@0.18.0 pako@2.1.0
+	touch $@
 
 clean:
 	rm -rf $(VENV) .pytest_cache

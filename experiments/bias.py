@@ -65,21 +65,34 @@ def main(argv=None) -> int:
 
 
 def draw(records: dict, path: Path) -> None:
+    """Top: estimate (mean of critics) and true return; bottom: their difference,
+    with the min-of-critics estimate's dashed."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, len(records), figsize=(5 * len(records), 4), squeeze=False)
-    for ax, (env, rec) in zip(axes[0], records.items()):
+    fig, axes = plt.subplots(2, len(records), figsize=(5 * len(records), 7), squeeze=False)
+    for j, (env, rec) in enumerate(records.items()):
         steps = np.array(rec["probe_steps"])
+        top, low = axes[0][j], axes[1][j]
         for name, s in rec["settings"].items():
-            est, true = np.array(s["q_mean"]).mean(0), np.array(s["true_return"]).mean(0)
-            (line,) = ax.plot(steps, est, label=f"{name}: estimate")
-            ax.plot(steps, true, ls="--", color=line.get_color(), label=f"{name}: true")
-        ax.set(xlabel="env steps", ylabel="value", title=f"{env}: critic estimate vs true return")
-        ax.grid(alpha=0.3)
+            est, true = np.array(s["q_mean"]), np.array(s["true_return"])
+            (line,) = top.plot(steps, est.mean(0), label=f"{name}: estimate")
+            top.plot(steps, true.mean(0), ls=":", color=line.get_color(), label=f"{name}: true")
+            bias = est - true
+            low.plot(steps, bias.mean(0), color=line.get_color(), label=f"{name}: mean of critics")
+            low.fill_between(steps, bias.mean(0) - bias.std(0) / 2, bias.mean(0) + bias.std(0) / 2,
+                             color=line.get_color(), alpha=0.15)
+            low.plot(steps, (np.array(s["q_min"]) - true).mean(0), ls="--",
+                     color=line.get_color(), label=f"{name}: min of critics")
+        low.axhline(0.0, color="k", lw=0.8)
+        top.set(ylabel="value", title=f"{env}: critic estimate vs true return")
+        low.set(xlabel="env steps", ylabel="estimate - true (mean +- std/2 over seeds)")
+        top.grid(alpha=0.3)
+        low.grid(alpha=0.3)
     axes[0][0].legend(fontsize=7)
+    axes[1][0].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
 

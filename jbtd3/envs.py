@@ -83,7 +83,9 @@ def brax_env(name: str, physics: str = "fast") -> Env:
         info = jax.tree_util.tree_map(jnp.zeros_like, template.info)
         return template.__class__(ps, obs, zero, zero, metrics, info), obs
 
-    return Env(name, env.observation_size, env.action_size, reset, step, sim_state, restore)
+    # env.observation_size would run an un-jitted MJX reset (~30 s on a CPU)
+    obs_size = template.obs.shape[-1]
+    return Env(name, obs_size, env.action_size, reset, step, sim_state, restore)
 
 
 def _brax_obs(env, pipeline_state):
