@@ -89,8 +89,9 @@ def draw(records: dict, path: Path) -> None:
         low.axhline(0.0, color="k", lw=0.8)
         top.set(ylabel="value", title=f"{env}: critic estimate vs true return")
         low.set(xlabel="env steps", ylabel="estimate - true (mean +- std/2 over seeds)")
-        top.grid(alpha=0.3)
-        low.grid(alpha=0.3)
+        for ax in (top, low):
+            ax.grid(alpha=0.3)
+            ax.xaxis.set_major_formatter(lambda x, _: f"{x / 1000:g}k")
     axes[0][0].legend(fontsize=7)
     axes[1][0].legend(fontsize=7)
     fig.tight_layout()
