@@ -5,8 +5,8 @@ compiled program of (6 settings x seeds) members (experiments/grid.py).
         seeds=10 num_envs=16 --out experiments/results/fig4
 
 Writes per env <out>/<env>/results.json (eval and beta curves per setting and
-seed, Table 1 statistics, compile and wall time, card) and summary.md, and
-<out>/fig4.png (one panel per env) with <out>/summary.md.
+seed, Table 1 statistics, compile and wall time, card), and <out>/fig4.png (one
+panel per env) with <out>/summary.md, both rebuilt after each env finishes.
 """
 
 from __future__ import annotations
@@ -30,12 +30,12 @@ def summarize(env, cfg, res, settings, command) -> tuple[dict, list[str]]:
               "members": res["members"], "compile_s": res["compile_s"],
               "wall_s": res["wall_s"], "command": command,
               "eval_steps": res["eval_steps"].tolist(), "settings": {}}
-    lines = [f"| {env} | setting | max eval (mean +- std) | max of mean | final | final beta |"]
+    lines = []
     for i, (name, _, _) in enumerate(settings):
         s = stats.summarize(res["eval"][i])
         record["settings"][name] = {"eval": res["eval"][i].tolist(),
                                     "beta": res["beta"][i].tolist(), **s}
-        lines.append(f"| | {name} | {s['table1_mean']:.1f} +- {s['table1_std']:.1f} | "
+        lines.append(f"| {env} | {name} | {s['table1_mean']:.1f} +- {s['table1_std']:.1f} | "
                      f"{s['max_of_mean']:.1f} | {s['final_mean']:.1f} | "
                      f"{res['beta'][i][:, -1].mean():.3f} |")
     return record, lines
@@ -46,20 +46,22 @@ def main(argv=None) -> int:
     out = Path(args.out)
     command = "python experiments/beta_ablation.py " + " ".join(sys.argv[1:] if argv is None
                                                                  else argv)
-    records, table = {}, []
+    records = {}
+    table = ["| env | setting | max eval (mean +- std) | max of mean | final | final beta |",
+             "|---" * 6 + "|"]
     for env, cfg in cfgs.items():
         res = grid.run_grid(cfg, SETTINGS, cfg.seeds)
         record, lines = summarize(env, cfg, res, SETTINGS, command)
         (out / env).mkdir(parents=True, exist_ok=True)
         (out / env / "results.json").write_text(json.dumps(record, indent=1) + "\n")
         records[env] = record
-        table += lines[1:] if table else lines[:1] + ["|---" * 6 + "|"] + lines[1:]
-    head = ", ".join(f"{e}: {r['members']} members, {r['env_steps']:,} steps, "
-                     f"{r['wall_s']:.0f} s" for e, r in records.items())
-    text = f"Fig. 4 ablation on {grid.device_kind()} ({head}); `{command}`\n\n" + \
-        "\n".join(table) + "\n"
-    (out / "summary.md").write_text(text)
-    draw(records, out / "fig4.png")
+        table += lines
+        head = ", ".join(f"{e}: {r['members']} members, {r['env_steps']:,} steps, "
+                         f"{r['wall_s']:.0f} s" for e, r in records.items())
+        text = f"Fig. 4 ablation on {grid.device_kind()} ({head}); `{command}`\n\n" + \
+            "\n".join(table) + "\n"
+        (out / "summary.md").write_text(text)
+        draw(records, out / "fig4.png")
     print(text)
     return 0
 

@@ -6,7 +6,8 @@ beta off the bounds, and which learns better.
         --out experiments/results/beta_step
 
 Writes <out>/<env>/results.json, <out>/summary.md and <out>/beta_step.png (beta
-and eval return over training, one column per env).
+and eval return over training, one column per env), rebuilt after each env.
+"Time at a bound" counts chunk ends from each seed's first beta update on.
 """
 
 from __future__ import annotations
@@ -23,9 +24,18 @@ from jbtd3 import stats
 SETTINGS = [("literal step", 0.5, 0.05, "literal"), ("normalized step", 0.5, 0.05, "normalized")]
 
 
-def at_bounds(beta: np.ndarray, tol: float = 1e-3) -> float:
-    """Fraction of (seed, chunk) entries with beta within tol of 0 or 1."""
-    return float(np.mean((beta <= tol) | (beta >= 1 - tol)))
+def at_bounds(beta: np.ndarray, start: float = 0.5, tol: float = 1e-3) -> float:
+    """Fraction of chunk ends with beta within tol of 0 or 1, over [seeds, chunks],
+    counting each seed from its first chunk whose beta has left `start` (warm-up
+    and the chunks before the first beta update are left out)."""
+    hits, total = 0, 0
+    for b in np.asarray(beta):
+        moved = np.flatnonzero(np.abs(b - start) > 1e-6)
+        if moved.size:
+            b = b[moved[0]:]
+            hits += int(np.sum((b <= tol) | (b >= 1 - tol)))
+            total += b.size
+    return hits / max(total, 1)
 
 
 def main(argv=None) -> int:
@@ -53,11 +63,12 @@ def main(argv=None) -> int:
         (out / env).mkdir(parents=True, exist_ok=True)
         (out / env / "results.json").write_text(json.dumps(rec, indent=1) + "\n")
         records[env] = rec
-    head = ", ".join(f"{e}: {r['members']} members, {r['eval_steps'][-1]:,} steps, "
-                     f"{r['wall_s']:.0f} s" for e, r in records.items())
-    text = f"Beta step on {grid.device_kind()} ({head}); `{command}`\n\n" + "\n".join(lines) + "\n"
-    (out / "summary.md").write_text(text)
-    draw(records, out / "beta_step.png")
+        head = ", ".join(f"{e}: {r['members']} members, {r['eval_steps'][-1]:,} steps, "
+                         f"{r['wall_s']:.0f} s" for e, r in records.items())
+        text = (f"Beta step on {grid.device_kind()} ({head}); `{command}`\n\n"
+                + "\n".join(lines) + "\n")
+        (out / "summary.md").write_text(text)
+        draw(records, out / "beta_step.png")
     print(text)
     return 0
 

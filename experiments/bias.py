@@ -8,7 +8,10 @@ pair's stored simulator state (jbtd3/bias.py).
     python experiments/bias.py --envs hopper,walker2d,halfcheetah seeds=5 \
         num_envs=16 --out experiments/results/fig1
 
-Writes <out>/<env>/results.json, <out>/summary.md and <out>/fig1.png.
+Writes <out>/<env>/results.json, <out>/summary.md and <out>/fig1.png, rebuilt
+after each env. A probe also runs after the last training chunk, so the last
+column of the summary is the end of training. algo is BTD3's code path (the
+settings give beta); SAC's soft Q would not compare with these returns.
 """
 
 from __future__ import annotations
@@ -54,12 +57,12 @@ def main(argv=None) -> int:
         (out / env).mkdir(parents=True, exist_ok=True)
         (out / env / "results.json").write_text(json.dumps(rec, indent=1) + "\n")
         records[env] = rec
-    head = ", ".join(f"{e}: {r['members']} members, {r['probe_steps'][-1]:,} steps, "
-                     f"{r['wall_s']:.0f} s" for e, r in records.items())
-    text = f"Fig. 1 bias probe on {grid.device_kind()} ({head}); `{command}`\n\n" + \
-        "\n".join(lines) + "\n"
-    (out / "summary.md").write_text(text)
-    draw(records, out / "fig1.png")
+        head = ", ".join(f"{e}: {r['members']} members, {r['probe_steps'][-1]:,} steps, "
+                         f"{r['wall_s']:.0f} s" for e, r in records.items())
+        text = f"Fig. 1 bias probe on {grid.device_kind()} ({head}); `{command}`\n\n" + \
+            "\n".join(lines) + "\n"
+        (out / "summary.md").write_text(text)
+        draw(records, out / "fig1.png")
     print(text)
     return 0
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -18,23 +19,39 @@ import numpy as np
 from jbtd3 import bias, config, envs, parallel
 from jbtd3.train import make_train
 
+FIXED_KEYS = ("algo", "beta", "beta_lr", "beta_step")  # the settings set these
+
 
 def parse(argv, description: str, default_out: str, **extra):
-    """--out, --envs and the script's own options, then key=value overrides.
-    Returns (args, {env: Config}); a bad override exits 2 with one line."""
+    """--out, --envs, --force and the script's own options, then key=value
+    overrides. Returns (args, {env: Config}). Bad input exits 2 with one line:
+    a bad override, a key the settings fix (algo is BTD3's code path; beta,
+    beta_lr and beta_step come from the settings), or a non-empty --out
+    without --force (results already written are never mixed with new ones)."""
     p = argparse.ArgumentParser(description=description)
     p.add_argument("--out", default=default_out)
-    p.add_argument("--envs", default="", help="comma list; default: env= or the preset's env")
+    p.add_argument("--envs", default="", help="comma list; default: env= or hopper")
+    p.add_argument("--force", action="store_true", help="write into a non-empty --out")
     for name, (kind, default, text) in extra.items():
         p.add_argument(f"--{name.replace('_', '-')}", type=kind, default=default, help=text)
     args, rest = p.parse_known_args(argv)
+
+    def fail(msg):
+        print(f"{p.prog}: error: {msg}", file=sys.stderr)
+        sys.exit(2)
+
     try:
         over = config.parse_overrides(rest)
+        fixed = [k for k in FIXED_KEYS if k in over]
+        if fixed:
+            fail(f"{', '.join(fixed)}: set by this script's settings, not on the command line")
         names = args.envs.split(",") if args.envs else [over.get("env", "hopper")]
         cfgs = {e: config.resolve({**over, "env": e, **extra_overrides(args)}) for e in names}
     except config.ConfigError as e:
-        print(f"{p.prog}: error: {e}", file=sys.stderr)
-        sys.exit(2)
+        fail(str(e))
+    out = Path(args.out)
+    if out.exists() and (not out.is_dir() or any(out.iterdir())) and not args.force:
+        fail(f"{out} exists and is not empty (use --force to write into it)")
     return args, cfgs
 
 
@@ -49,7 +66,7 @@ def run_grid(cfg, settings, seeds: int, probe_every: int = 0, probe_pairs: int =
     settings x seeds (the same seed keys for every setting). Returns numpy
     arrays shaped [S, seeds, ...]: eval [.., evals], beta [.., chunks], and with
     probe_every > 0 the probe's q_mean / q_min / true_return [.., probes] at
-    probe_steps."""
+    probe_steps (every probe_every chunks and after the last training chunk)."""
     env = envs.make_env(cfg.env, cfg.physics)
     trainer = make_train(cfg, env)
     n_set = len(settings)
@@ -81,7 +98,7 @@ def run_grid(cfg, settings, seeds: int, probe_every: int = 0, probe_pairs: int =
         state, m, ret = chunk(state, np.int32(c))
         if c < cfg.num_chunks:
             betas.append(np.asarray(m.beta))
-            if probe is not None and (c + 1) % probe_every == 0:
+            if probe is not None and ((c + 1) % probe_every == 0 or c == cfg.num_chunks - 1):
                 probe_key, k = jax.random.split(probe_key)
                 out = probe(state, jax.random.split(k, n_set * seeds))
                 probes.append(jax.tree_util.tree_map(np.asarray, out))

@@ -10,7 +10,8 @@ resumed. The table (table1.md, table1.json) reports per cell the paper's
 statistic (mean +- std over seeds of each seed's max evaluation), the TD3
 paper's (max over time of the seed-mean curve) and the final evaluation; the
 best mean per env is bold. From the same run folders: fig3.png (learning
-curves, mean over seeds with half-std shading, uniform filter of 15, every
+curves, mean over seeds with half-std shading, uniform filter of 15 (narrower
+for runs of fewer than 120 evaluations: a eighth of their length), every
 algorithm, a panel per env) and fig2.png (BTD3's beta, mean over seeds, per env).
 """
 

@@ -1,9 +1,10 @@
 """The value-bias probe of Fig. 1: critic estimates against true discounted returns.
 
 Sample (s, a) pairs from the replay buffer (stored with their simulator state,
-`store_sim_state=true`), rebuild each env state from it, take the stored action,
-then follow the current deterministic policy and sum discounted rewards until
-the env terminates or `horizon` steps pass. All pairs roll out in one vmapped
+`store_sim_state=true`), rebuild each env state from it, take the stored action
+(its stored reward counts for that step), then follow the current deterministic
+policy and sum discounted rewards until the env terminates or `horizon` steps
+pass. All pairs roll out in one vmapped
 scan. The critics' estimates of the same pairs are reported both ways: the mean
 of the critics (what BTD3's actor maximizes) and their min (TD3's convention).
 
@@ -33,21 +34,30 @@ class BiasProbe(NamedTuple):
     pairs: jax.Array  # [], int32: pairs probed (0 when the buffer is empty)
 
 
-def true_returns(env: Env, actor, sim, action, gamma, horizon: int) -> jax.Array:
+def true_returns(env: Env, actor, sim, action, reward, terminal, gamma,
+                 horizon: int) -> jax.Array:
     """Discounted return of taking `action` [N, A] in the states `sim` [N, S], then
-    the deterministic policy `actor`, for at most `horizon` steps: [N]."""
+    the deterministic policy `actor`, for at most `horizon` steps: [N].
+
+    The first step's `reward` and `terminal` [N] are the stored ones: Brax's
+    forward rewards read body positions, which after a training step lag q by one
+    physics substep but are exact in a restored state, so re-computing that one
+    reward would differ from the one the critics learned from. The next state is
+    the restored state stepped (the dynamics read only q and qd). After an
+    episode terminates its rewards are masked with `where`, so a fallen body's
+    later (possibly non-finite) physics cannot leak into the sum."""
     if env.restore is None:
         raise ValueError(f"env {env.name!r} cannot rebuild a state (no restore)")
     state, _ = jax.vmap(env.restore)(sim)
-    state, obs, reward, term = jax.vmap(env.step)(state, action)
-    alive = 1.0 - term.astype(jnp.float32)
+    state, obs, _, _ = jax.vmap(env.step)(state, action)
+    alive = terminal <= 0
 
     def step(carry, _):
         state, obs, ret, alive, disc = carry
         a = networks.actor_apply(actor, obs)
-        state, obs, reward, term = jax.vmap(env.step)(state, a)
-        ret = ret + alive * disc * reward
-        return (state, obs, ret, alive * (1.0 - term.astype(jnp.float32)), disc * gamma), None
+        state, obs, r, term = jax.vmap(env.step)(state, a)
+        ret = ret + jnp.where(alive, disc * r, 0.0)
+        return (state, obs, ret, alive & (term <= 0), disc * gamma), None
 
     init = (state, obs, reward.astype(jnp.float32), alive, jnp.float32(gamma))
     (_, _, ret, _, _), _ = jax.lax.scan(step, init, None, length=horizon - 1)
@@ -60,11 +70,16 @@ def probe(env: Env, agent, buffer: ReplayState, key, pairs: int, horizon: int) -
         raise ValueError("the bias probe needs store_sim_state=true")
     batch = replay.sample(buffer, key, pairs)
     q = networks.critic_apply(agent.critic, batch.obs, batch.action)  # [K, N]
-    true = true_returns(env, agent.actor, batch.sim, batch.action, agent.hyper.gamma, horizon)
-    filled = (buffer.rows > 0).astype(jnp.float32)
+    true = true_returns(env, agent.actor, batch.sim, batch.action, batch.reward,
+                        batch.terminal, agent.hyper.gamma, horizon)
+    filled = buffer.rows > 0
+
+    def mean(x):
+        return jnp.where(filled, jnp.mean(x), 0.0)
+
     return BiasProbe(
-        q_mean=jnp.mean(q.mean(0)) * filled,
-        q_min=jnp.mean(q.min(0)) * filled,
-        true_return=jnp.mean(true) * filled,
+        q_mean=mean(q.mean(0)),
+        q_min=mean(q.min(0)),
+        true_return=mean(true),
         pairs=jnp.where(buffer.rows > 0, pairs, 0).astype(jnp.int32),
     )

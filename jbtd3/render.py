@@ -28,6 +28,7 @@ import base64
 import functools
 import html
 import json
+import math
 import os
 import re
 import shutil
@@ -134,7 +135,11 @@ def best_seed(rows: list[dict], seeds: int) -> int:
     if not complete:
         raise RenderError("no evaluation of every seed in metrics*.jsonl to pick the best seed")
     last = by_step[max(complete)]
-    return max(range(seeds), key=lambda s: last[s])
+    finite = [s for s in range(seeds) if last[s] is not None and math.isfinite(last[s])]
+    if not finite:
+        raise RenderError("every seed's last evaluation is non-finite; pick one with "
+                          "--seed-index")
+    return max(finite, key=lambda s: last[s])
 
 
 def pick_seed(folder: Path, seeds: int, choice: str) -> int:
@@ -142,8 +147,12 @@ def pick_seed(folder: Path, seeds: int, choice: str) -> int:
     from jbtd3 import logio
 
     if choice == "best":
-        rows = [r for p in sorted(folder.glob("metrics*.jsonl"))
-                for r in logio.read_metrics_file(p) if "eval_return" in r]
+        rows = []
+        for p in sorted(folder.glob("metrics*.jsonl")):
+            try:
+                rows += [r for r in logio.read_metrics_file(p) if "eval_return" in r]
+            except (json.JSONDecodeError, OSError) as e:
+                raise RenderError(f"{str(p)!r}: unreadable ({e})") from None
         return best_seed(rows, seeds)
     if choice.isdigit() and int(choice) < seeds:
         return int(choice)
@@ -500,6 +509,10 @@ def main(argv: list[str] | None = None) -> int:
         return render(args)
     except RenderError as e:
         print(f"jbtd3.render: error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:  # e.g. --out names a file, a disk full, a missing asset file
+        print(f"jbtd3.render: error: {e.strerror or e}: {e.filename or ''}".rstrip(": "),
+              file=sys.stderr)
         return 2
 
 

@@ -237,8 +237,8 @@ def main(argv: list[str] | None = None) -> int:
         if sink is not None:
             sink.finish(exit_code=1)
         raise
-    if sink is not None:
-        sink.finish(summary)
+    if sink is not None:  # a Ctrl-C stop (130) shows as such in W&B
+        sink.finish(summary, exit_code=code or None)
     return code
 
 

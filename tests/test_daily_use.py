@@ -94,7 +94,8 @@ def test_wandb_logs_what_tensorboard_gets(tmp_path, monkeypatch, capsys, ctrl_c)
 
     kinds = [c[0] for c in fake.calls]
     assert kinds[0] == "init" and kinds[-1] == "finish" and kinds.count("finish") == 1
-    assert kinds.count("init") == 1 and fake.calls[-1] == ("finish", None)
+    # an interrupted run is marked with its exit status, a finished one as a success
+    assert kinds.count("init") == 1 and fake.calls[-1] == ("finish", 130 if ctrl_c else None)
     init = fake.calls[0][1]
     assert init["project"] == "proj" and init["entity"] is None and init["name"] == "run"
     assert init["dir"] == str(out)

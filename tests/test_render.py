@@ -49,6 +49,11 @@ def test_frame_stride_and_best_seed():
     assert render.best_seed(rows, 3) == 1  # step 200 lacks seed 2: step 100 decides
     with pytest.raises(render.RenderError):
         render.best_seed([], 2)
+    diverged = [{"seed": 0, "env_step": 0, "eval_return": float("nan")},
+                {"seed": 1, "env_step": 0, "eval_return": -5.0}]
+    assert render.best_seed(diverged, 2) == 1  # a NaN seed is never "best"
+    with pytest.raises(render.RenderError, match="non-finite"):
+        render.best_seed(diverged[:1], 1)
 
 
 def test_page_template_and_import_map():

@@ -1,0 +1,83 @@
+"""The figure scripts end to end on the toy envs (tiny budgets), and their refusals."""
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
+
+import beta_ablation  # noqa: E402
+import beta_step  # noqa: E402
+import bias as bias_script  # noqa: E402
+
+TINY = ["total_steps=2000", "eval_every=1000", "warmup_steps=300", "seeds=2"]
+
+
+def test_bias_script_probes_at_the_end_of_training(tmp_path):
+    out = tmp_path / "fig1"
+    # probe-every 5 > the 2 chunks: the probe after the last chunk still runs
+    assert bias_script.main(["--envs", "point", *TINY, "--probe-every", "5", "--pairs", "16",
+                             "--horizon", "10", "--out", str(out)]) == 0
+    rec = json.loads((out / "point" / "results.json").read_text())
+    assert rec["probe_steps"] == [2000]
+    for s in rec["settings"].values():
+        assert np.array(s["true_return"]).shape == (2, 1)
+        assert np.isfinite(s["q_mean"]).all() and np.isfinite(s["true_return"]).all()
+    rows = [x for x in (out / "summary.md").read_text().splitlines() if x.startswith("| point")]
+    assert len(rows) == 3
+    assert (out / "fig1.png").stat().st_size > 0
+
+
+def test_beta_ablation_two_envs_one_table(tmp_path):
+    out = tmp_path / "fig4"
+    assert beta_ablation.main(["--envs", "point,pendulum", *TINY, "--out", str(out)]) == 0
+    text = (out / "summary.md").read_text()
+    for env in ("point", "pendulum"):
+        assert sum(x.startswith(f"| {env} |") for x in text.splitlines()) == 6
+        rec = json.loads((out / env / "results.json").read_text())
+        learned = np.array(rec["settings"]["learned"]["beta"])
+        fixed = np.array(rec["settings"]["beta=0.25"]["beta"])
+        assert np.all(fixed == 0.25)  # fixed settings stay put in the same program
+        assert learned.shape == fixed.shape
+    assert (out / "fig4.png").is_file()
+
+
+def test_beta_step_script(tmp_path):
+    out = tmp_path / "bs"
+    assert beta_step.main(["--envs", "point", *TINY, "--out", str(out)]) == 0
+    rec = json.loads((out / "point" / "results.json").read_text())
+    assert set(rec["settings"]) == {"literal step", "normalized step"}
+    assert (out / "beta_step.png").is_file()
+
+
+def test_at_bounds_counts_from_the_first_update():
+    beta = np.array([[0.5, 0.5, 0.0, 0.0, 0.3],    # from index 2: 2 of 3 at a bound
+                     [0.5, 1.0, 0.7, 0.2, 1.0]])   # from index 1: 2 of 4
+    assert beta_step.at_bounds(beta) == pytest.approx(4 / 7)
+    assert beta_step.at_bounds(np.full((2, 3), 0.5)) == 0.0
+
+
+@pytest.mark.parametrize("args, msg", [
+    (["algo=td3"], "algo: set by this script's settings"),
+    (["beta=0.3", "beta_lr=0"], "beta, beta_lr: set by this script's settings"),
+    (["total_steps=-1"], "total_steps=-1"),
+])
+def test_scripts_refuse_bad_input_in_one_line(tmp_path, capsys, args, msg):
+    with pytest.raises(SystemExit) as e:
+        beta_ablation.main(["--envs", "point", *args, "--out", str(tmp_path / "x")])
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert msg in err and len(err.splitlines()) == 1
+
+
+def test_scripts_never_write_into_a_non_empty_folder(tmp_path, capsys):
+    out = tmp_path / "taken"
+    out.mkdir()
+    (out / "results.json").write_text("{}")
+    with pytest.raises(SystemExit) as e:
+        bias_script.main(["--envs", "point", *TINY, "--out", str(out)])
+    assert e.value.code == 2 and "--force" in capsys.readouterr().err
+    assert (out / "results.json").read_text() == "{}"
