@@ -11,7 +11,6 @@ panel per env) with <out>/summary.md, both rebuilt after each env finishes.
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
@@ -44,24 +43,17 @@ def summarize(env, cfg, res, settings, command) -> tuple[dict, list[str]]:
 def main(argv=None) -> int:
     args, cfgs = grid.parse(argv, "Fig. 4 beta ablation", "experiments/results/fig4")
     out = Path(args.out)
-    command = "python experiments/beta_ablation.py " + " ".join(sys.argv[1:] if argv is None
-                                                                 else argv)
+    command = grid.command("beta_ablation.py", argv)
     records = {}
     table = ["| env | setting | max eval (mean +- std) | max of mean | final | final beta |",
              "|---" * 6 + "|"]
     for env, cfg in cfgs.items():
         res = grid.run_grid(cfg, SETTINGS, cfg.seeds)
         record, lines = summarize(env, cfg, res, SETTINGS, command)
-        (out / env).mkdir(parents=True, exist_ok=True)
-        (out / env / "results.json").write_text(json.dumps(record, indent=1) + "\n")
         records[env] = record
         table += lines
-        head = ", ".join(f"{e}: {r['members']} members, {r['env_steps']:,} steps, "
-                         f"{r['wall_s']:.0f} s" for e, r in records.items())
-        text = f"Fig. 4 ablation on {grid.device_kind()} ({head}); `{command}`\n\n" + \
-            "\n".join(table) + "\n"
-        (out / "summary.md").write_text(text)
-        draw(records, out / "fig4.png")
+        text = grid.save(out, env, records, "Fig. 4 ablation", command, table, draw,
+                         "fig4.png")
     print(text)
     return 0
 

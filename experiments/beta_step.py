@@ -12,7 +12,6 @@ and eval return over training, one column per env), rebuilt after each env.
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
@@ -42,8 +41,7 @@ def main(argv=None) -> int:
     args, cfgs = grid.parse(argv, "literal vs normalized beta step",
                             "experiments/results/beta_step")
     out = Path(args.out)
-    command = "python experiments/beta_step.py " + " ".join(sys.argv[1:] if argv is None
-                                                              else argv)
+    command = grid.command("beta_step.py", argv)
     records = {}
     lines = ["| env | beta step | time at a bound | final beta (mean +- std) | max eval "
              "(mean +- std) | final eval |", "|---" * 6 + "|"]
@@ -60,15 +58,10 @@ def main(argv=None) -> int:
             lines.append(f"| {env} | {name} | {at_bounds(b):.0%} | {b[:, -1].mean():.3f} +- "
                          f"{b[:, -1].std():.3f} | {s['table1_mean']:.1f} +- "
                          f"{s['table1_std']:.1f} | {s['final_mean']:.1f} |")
-        (out / env).mkdir(parents=True, exist_ok=True)
-        (out / env / "results.json").write_text(json.dumps(rec, indent=1) + "\n")
+        rec["env_steps"] = int(res["eval_steps"][-1])
         records[env] = rec
-        head = ", ".join(f"{e}: {r['members']} members, {r['eval_steps'][-1]:,} steps, "
-                         f"{r['wall_s']:.0f} s" for e, r in records.items())
-        text = (f"Beta step on {grid.device_kind()} ({head}); `{command}`\n\n"
-                + "\n".join(lines) + "\n")
-        (out / "summary.md").write_text(text)
-        draw(records, out / "beta_step.png")
+        text = grid.save(out, env, records, "Beta step", command, lines, draw,
+                         "beta_step.png")
     print(text)
     return 0
 

@@ -16,7 +16,6 @@ settings give beta); SAC's soft Q would not compare with these returns.
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
@@ -38,7 +37,7 @@ def main(argv=None) -> int:
               file=sys.stderr)
         return 2
     out = Path(args.out)
-    command = "python experiments/bias.py " + " ".join(sys.argv[1:] if argv is None else argv)
+    command = grid.command("bias.py", argv)
     records = {}
     lines = ["| env | setting | final estimate (mean of critics) | min of critics | true return "
              "| bias (mean - true) |", "|---" * 6 + "|"]
@@ -54,15 +53,10 @@ def main(argv=None) -> int:
             rec["settings"][name] = s
             qm, qn, tr = (res[k][i][:, -1].mean() for k in ("q_mean", "q_min", "true_return"))
             lines.append(f"| {env} | {name} | {qm:.1f} | {qn:.1f} | {tr:.1f} | {qm - tr:+.1f} |")
-        (out / env).mkdir(parents=True, exist_ok=True)
-        (out / env / "results.json").write_text(json.dumps(rec, indent=1) + "\n")
+        rec["env_steps"] = int(res["probe_steps"][-1])
         records[env] = rec
-        head = ", ".join(f"{e}: {r['members']} members, {r['probe_steps'][-1]:,} steps, "
-                         f"{r['wall_s']:.0f} s" for e, r in records.items())
-        text = f"Fig. 1 bias probe on {grid.device_kind()} ({head}); `{command}`\n\n" + \
-            "\n".join(lines) + "\n"
-        (out / "summary.md").write_text(text)
-        draw(records, out / "fig1.png")
+        text = grid.save(out, env, records, "Fig. 1 bias probe", command, lines, draw,
+                         "fig1.png")
     print(text)
     return 0
 

@@ -8,6 +8,7 @@ beta are the same program with different data: the grid is one wider vmap axis.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from pathlib import Path
@@ -125,3 +126,24 @@ def run_grid(cfg, settings, seeds: int, probe_every: int = 0, probe_pairs: int =
 
 def device_kind() -> str:
     return jax.devices()[0].device_kind
+
+
+def command(script: str, argv) -> str:
+    """The command line that made a result, for its summary."""
+    return f"python experiments/{script} " + " ".join(sys.argv[1:] if argv is None else argv)
+
+
+def save(out: Path, env: str, records: dict, title: str, cmd: str, lines: list[str],
+         draw, figure: str) -> str:
+    """Write records[env] to <out>/<env>/results.json, then rebuild <out>/summary.md
+    (title, card, per-env members / steps / wall time, command, table `lines`)
+    and the figure from every record so far, so a run cut short keeps what it
+    finished. Records need members, env_steps and wall_s. Returns the summary."""
+    (out / env).mkdir(parents=True, exist_ok=True)
+    (out / env / "results.json").write_text(json.dumps(records[env], indent=1) + "\n")
+    head = ", ".join(f"{e}: {r['members']} members, {r['env_steps']:,} steps, "
+                     f"{r['wall_s']:.0f} s" for e, r in records.items())
+    text = f"{title} on {device_kind()} ({head}); `{cmd}`\n\n" + "\n".join(lines) + "\n"
+    (out / "summary.md").write_text(text)
+    draw(records, out / figure)
+    return text
