@@ -24,11 +24,7 @@ SETTINGS = [("beta=0 (TD3 target)", 0.0, 0.0), ("beta=0.25", 0.25, 0.0), ("beta=
 
 
 def summarize(env, cfg, res, settings, command) -> tuple[dict, list[str]]:
-    record = {"env": env, "seeds": cfg.seeds, "env_steps": int(res["eval_steps"][-1]),
-              "num_envs": cfg.num_envs, "device": grid.device_kind(), "programs": 1,
-              "members": res["members"], "compile_s": res["compile_s"],
-              "wall_s": res["wall_s"], "command": command,
-              "eval_steps": res["eval_steps"].tolist(), "settings": {}}
+    record = grid.record(env, cfg, res, command)
     lines = []
     for i, (name, _, _) in enumerate(settings):
         s = stats.summarize(res["eval"][i])

@@ -47,9 +47,7 @@ def main(argv=None) -> int:
              "(mean +- std) | final eval |", "|---" * 6 + "|"]
     for env, cfg in cfgs.items():
         res = grid.run_grid(cfg, SETTINGS, cfg.seeds)
-        rec = {"env": env, "seeds": cfg.seeds, "device": grid.device_kind(),
-               "members": res["members"], "compile_s": res["compile_s"], "wall_s": res["wall_s"],
-               "command": command, "eval_steps": res["eval_steps"].tolist(), "settings": {}}
+        rec = grid.record(env, cfg, res, command)
         for i, (name, *_) in enumerate(SETTINGS):
             s = stats.summarize(res["eval"][i])
             b = res["beta"][i]
@@ -58,7 +56,6 @@ def main(argv=None) -> int:
             lines.append(f"| {env} | {name} | {at_bounds(b):.0%} | {b[:, -1].mean():.3f} +- "
                          f"{b[:, -1].std():.3f} | {s['table1_mean']:.1f} +- "
                          f"{s['table1_std']:.1f} | {s['final_mean']:.1f} |")
-        rec["env_steps"] = int(res["eval_steps"][-1])
         records[env] = rec
         text = grid.save(out, env, records, "Beta step", command, lines, draw,
                          "beta_step.png")

@@ -43,17 +43,13 @@ def main(argv=None) -> int:
              "| bias (mean - true) |", "|---" * 6 + "|"]
     for env, cfg in cfgs.items():
         res = grid.run_grid(cfg, SETTINGS, cfg.seeds, args.probe_every, args.pairs, args.horizon)
-        rec = {"env": env, "seeds": cfg.seeds, "device": grid.device_kind(),
-               "members": res["members"], "compile_s": res["compile_s"],
-               "wall_s": res["wall_s"], "pairs": args.pairs, "horizon": args.horizon,
-               "command": command, "probe_steps": res["probe_steps"].tolist(), "settings": {}}
+        rec = grid.record(env, cfg, res, command, pairs=args.pairs, horizon=args.horizon)
         for i, (name, _, _) in enumerate(SETTINGS):
             s = {k: res[k][i].tolist() for k in ("q_mean", "q_min", "true_return")}
             s["eval"] = res["eval"][i].tolist()
             rec["settings"][name] = s
             qm, qn, tr = (res[k][i][:, -1].mean() for k in ("q_mean", "q_min", "true_return"))
             lines.append(f"| {env} | {name} | {qm:.1f} | {qn:.1f} | {tr:.1f} | {qm - tr:+.1f} |")
-        rec["env_steps"] = int(res["probe_steps"][-1])
         records[env] = rec
         text = grid.save(out, env, records, "Fig. 1 bias probe", command, lines, draw,
                          "fig1.png")

@@ -133,6 +133,20 @@ def command(script: str, argv) -> str:
     return f"python experiments/{script} " + " ".join(sys.argv[1:] if argv is None else argv)
 
 
+def record(env: str, cfg, res: dict, cmd: str, **extra) -> dict:
+    """The header every figure script's results.json shares (a run_grid result),
+    with env_steps the last probe's step if there are probes, else the last
+    evaluation's; the script fills "settings"."""
+    rec = {"env": env, "seeds": cfg.seeds, "num_envs": cfg.num_envs, "device": device_kind(),
+           "programs": 1, "members": res["members"], "compile_s": res["compile_s"],
+           "wall_s": res["wall_s"], "command": cmd, "eval_steps": res["eval_steps"].tolist(),
+           **extra, "settings": {}}
+    if "probe_steps" in res:
+        rec["probe_steps"] = res["probe_steps"].tolist()
+    rec["env_steps"] = int((rec.get("probe_steps") or rec["eval_steps"])[-1])
+    return rec
+
+
 def save(out: Path, env: str, records: dict, title: str, cmd: str, lines: list[str],
          draw, figure: str) -> str:
     """Write records[env] to <out>/<env>/results.json, then rebuild <out>/summary.md
