@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: install run test lint clean viewer-assets
+.PHONY: install run test test-render lint clean viewer-assets
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -20,6 +20,12 @@ run: $(STAMP)
 
 test: $(STAMP)
 	$(PY) -m pytest -q tests
+
+# Contributors: the render and browser tests with their optional system packages
+# (libosmesa6, chromium, npm's viewer scripts; installed best effort, as root).
+test-render: $(STAMP)
+	bash .ci/optional-packages.sh
+	$(PY) -m pytest -q -rs tests/test_render.py
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check jbtd3 tests experiments
