@@ -27,8 +27,16 @@ if [ "$mode" = ours ]; then
   python3 experiments/bench.py env=hopper num_envs=1 --seeds 1,10,100 --chunks 2 --out $R/bench_e1.json 2>&1 | quiet | tail -6
   pack
 else
-  python3 experiments/peers/rejax_td3.py --seeds 1,10 --steps 65536,32768 --out $R/rejax.json 2>&1 | quiet | tail -6
+  # 10 seeds first (the main job's comparison), each peer row beside ours; then the
+  # env-and-evaluation-only cost of our iteration (no learning: warm-up covers the run)
+  python3 experiments/peers/rejax_td3.py --seeds 10 --steps 32768 --out $R/rejax10.json 2>&1 | quiet | tail -3
   pack
-  python3 experiments/bench.py env=hopper num_envs=1 --seeds 1,10 --chunks 2 --out $R/bench_e1.json 2>&1 | quiet | tail -6
+  python3 experiments/bench.py env=hopper num_envs=1 --seeds 10 --chunks 2 --out $R/bench10_e1.json 2>&1 | quiet | tail -3
+  pack
+  python3 experiments/peers/rejax_td3.py --seeds 1 --steps 32768 --out $R/rejax1.json 2>&1 | quiet | tail -3
+  pack
+  python3 experiments/bench.py env=hopper num_envs=1 --seeds 1 --chunks 2 --out $R/bench1_e1.json 2>&1 | quiet | tail -3
+  pack
+  python3 experiments/bench.py env=hopper num_envs=1 warmup_steps=20000 total_steps=20000 --seeds 10 --chunks 2 --out $R/bench10_e1_nolearn.json 2>&1 | quiet | tail -3
   pack
 fi
