@@ -41,8 +41,22 @@ TUNED_HOPPER_TD3 = dict(
 )
 
 
-def bench(seeds: int, steps: int, eval_freq: int) -> dict:
+def import_rejax():
+    """rejax, with gymnax's plotting-only imports (seaborn, used by its Pong renderer)
+    stubbed where absent: the GPU machine has no seaborn/pandas, and TD3 never draws."""
+    import importlib.util
+    import types
+
+    for name in ("seaborn",):
+        if importlib.util.find_spec(name) is None:
+            sys.modules[name] = types.ModuleType(name)
     import rejax
+
+    return rejax
+
+
+def bench(seeds: int, steps: int, eval_freq: int) -> dict:
+    rejax = import_rejax()
 
     algo = rejax.TD3.create(**TUNED_HOPPER_TD3, total_timesteps=steps, eval_freq=eval_freq)
     train = jax.jit(jax.vmap(algo.train))
