@@ -8,6 +8,21 @@ A run folder holds:
   checkpoint_last_finite/  the last checkpoint before a seed went non-finite (if one did)
   checkpoint/    the whole train state (orbax) and the host loop's progress.json
   summary.json   per-seed max / final returns, Table 1 statistic, timings
+
+Each format has one writer and one reader here, which run, plot, render, compare and
+the experiments use:
+
+  config.json     write_config / read_config
+  metrics*.jsonl  MetricsWriter / read_metrics (every process's file; a cut last line
+                  is skipped)
+  eval curves     the metrics rows by env step: eval_table (pure), read_evals,
+                  read_curves
+  summary.json    write_summary / read_summary
+  checkpoint/     save_checkpoint / load_checkpoint (the whole state),
+                  load_checkpoint_part (one subtree as host arrays, e.g. the actor)
+
+Bad input (a missing file, unreadable JSON, a checkpoint that does not fit) raises
+RunFolderError with a one-line message.
 """
 
 from __future__ import annotations
@@ -16,8 +31,16 @@ import dataclasses
 import json
 import os
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
+
+CONFIG, SUMMARY, CHECKPOINT = "config.json", "summary.json", "checkpoint"
+METRICS_GLOB = "metrics*.jsonl"
+
+
+class RunFolderError(ValueError):
+    """A run folder's file is missing, unreadable or does not fit (one line)."""
 
 
 def folder_taken(path: Path) -> bool:
@@ -51,6 +74,39 @@ def config_record(cfg) -> dict:
         "beta_window_rows": cfg.beta_window_rows,
     }
     return rec
+
+
+def write_config(folder: Path, cfg) -> None:
+    """<folder>/config.json: the resolved Config and its derived schedule."""
+    write_json(Path(folder) / CONFIG, config_record(cfg))
+
+
+def read_config(folder) -> dict:
+    """The record written by write_config (config.from_record makes a Config of it)."""
+    return _read_object(Path(folder) / CONFIG, "not a run folder")
+
+
+def write_summary(folder: Path, summary: dict) -> None:
+    write_json(Path(folder) / SUMMARY, summary)
+
+
+def read_summary(folder) -> dict:
+    """<folder>/summary.json as written by write_summary."""
+    return _read_object(Path(folder) / SUMMARY, "no summary (the run has not ended)")
+
+
+def _read_object(path: Path, missing: str) -> dict:
+    if not path.parent.is_dir():
+        raise RunFolderError(f"{str(path.parent)!r}: not a run folder (no such folder)")
+    if not path.is_file():
+        raise RunFolderError(f"{str(path.parent)!r}: {missing} (no {path.name})")
+    try:
+        obj = read_json(path)
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise RunFolderError(f"{path}: unreadable ({' '.join(str(e).split())})") from None
+    if not isinstance(obj, dict):
+        raise RunFolderError(f"{path}: not a JSON object")
+    return obj
 
 
 class MetricsWriter:
@@ -131,10 +187,6 @@ class WandbSink:
         self.run.finish(exit_code=exit_code)
 
 
-def read_metrics(folder) -> list[dict]:
-    return read_metrics_file(Path(folder) / "metrics.jsonl")
-
-
 def read_json(path) -> dict:
     with open(path) as f:
         return json.load(f)
@@ -173,7 +225,12 @@ def keep_last_finite(folder: Path) -> Path | None:
     return dst
 
 
-def load_checkpoint(folder: Path, like_state, name: str = "checkpoint") -> tuple[object, dict]:
+def has_checkpoint(folder, name: str = CHECKPOINT) -> bool:
+    """Whether <folder>/<name> holds a train state written by save_checkpoint."""
+    return (Path(folder) / name / "state").is_dir()
+
+
+def load_checkpoint(folder: Path, like_state, name: str = CHECKPOINT) -> tuple[object, dict]:
     """Restore <folder>/<name> (e.g. checkpoint_last_finite) onto the structure,
     shapes and shardings of `like_state`."""
     import jax
@@ -197,16 +254,118 @@ def _storable(state) -> dict:
     return {str(i): x for i, x in enumerate(leaves) if x.size > 0}
 
 
-def read_curves(folder: Path, seeds: int) -> tuple[list[int], list]:
-    """Evaluation steps and per-seed mean returns [seeds] already written."""
-    by_step: dict[int, dict[int, float]] = {}
-    for path in sorted(folder.glob("metrics*.jsonl")):
-        for row in read_metrics_file(path):
-            by_step.setdefault(row["env_step"], {})[row["seed"]] = row["eval_return"]
-    steps = sorted(s for s, v in by_step.items() if len(v) == seeds)
-    return steps, [np.array([by_step[s][i] for i in range(seeds)]) for s in steps]
+def metrics_files(folder) -> list[Path]:
+    """metrics.jsonl, or metrics.process<k>.jsonl of a multi-host run, sorted."""
+    return sorted(Path(folder).glob(METRICS_GLOB))
+
+
+def read_metrics(folder) -> list[dict]:
+    """Every row of the folder's metrics*.jsonl files (none: an empty list)."""
+    return [row for path in metrics_files(folder) for row in read_metrics_file(path)]
 
 
 def read_metrics_file(path) -> list[dict]:
-    with open(path) as f:
-        return [json.loads(line) for line in f if line.strip()]
+    """The rows of one metrics file. Only its last line may be cut by an
+    interrupted write: it is skipped; any other bad line, or a row without
+    seed and env_step, raises RunFolderError."""
+    try:
+        with open(path) as f:
+            lines = [x for x in f.read().splitlines() if x.strip()]
+    except (OSError, UnicodeDecodeError) as e:
+        raise RunFolderError(f"{str(path)!r}: unreadable ({e})") from None
+    rows = []
+    for i, line in enumerate(lines):
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError:
+            if i == len(lines) - 1:
+                break
+            raise RunFolderError(f"{str(path)!r} line {i + 1} is not JSON") from None
+        if not isinstance(row, dict) or "seed" not in row or "env_step" not in row:
+            raise RunFolderError(f"{str(path)!r}: a row lacks seed or env_step")
+        rows.append(row)
+    return rows
+
+
+class Evals(NamedTuple):
+    """Metrics rows by seed and env step: steps [E] (those every seed reached),
+    seeds [S], metrics {key: [S, E] float64} (NaN where a row lacks the key)."""
+
+    steps: np.ndarray
+    seeds: np.ndarray
+    metrics: dict
+
+
+def eval_table(rows: list[dict], seeds: int | None = None) -> Evals:
+    """Group metrics rows by (seed, env step); a later row for the same pair
+    replaces an earlier one (a resumed run may write a step again). `seeds`:
+    the seeds 0..seeds-1 (rows of other seeds are ignored), or None: the seeds
+    present. Keeps the env steps that every one of those seeds has."""
+    by_seed: dict[int, dict[int, dict]] = {}
+    for r in rows:
+        by_seed.setdefault(int(r["seed"]), {})[int(r["env_step"])] = r
+    ids = sorted(by_seed) if seeds is None else list(range(seeds))
+    have = [set(by_seed.get(s, {})) for s in ids]
+    steps = sorted(set.intersection(*have)) if have else []
+    used = [r for s in ids for r in by_seed.get(s, {}).values()]
+    keys = sorted({k for r in used for k in r} - {"seed", "env_step"})
+    metrics = {k: np.array([[_num(by_seed[s][t].get(k)) for t in steps] for s in ids],
+                           dtype=np.float64).reshape(len(ids), len(steps))
+               for k in keys}
+    return Evals(np.array(steps, dtype=np.int64), np.array(ids, dtype=np.int64), metrics)
+
+
+def _num(x) -> float:
+    return float("nan") if x is None else float(x)
+
+
+def read_evals(folder, seeds: int | None = None) -> Evals:
+    """eval_table of the folder's metrics rows."""
+    return eval_table(read_metrics(folder), seeds)
+
+
+def read_curves(folder: Path, seeds: int) -> tuple[list[int], list]:
+    """Evaluation steps and per-seed mean returns [seeds] already written."""
+    ev = read_evals(folder, seeds)
+    ret = ev.metrics.get("eval_return", np.full((seeds, len(ev.steps)), np.nan))
+    return [int(t) for t in ev.steps], [ret[:, j] for j in range(len(ev.steps))]
+
+
+def load_checkpoint_part(folder: Path, like_state, part: tuple[str, ...],
+                         name: str = CHECKPOINT):
+    """The subtree of the stored state at attribute path `part` (e.g. ("agent",
+    "actor")), as host numpy arrays with their stored shapes (the seed axis
+    first), whatever devices the run was sharded over; only those leaves are
+    read. `like_state`: the trainer's init state, batched or not (abstract is
+    fine): only its structure is used. RunFolderError if it cannot be read."""
+    import jax
+    import orbax.checkpoint as ocp
+
+    paths, _ = jax.tree_util.tree_flatten_with_path(like_state)
+    ids = [i for i, (p, _) in enumerate(paths)
+           if tuple(_key_name(k) for k in p[:len(part)]) == tuple(part)]
+    sub = like_state
+    for key in part:
+        sub = sub[key] if isinstance(sub, dict) else getattr(sub, key)
+    path = (Path(folder) / name / "state").absolute()
+    try:
+        meta = ocp.StandardCheckpointer().metadata(path)
+        meta = getattr(meta, "item_metadata", meta)
+        item = {str(i): jax.ShapeDtypeStruct(meta[str(i)].shape, meta[str(i)].dtype)
+                for i in ids}
+        as_numpy = {k: ocp.RestoreArgs(restore_type=np.ndarray) for k in item}  # any devices
+        stored = ocp.PyTreeCheckpointer().restore(path, args=ocp.args.PyTreeRestore(
+            item=item, restore_args=as_numpy, partial_restore=True))
+    except Exception as e:
+        reason = str(e).splitlines()[0] if str(e) else type(e).__name__
+        raise RunFolderError(f"{path}: checkpoint not readable ({reason})") from None
+    leaves = [np.asarray(stored[str(i)]) for i in ids]
+    return jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(sub), leaves)
+
+
+def _key_name(key):
+    """The attribute or dict key of one step of a pytree path."""
+    for attr in ("name", "key", "idx"):
+        if hasattr(key, attr):
+            return getattr(key, attr)
+    return key

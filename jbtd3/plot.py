@@ -17,6 +17,9 @@ import warnings
 from pathlib import Path
 
 import numpy as np
+from scipy.ndimage import uniform_filter1d
+
+from jbtd3 import logio
 
 USAGE = "python -m jbtd3.plot RUN [RUN ...] [--out DIR] [--smooth N]"
 FIGURES = {  # metric key -> (file, y label, title)
@@ -36,41 +39,21 @@ def load_run(folder) -> dict:
     Keeps the env steps all seeds share; a key missing from a row (e.g. beta at step 0) is NaN.
     """
     folder = Path(folder)
-    path = folder / "metrics.jsonl"
     if not folder.is_dir():
         raise PlotError(f"{str(folder)!r} is not a folder")
-    if not path.is_file():
+    if not logio.metrics_files(folder):
         raise PlotError(f"{str(folder)!r} has no metrics.jsonl")
-    lines = [x for x in path.read_text().splitlines() if x.strip()]
-    rows = []
-    for i, line in enumerate(lines):
-        try:
-            rows.append(json.loads(line))
-        except json.JSONDecodeError:
-            if i < len(lines) - 1:  # only the last line may be cut by an interrupted write
-                raise PlotError(f"{str(path)!r} line {i + 1} is not JSON") from None
-    by_seed: dict[int, dict[int, dict]] = {}
-    for r in rows:
-        if not isinstance(r, dict) or "seed" not in r or "env_step" not in r:
-            raise PlotError(f"{str(path)!r}: a row lacks seed or env_step")
-        by_seed.setdefault(int(r["seed"]), {})[int(r["env_step"])] = r
-    if not by_seed:
-        raise PlotError(f"{str(path)!r} has no rows")
-    seeds = sorted(by_seed)
-    steps = sorted(set.intersection(*(set(by_seed[s]) for s in seeds)))
-    if not steps:
-        raise PlotError(f"{str(path)!r}: the seeds share no env step")
-    keys = sorted({k for r in rows for k in r} - {"seed", "env_step"})
-    metrics = {k: np.array([[_num(by_seed[s][t].get(k)) for t in steps] for s in seeds])
-               for k in keys}
-    cfg_path = folder / "config.json"
-    config = json.loads(cfg_path.read_text()) if cfg_path.is_file() else {}
-    return {"steps": np.array(steps), "seeds": np.array(seeds), "metrics": metrics,
+    try:
+        ev = logio.read_evals(folder)
+        config = logio.read_config(folder) if (folder / logio.CONFIG).is_file() else {}
+    except logio.RunFolderError as e:
+        raise PlotError(str(e)) from None
+    if not len(ev.seeds):
+        raise PlotError(f"{str(folder)!r}: metrics.jsonl has no rows")
+    if not len(ev.steps):
+        raise PlotError(f"{str(folder)!r}: the seeds share no env step")
+    return {"steps": ev.steps, "seeds": ev.seeds, "metrics": ev.metrics,
             "config": config, "folder": folder}
-
-
-def _num(x) -> float:
-    return math.nan if x is None else float(x)
 
 
 def seed_stats(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -93,12 +76,6 @@ def smooth(x: np.ndarray, n: int) -> np.ndarray:
 
 
 def _uniform(x: np.ndarray, n: int) -> np.ndarray:
-    try:
-        from scipy.ndimage import uniform_filter1d
-    except ImportError:  # same window as scipy: x[i - n//2 .. i - n//2 + n - 1]
-        pad = np.pad(x, (n // 2, n - 1 - n // 2), mode="edge")
-        c = np.concatenate([[0.0], np.cumsum(pad)])
-        return (c[n:] - c[:-n]) / n
     return uniform_filter1d(x, size=n, mode="nearest")
 
 

@@ -111,16 +111,18 @@ def read_config(folder: Path):
     checkpoint of a MuJoCo (Brax) env."""
     from jbtd3 import config, logio
 
-    if not (folder / "config.json").is_file():
-        raise RenderError(f"{str(folder)!r}: not a run folder (no config.json)")
     try:
-        cfg = config.from_record(logio.read_json(folder / "config.json"))
+        rec = logio.read_config(folder)
+    except logio.RunFolderError as e:
+        raise RenderError(str(e)) from None
+    try:
+        cfg = config.from_record(rec)
     except (ValueError, KeyError, TypeError) as e:
-        raise RenderError(f"{folder / 'config.json'}: unreadable config ({e})") from None
+        raise RenderError(f"{folder / logio.CONFIG}: unreadable config ({e})") from None
     if cfg.env not in config.BRAX_ENVS:
         raise RenderError(f"env={cfg.env!r} has no MuJoCo model to render; "
                           f"only {', '.join(config.BRAX_ENVS)}")
-    if not (folder / "checkpoint" / "state").is_dir():
+    if not logio.has_checkpoint(folder):
         raise RenderError(f"{str(folder)!r}: no checkpoint (checkpoint/state) to render")
     return cfg
 
@@ -128,14 +130,13 @@ def read_config(folder: Path):
 def best_seed(rows: list[dict], seeds: int) -> int:
     """The seed with the highest evaluation return at the last evaluation that
     every seed reached (rows as in metrics.jsonl)."""
-    by_step: dict[int, dict[int, float]] = {}
-    for r in rows:
-        by_step.setdefault(r["env_step"], {})[r["seed"]] = r["eval_return"]
-    complete = [s for s, v in by_step.items() if len(v) >= seeds]
-    if not complete:
+    from jbtd3 import logio
+
+    ev = logio.eval_table([r for r in rows if "eval_return" in r], seeds)
+    if not len(ev.steps):
         raise RenderError("no evaluation of every seed in metrics*.jsonl to pick the best seed")
-    last = by_step[max(complete)]
-    finite = [s for s in range(seeds) if last[s] is not None and math.isfinite(last[s])]
+    last = ev.metrics["eval_return"][:, -1]
+    finite = [s for s in range(seeds) if math.isfinite(last[s])]
     if not finite:
         raise RenderError("every seed's last evaluation is non-finite; pick one with "
                           "--seed-index")
@@ -147,25 +148,13 @@ def pick_seed(folder: Path, seeds: int, choice: str) -> int:
     from jbtd3 import logio
 
     if choice == "best":
-        rows = []
-        for p in sorted(folder.glob("metrics*.jsonl")):
-            try:
-                rows += [r for r in logio.read_metrics_file(p) if "eval_return" in r]
-            except (json.JSONDecodeError, OSError) as e:
-                raise RenderError(f"{str(p)!r}: unreadable ({e})") from None
-        return best_seed(rows, seeds)
+        try:
+            return best_seed(logio.read_metrics(folder), seeds)
+        except logio.RunFolderError as e:
+            raise RenderError(str(e)) from None
     if choice.isdigit() and int(choice) < seeds:
         return int(choice)
     raise RenderError(f"--seed-index {choice}: allowed: 0..{seeds - 1} or best")
-
-
-def actor_leaf_ids(abstract_state) -> list[int]:
-    """Flat indices (as in the checkpoint, see logio) of `state.agent.actor`'s leaves."""
-    import jax
-
-    prefix = (jax.tree_util.GetAttrKey("agent"), jax.tree_util.GetAttrKey("actor"))
-    paths = jax.tree_util.tree_flatten_with_path(abstract_state)[0]
-    return [i for i, (p, _) in enumerate(paths) if tuple(p[:2]) == prefix]
 
 
 def load_actor(folder: Path, cfg, env, seed_index: int):
@@ -173,35 +162,23 @@ def load_actor(folder: Path, cfg, env, seed_index: int):
     restoring only the actor's leaves (not the replay buffers), as host arrays
     whatever devices the run was sharded over."""
     import jax
-    import numpy as np
-    import orbax.checkpoint as ocp
 
+    from jbtd3 import logio
     from jbtd3.train import make_train
 
     abstract = jax.eval_shape(make_train(cfg, env).init, jax.random.PRNGKey(0))
-    ids = actor_leaf_ids(abstract)
-    path = (folder / "checkpoint" / "state").absolute()
     try:
-        meta = ocp.StandardCheckpointer().metadata(path)
-        meta = getattr(meta, "item_metadata", meta)
-        item = {str(i): jax.ShapeDtypeStruct(meta[str(i)].shape, meta[str(i)].dtype)
-                for i in ids}
-        as_numpy = {k: ocp.RestoreArgs(restore_type=np.ndarray) for k in item}  # any devices
-        stored = ocp.PyTreeCheckpointer().restore(path, args=ocp.args.PyTreeRestore(
-            item=item, restore_args=as_numpy, partial_restore=True))
-    except Exception as e:
-        reason = str(e).splitlines()[0] if str(e) else type(e).__name__
-        raise RenderError(f"{path}: checkpoint not readable ({reason})") from None
-    like = abstract.agent.actor
-    leaves = jax.tree_util.tree_leaves(like)
+        stored = logio.load_checkpoint_part(folder, abstract, ("agent", "actor"))
+    except logio.RunFolderError as e:
+        raise RenderError(str(e)) from None
     out = []
-    for i, x in zip(ids, leaves):
-        arr = np.asarray(stored[str(i)])
+    for arr, x in zip(jax.tree_util.tree_leaves(stored),
+                      jax.tree_util.tree_leaves(abstract.agent.actor)):
         if arr.shape[1:] != x.shape:
-            raise RenderError(f"checkpoint leaf {i} has shape {arr.shape}, expected "
+            raise RenderError(f"a checkpoint leaf of the actor has shape {arr.shape}, expected "
                               f"[seeds, {', '.join(map(str, x.shape))}]: not this config's run")
         out.append(arr[seed_index])
-    return jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(like), out)
+    return jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(stored), out)
 
 
 # ------------------------------------------------------------------ rollout
@@ -217,15 +194,6 @@ class Rollout(NamedTuple):
     @property
     def steps(self) -> int:
         return len(self.reward)
-
-
-@functools.lru_cache(maxsize=None)
-def make_env(name: str, physics: str):
-    """`jbtd3.envs.make_env`, built once per process and (name, physics), so that
-    rollouts of one env with the same shapes share one compiled program."""
-    from jbtd3 import envs
-
-    return envs.make_env(name, physics)
 
 
 @functools.lru_cache(maxsize=None)
@@ -540,7 +508,9 @@ def render(args) -> int:
 
     import jax
 
-    env = make_env(cfg.env, cfg.physics)
+    from jbtd3 import envs
+
+    env = envs.make_env(cfg.env, cfg.physics)
     actor = load_actor(folder, cfg, env, seed)
     length = min(args.steps or cfg.episode_length, cfg.episode_length)
     print(f"jbtd3.render: {cfg.algo} on {cfg.env}, seed {seed}: rolling out up to "

@@ -1,6 +1,5 @@
 import json
 import math
-import sys
 
 import numpy as np
 import pytest
@@ -66,10 +65,7 @@ def test_seed_stats_match_numpy():
     np.testing.assert_allclose(plot.seed_stats(y)[1], y.std(0))
 
 
-@pytest.mark.parametrize("scipy", [True, False])
-def test_smooth_by_hand(monkeypatch, scipy):
-    if not scipy:  # force the numpy fallback
-        monkeypatch.setitem(sys.modules, "scipy.ndimage", None)
+def test_smooth_by_hand():
     x = np.array([1.0, 2.0, 4.0, 8.0, 16.0])
     # width 3, edges repeated: [1,1,2], [1,2,4], [2,4,8], [4,8,16], [8,16,16]
     np.testing.assert_allclose(plot.smooth(x, 3), [4 / 3, 7 / 3, 14 / 3, 28 / 3, 40 / 3])

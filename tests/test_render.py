@@ -3,7 +3,7 @@
 The MJX tests share one run folder: a hopper train state of 2 seeds with randomly
 initialized actors, written by `logio.save_checkpoint` as a run writes it (the rest of
 the state is zeros: rendering reads only the actor). The rollout program compiles
-once (the CLI reuses it in-process). The browser test drives Debian's headless
+once for the tests' env (`hopper_env`) and once for the CLI's. The browser test drives Debian's headless
 Chromium against the page served from localhost with the local script copies of
 `make viewer-assets`; it skips where Chromium or those copies are missing.
 """
@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from jbtd3 import logio, networks, render, resolve
+from jbtd3 import envs, logio, networks, render, resolve
 from jbtd3.train import make_train
 
 EPISODE = 120  # the run's episode_length: the rollout's cap
@@ -102,7 +102,7 @@ def test_cli_errors(tmp_path, capsys):
     assert r.stderr.strip().count("\n") == 0 and "not a run folder" in r.stderr
     toy = tmp_path / "point"
     toy.mkdir()
-    logio.write_json(toy / "config.json", logio.config_record(resolve({"env": "point"})))
+    logio.write_config(toy, resolve({"env": "point"}))
     (toy / "checkpoint" / "state").mkdir(parents=True)
     assert render.main([str(toy)]) == 2
     assert "env='point' has no MuJoCo model" in capsys.readouterr().err
@@ -126,31 +126,38 @@ def need_gl():
 
 
 @pytest.fixture(scope="module")
-def hopper_run(tmp_path_factory):
+def hopper_env():
+    """One env object for the tests, so that their rollouts share one program."""
+    return envs.make_env("hopper", "fast")
+
+
+@pytest.fixture(scope="module")
+def hopper_run(tmp_path_factory, hopper_env):
     """(folder, cfg, actors [2 seeds]): a run folder as `jbtd3.run` leaves it."""
     folder = tmp_path_factory.mktemp("run") / "hopper"
     folder.mkdir()
     cfg = resolve({"env": "hopper", "seeds": 2, "arch": "tiny", "buffer_size": 5000,
                    "warmup_steps": 1000, "episode_length": EPISODE, "out": str(folder)})
-    env = render.make_env(cfg.env, cfg.physics)
+    assert cfg.physics == "fast"
+    env = hopper_env
     keys = jax.random.split(jax.random.PRNGKey(0), cfg.seeds)
     abstract = jax.eval_shape(jax.vmap(make_train(cfg, env).init), keys)
     state = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), abstract)
     actors = jax.vmap(lambda k: networks.actor_init(
         k, env.obs_size, env.action_size, cfg.hidden))(jax.random.split(jax.random.PRNGKey(7), 2))
     state = state._replace(agent=state.agent._replace(actor=actors))
-    logio.write_json(folder / "config.json", logio.config_record(cfg))
+    logio.write_config(folder, cfg)
     logio.save_checkpoint(folder, state, {"next_call": 1})
-    with open(folder / "metrics.jsonl", "w") as f:
-        for s, r in enumerate((10.0, 20.0)):
-            f.write(json.dumps({"seed": s, "env_step": 0, "eval_return": r}) + "\n")
+    writer = logio.MetricsWriter(folder)
+    writer.write([{"seed": s, "env_step": 0, "eval_return": r} for s, r in enumerate((10.0, 20.0))])
+    writer.close()
     return folder, cfg, actors
 
 
 @pytest.mark.slow
-def test_load_actor_of_one_seed(hopper_run):
+def test_load_actor_of_one_seed(hopper_run, hopper_env):
     folder, cfg, actors = hopper_run
-    env = render.make_env(cfg.env, cfg.physics)
+    env = hopper_env
     got = render.load_actor(folder, cfg, env, 1)
     want = jax.tree_util.tree_map(lambda x: x[1], actors)
     for a, b in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(want)):
@@ -158,10 +165,10 @@ def test_load_actor_of_one_seed(hopper_run):
 
 
 @pytest.mark.slow
-def test_rollout_and_video(hopper_run, tmp_path):
+def test_rollout_and_video(hopper_run, hopper_env, tmp_path):
     need_gl()
     folder, cfg, actors = hopper_run
-    env = render.make_env(cfg.env, cfg.physics)
+    env = hopper_env
     actor = jax.tree_util.tree_map(lambda x: x[0], actors)
     roll = render.rollout(env, actor, jax.random.PRNGKey(0), EPISODE)
     t = roll.steps
@@ -192,10 +199,20 @@ def rendered(hopper_run):
 
 
 @pytest.mark.slow
-def test_cli_writes_video_and_page(hopper_run, rendered, capsys, monkeypatch, tmp_path):
+def test_cli_page_of_the_best_seed(rendered):
+    """Runs without a GL library too: the page of seed 1 (the best last evaluation),
+    its actor read from the checkpoint through logio."""
+    page = (rendered / "seed1.html").read_text()
+    assert "btd3 on hopper, seed 1: return" in page
+    assert (rendered / "js" / "brax" / "viewer.js").is_file()
+
+
+@pytest.mark.slow
+def test_cli_writes_video_and_page(hopper_run, hopper_env, rendered, capsys, monkeypatch,
+                                   tmp_path):
     need_gl()
     folder, cfg, actors = hopper_run
-    env = render.make_env(cfg.env, cfg.physics)
+    env = hopper_env
     roll = render.rollout(env, jax.tree_util.tree_map(lambda x: x[1], actors),
                           jax.random.PRNGKey(0), EPISODE)  # seed 1 is the best
     stride = render.frame_stride(render.brax_scene(cfg.env)[1], 30)
