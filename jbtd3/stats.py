@@ -1,8 +1,35 @@
-"""Reporting statistics over seeds (SPEC.md section 3), on host numpy arrays."""
+"""Reporting statistics over seeds (docs/algorithm.md section 3), on host numpy arrays.
+
+`summarize` is the paper's statistic (mean +- std over seeds of each seed's max
+evaluation return) with the TD3 paper's and the final evaluation. Beside it, the
+statistics of Agarwal et al. (2021), "Deep RL at the edge of the statistical
+precipice", which can say something with 10 seeds:
+
+  iqm                         interquartile mean: the mean of the middle 50% of the
+                              values (scipy.stats.trim_mean, 25% cut at each end)
+  probability_of_improvement  P(X > Y) + 0.5 P(X = Y) for a seed X of one algorithm
+                              and a seed Y of another: the Mann-Whitney U / (n m)
+  iqm_with_ci, improvement_with_ci
+                              the same with a 95% percentile-bootstrap interval
+                              (scipy.stats.bootstrap, each sample resampled on its
+                              own: paired=False). Given several tasks (envs), the
+                              resampling is stratified: seeds are resampled within
+                              each task and algorithm.
+
+Pure functions, no printing. Inputs must be finite (`finite` drops the seeds that
+are not, e.g. a diverged seed's NaN).
+"""
 
 from __future__ import annotations
 
+import inspect
+
 import numpy as np
+import scipy.stats
+
+TRIM = 0.25  # cut at each end for the IQM
+REPS = 10_000  # bootstrap resamples
+LEVEL = 0.95  # confidence level of the intervals
 
 
 def summarize(curves) -> dict:
@@ -23,3 +50,104 @@ def summarize(curves) -> dict:
         "final_mean": float(c[:, -1].mean()),
         "final_std": float(c[:, -1].std()),
     }
+
+
+def finite(x) -> np.ndarray:
+    """The finite values of a 1-D sample (float64)."""
+    x = np.asarray(x, dtype=np.float64).ravel()
+    return x[np.isfinite(x)]
+
+
+def iqm(x, axis: int = -1):
+    """Interquartile mean along `axis`: the mean after cutting int(0.25 n) values
+    at each end of the sorted sample."""
+    return scipy.stats.trim_mean(np.asarray(x, dtype=np.float64), TRIM, axis=axis)
+
+
+def probability_of_improvement(x, y, axis: int = -1):
+    """P(X > Y) + 0.5 P(X = Y), X uniform over the values of x, Y over those of y
+    (along `axis`; other axes broadcast): the Mann-Whitney U statistic of x over
+    y divided by n m."""
+    x = np.moveaxis(np.asarray(x, dtype=np.float64), axis, -1)[..., :, None]
+    y = np.moveaxis(np.asarray(y, dtype=np.float64), axis, -1)[..., None, :]
+    return ((x > y) + 0.5 * (x == y)).mean(axis=(-2, -1))
+
+
+def _tasks(samples) -> list[np.ndarray]:
+    """One sample (a 1-D array) or a list of them (one per task) as a list."""
+    if isinstance(samples, np.ndarray) or not samples or np.isscalar(samples[0]):
+        samples = [samples]
+    out = [np.asarray(s, dtype=np.float64).ravel() for s in samples]
+    if not all(np.isfinite(s).all() for s in out):
+        raise ValueError("non-finite values: drop them first (stats.finite)")
+    if any(s.size == 0 for s in out):
+        raise ValueError("an empty sample")
+    return out
+
+
+def _rng_arg(seed: int) -> dict:
+    # scipy >= 1.15 takes `rng`; older versions the same Generator as `random_state`
+    key = "rng" if "rng" in inspect.signature(scipy.stats.bootstrap).parameters else "random_state"
+    return {key: np.random.default_rng(seed)}
+
+
+def bootstrap_interval(samples: list, statistic, reps: int = REPS, seed: int = 0,
+                       level: float = LEVEL) -> tuple[float, float]:
+    """Percentile interval of `statistic(*samples, axis=-1)` (vectorized over
+    leading axes) by scipy.stats.bootstrap, every sample resampled on its own
+    (paired=False) with `reps` resamples from np.random.default_rng(seed).
+    (nan, nan) where a sample has fewer than 2 values."""
+    if any(len(s) < 2 for s in samples):
+        return float("nan"), float("nan")
+    res = scipy.stats.bootstrap(tuple(samples), statistic, n_resamples=reps, vectorized=True,
+                                paired=False, axis=-1, confidence_level=level,
+                                method="percentile", **_rng_arg(seed))
+    ci = res.confidence_interval
+    return float(ci.low), float(ci.high)
+
+
+def _pooled_iqm(*tasks, axis=-1):
+    return iqm(np.concatenate(tasks, axis=axis), axis=axis)
+
+
+def iqm_with_ci(scores, reps: int = REPS, seed: int = 0, level: float = LEVEL) -> dict:
+    """{"value", "low", "high"}: the IQM of `scores` and its bootstrap interval.
+    `scores`: one task's values (1-D), or a list of tasks' values: the IQM of all
+    of them, resampled within each task (stratified; the scores of different
+    tasks must be on one scale, e.g. normalized)."""
+    tasks = _tasks(scores)
+    low, high = bootstrap_interval(tasks, _pooled_iqm, reps, seed, level)
+    return {"value": float(_pooled_iqm(*tasks)), "low": low, "high": high}
+
+
+def improvement_with_ci(x, y, reps: int = REPS, seed: int = 0, level: float = LEVEL) -> dict:
+    """{"value", "low", "high"}: the probability of improvement of x over y and its
+    bootstrap interval. x, y: one task's values (1-D each), or lists of tasks'
+    values (x[m] and y[m] of task m): the mean over tasks of each task's
+    probability, seeds resampled within each task and algorithm (stratified)."""
+    xs, ys = _tasks(x), _tasks(y)
+    if len(xs) != len(ys):
+        raise ValueError(f"{len(xs)} tasks of x, {len(ys)} of y")
+
+    def stat(*samples, axis=-1):
+        pairs = zip(samples[0::2], samples[1::2])
+        return np.mean([probability_of_improvement(a, b, axis) for a, b in pairs], axis=0)
+
+    samples = [s for pair in zip(xs, ys) for s in pair]
+    low, high = bootstrap_interval(samples, stat, reps, seed, level)
+    return {"value": float(stat(*samples)), "low": low, "high": high}
+
+
+def reliable(per_seed_final, per_seed_max, reps: int = REPS, seed: int = 0,
+             level: float = LEVEL) -> dict:
+    """The IQM of the final and of the max evaluation returns over the finite
+    seeds, with bootstrap intervals: {"iqm_final": {...}, "iqm_max": {...},
+    "seeds_used": n}."""
+    final, best = np.asarray(per_seed_final, float), np.asarray(per_seed_max, float)
+    ok = np.isfinite(final) & np.isfinite(best)
+    if not ok.any():
+        nan = {"value": float("nan"), "low": float("nan"), "high": float("nan")}
+        return {"iqm_final": nan, "iqm_max": dict(nan), "seeds_used": 0}
+    return {"iqm_final": iqm_with_ci(final[ok], reps, seed, level),
+            "iqm_max": iqm_with_ci(best[ok], reps, seed, level),
+            "seeds_used": int(ok.sum())}
