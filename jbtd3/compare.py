@@ -1,0 +1,166 @@
+"""`python -m jbtd3.compare RUN_A RUN_B [--json] [--reps N] [--seed S]`: two runs of one env.
+
+Prints, for each run, the paper's statistic (mean +- std over seeds of each seed's
+max evaluation return, and the final evaluation), the interquartile mean (IQM) of
+the max and of the final returns with 95% bootstrap intervals, and the probability
+of improvement P(A > B) = P(X > Y) + 0.5 P(X = Y) for a seed X of A and a seed Y of
+B, of the max and of the final returns, with its interval (Agarwal et al. 2021;
+jbtd3.stats). The returns are the seed-mean evaluation returns in metrics*.jsonl at
+the env steps every seed of the run reached (as in summary.json); seeds whose
+returns are not finite are left out, and the output says so. Percentile bootstrap
+with --reps resamples (default 10000) from --seed (default 0), each run's seeds
+resampled on their own. Bad input (a missing or non-run folder, runs of different
+envs, no evaluation) gets one line on stderr and exit status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from jbtd3 import logio, stats
+
+USAGE = "python -m jbtd3.compare RUN_A RUN_B [--json] [--reps N] [--seed S]"
+
+
+class CompareError(ValueError):
+    pass
+
+
+def load(folder) -> dict:
+    """A run folder's env, algo and evaluation curves [seeds, evals] (logio)."""
+    folder = Path(folder)
+    try:
+        cfg = logio.read_config(folder)
+        ev = logio.read_evals(folder)
+    except logio.RunFolderError as e:
+        raise CompareError(str(e)) from None
+    if "env" not in cfg or "algo" not in cfg:
+        raise CompareError(f"{folder / logio.CONFIG}: no env or algo: not a jbtd3 run")
+    if "eval_return" not in ev.metrics or not len(ev.steps):
+        raise CompareError(f"{str(folder)!r}: no evaluation that every seed reached "
+                           "(metrics*.jsonl)")
+    return {"folder": str(folder), "env": cfg["env"], "algo": cfg["algo"],
+            "curves": ev.metrics["eval_return"], "env_steps": int(ev.steps[-1])}
+
+
+def run_record(run: dict, reps: int, seed: int) -> dict:
+    """One run's statistics over its finite seeds."""
+    c = run["curves"]
+    ok = np.isfinite(c.max(axis=1)) & np.isfinite(c[:, -1])
+    rec = {k: run[k] for k in ("folder", "env", "algo", "env_steps")}
+    rec.update(seeds=len(c), seeds_used=int(ok.sum()))
+    if not ok.any():
+        raise CompareError(f"{run['folder']!r}: no seed has finite returns")
+    s = stats.summarize(c[ok])
+    rec["paper"] = {k: s[k] for k in ("table1_mean", "table1_std", "max_of_mean",
+                                      "final_mean", "final_std")}
+    rec["per_seed_max"], rec["per_seed_final"] = s["per_seed_max"], s["per_seed_final"]
+    r = stats.reliable(s["per_seed_final"], s["per_seed_max"], reps, seed)
+    rec["iqm_max"], rec["iqm_final"] = r["iqm_max"], r["iqm_final"]
+    return rec
+
+
+def compare(a: dict, b: dict, reps: int = stats.REPS, seed: int = 0) -> dict:
+    """The comparison record of two loaded runs (see the module doc)."""
+    if a["env"] != b["env"]:
+        raise CompareError(f"runs of different envs ({a['env']} and {b['env']}): "
+                           "compare runs of one env")
+    ra, rb = run_record(a, reps, seed), run_record(b, reps, seed)
+    poi = {k: stats.improvement_with_ci(ra[f"per_seed_{k}"], rb[f"per_seed_{k}"], reps, seed)
+           for k in ("max", "final")}
+    notes = []
+    for name, r in (("A", ra), ("B", rb)):
+        if r["seeds_used"] < r["seeds"]:
+            notes.append(f"{name}: {r['seeds'] - r['seeds_used']} of {r['seeds']} seeds have "
+                         "non-finite returns and are left out")
+    if ra["env_steps"] != rb["env_steps"]:
+        notes.append(f"A reached {ra['env_steps']:,} env steps per seed, B {rb['env_steps']:,}: "
+                     "unequal training")
+    return {"a": ra, "b": rb, "p_a_over_b": poi, "notes": notes,
+            "bootstrap": {"reps": reps, "seed": seed, "level": stats.LEVEL,
+                          "method": "percentile", "iqm_trim": stats.TRIM}}
+
+
+def _ci(d: dict) -> str:
+    lo, hi = (f"{v:.1f}" if math.isfinite(v) else "n/a" for v in (d["low"], d["high"]))
+    return f"{d['value']:.1f} [{lo}, {hi}]"
+
+
+def _p(d: dict) -> str:
+    lo, hi = (f"{v:.2f}" if math.isfinite(v) else "n/a" for v in (d["low"], d["high"]))
+    return f"{d['value']:.2f} [{lo}, {hi}]"
+
+
+def text(rec: dict) -> str:
+    a, b = rec["a"], rec["b"]
+    lines = [f"{n}: {r['folder']}  {r['algo']} on {r['env']}, {r['seeds_used']} seeds, "
+             f"{r['env_steps']:,} env steps per seed" for n, r in (("A", a), ("B", b))]
+    rows = [("", "A", "B"),
+            ("paper: max eval, mean +- std", *(f"{r['paper']['table1_mean']:.1f} +- "
+                                                f"{r['paper']['table1_std']:.1f}" for r in (a, b))),
+            ("final eval, mean +- std", *(f"{r['paper']['final_mean']:.1f} +- "
+                                          f"{r['paper']['final_std']:.1f}" for r in (a, b))),
+            ("IQM of max returns [95% CI]", _ci(a["iqm_max"]), _ci(b["iqm_max"])),
+            ("IQM of final returns [95% CI]", _ci(a["iqm_final"]), _ci(b["iqm_final"]))]
+    w = [max(len(r[i]) for r in rows) for i in range(3)]
+    lines.append("")
+    lines += [f"{r[0]:<{w[0]}}  {r[1]:>{w[1]}}  {r[2]:>{w[2]}}".rstrip() for r in rows]
+    p = rec["p_a_over_b"]
+    bs = rec["bootstrap"]
+    lines += ["", f"P(A > B), max returns [95% CI]    {_p(p['max'])}",
+              f"P(A > B), final returns [95% CI]  {_p(p['final'])}",
+              f"(percentile bootstrap, {bs['reps']:,} resamples of each run's seeds, seed "
+              f"{bs['seed']}; P(A > B) = P(X > Y) + 0.5 P(X = Y), X a seed of A, Y of B)"]
+    lines += [f"note: {n}" for n in rec["notes"]]
+    return "\n".join(lines)
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {k: _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        raise CompareError(message)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    p = _Parser(prog="python -m jbtd3.compare", usage=USAGE,
+                description="Compare two run folders of one env (jbtd3.stats).")
+    p.add_argument("run_a", metavar="RUN_A", help="run folder A (written by jbtd3.run)")
+    p.add_argument("run_b", metavar="RUN_B", help="run folder B")
+    p.add_argument("--json", action="store_true", help="print the record as JSON")
+    p.add_argument("--reps", type=int, default=stats.REPS, help="bootstrap resamples")
+    p.add_argument("--seed", type=int, default=0, help="PRNG seed of the bootstrap")
+    try:
+        args = p.parse_args(argv)
+        if args.reps < 10:
+            raise CompareError(f"--reps {args.reps}: must be at least 10")
+        if args.seed < 0:
+            raise CompareError(f"--seed {args.seed}: must be >= 0")
+        rec = compare(load(args.run_a), load(args.run_b), args.reps, args.seed)
+    except SystemExit as e:  # --help
+        return e.code if isinstance(e.code, int) else 0
+    except CompareError as e:
+        msg = " ".join(str(e).split()) or type(e).__name__
+        print(f"jbtd3.compare: error: {msg}", file=sys.stderr)
+        return 2
+    print(json.dumps(_jsonable(rec), indent=1, allow_nan=False) if args.json else text(rec))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

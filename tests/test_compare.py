@@ -1,0 +1,114 @@
+"""`python -m jbtd3.compare` on synthetic run folders written through logio's writers."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from jbtd3 import compare, logio, resolve, stats
+
+
+def fake_run(folder, algo, finals, env="pendulum", steps=3, nan_seed=None):
+    """A run folder whose seed s returns finals[s] * (t + 1) / steps at eval t, so each
+    seed's max and final evaluation are finals[s] (for finals >= 0)."""
+    folder.mkdir(parents=True)
+    logio.write_config(folder, resolve({"env": env, "algo": algo, "seeds": len(finals)}))
+    writer = logio.MetricsWriter(folder)
+    for t in range(steps):
+        writer.write([{"seed": s, "env_step": 1000 * t,
+                       "eval_return": float("nan") if s == nan_seed and t == steps - 1
+                       else f * (t + 1) / steps, "beta": 0.5}
+                      for s, f in enumerate(finals)])
+    writer.close()
+    return folder
+
+
+A = [10.0, 12.0, 9.0, 15.0, 11.0, 30.0, 10.0, 13.0, 0.0, 12.0]
+B = [9.0, 10.0, 8.0, 12.0, 11.0, 9.0, 10.0, 7.0, 14.0, 10.0]
+
+
+def hand_iqm(x):
+    x = sorted(x)
+    return float(np.mean(x[len(x) // 4: len(x) - len(x) // 4]))
+
+
+def hand_poi(x, y):
+    return sum((a > b) + 0.5 * (a == b) for a in x for b in y) / (len(x) * len(y))
+
+
+def test_cli_prints_the_statistics(tmp_path, capsys):
+    a, b = fake_run(tmp_path / "a", "btd3", A), fake_run(tmp_path / "b", "td3", B)
+    assert compare.main([str(a), str(b), "--reps", "500"]) == 0
+    out = capsys.readouterr().out
+    assert f"A: {a}  btd3 on pendulum, 10 seeds, 2,000 env steps per seed" in out
+    assert f"{np.mean(A):.1f} +- {np.std(A):.1f}" in out  # the paper's statistic
+    iqm = stats.iqm_with_ci(A, reps=500, seed=0)
+    assert f"{hand_iqm(A):.1f} [{iqm['low']:.1f}, {iqm['high']:.1f}]" in out
+    p = stats.improvement_with_ci(A, B, reps=500, seed=0)
+    assert f"P(A > B), final returns [95% CI]  {hand_poi(A, B):.2f} [{p['low']:.2f}, " \
+           f"{p['high']:.2f}]" in out
+    assert "500 resamples" in out and "note:" not in out
+
+
+def test_json_record(tmp_path, capsys):
+    a, b = fake_run(tmp_path / "a", "btd3", A), fake_run(tmp_path / "b", "td3", B, nan_seed=8)
+    assert compare.main([str(a), str(b), "--json", "--reps", "300", "--seed", "4"]) == 0
+    rec = json.loads(capsys.readouterr().out)
+    assert rec["bootstrap"] == {"reps": 300, "seed": 4, "level": 0.95, "method": "percentile",
+                                "iqm_trim": 0.25}
+    ra, rb = rec["a"], rec["b"]
+    assert ra["paper"]["table1_mean"] == pytest.approx(np.mean(A))
+    assert ra["paper"]["table1_std"] == pytest.approx(np.std(A))
+    assert ra["iqm_max"]["value"] == pytest.approx(hand_iqm(A))
+    assert ra["iqm_final"] == stats.iqm_with_ci(A, reps=300, seed=4)
+    b_ok = B[:8] + B[9:]  # seed 8's last evaluation is NaN: left out
+    assert rb["seeds"] == 10 and rb["seeds_used"] == 9
+    assert rb["iqm_final"]["value"] == pytest.approx(hand_iqm(b_ok))
+    assert rec["p_a_over_b"]["final"] == stats.improvement_with_ci(A, b_ok, reps=300, seed=4)
+    assert rec["p_a_over_b"]["final"]["value"] == pytest.approx(hand_poi(A, b_ok))
+    assert rec["notes"] == ["B: 1 of 10 seeds have non-finite returns and are left out"]
+
+
+def test_module_runs_as_a_command(tmp_path):
+    a = fake_run(tmp_path / "a", "btd3", A[:4], steps=2)
+    b = fake_run(tmp_path / "b", "td3", B[:3], steps=3)
+    r = subprocess.run([sys.executable, "-m", "jbtd3.compare", str(a), str(b), "--reps", "100"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert "P(A > B), max returns" in r.stdout
+    assert "note: A reached 1,000 env steps per seed, B 2,000" in r.stdout
+
+
+@pytest.mark.parametrize("case,needle", [
+    ("missing", "not a run folder"),
+    ("no_config", "not a run folder (no config.json)"),
+    ("no_rows", "no evaluation that every seed reached"),
+    ("bad_json", "line 1 is not JSON"),
+    ("envs", "runs of different envs (pendulum and point)"),
+    ("reps", "--reps 0: must be at least 10"),
+    ("reps_text", "--reps"),
+    ("one_arg", "required"),
+])
+def test_bad_input_one_line_exit_2(tmp_path, capsys, case, needle):
+    good = fake_run(tmp_path / "good", "btd3", A)
+    (tmp_path / "empty").mkdir()
+    other = tmp_path / "other"
+    if case == "envs":
+        fake_run(other, "td3", B, env="point")
+    elif case in ("no_rows", "bad_json"):
+        other.mkdir()
+        logio.write_config(other, resolve({"env": "pendulum"}))
+        (other / "metrics.jsonl").write_text("" if case == "no_rows" else "{oops\n{}\n")
+    argv = {"missing": [str(good), str(tmp_path / "nope")],
+            "no_config": [str(tmp_path / "empty"), str(good)],
+            "reps": [str(good), str(good), "--reps", "0"],
+            "reps_text": [str(good), str(good), "--reps", "x"],
+            "one_arg": [str(good)]}.get(case, [str(good), str(other)])
+    assert compare.main(argv) == 2
+    cap = capsys.readouterr()
+    lines = cap.err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("jbtd3.compare: error: ")
+    assert needle in lines[0], lines[0]
+    assert "Traceback" not in cap.err and cap.out == ""
