@@ -1,0 +1,106 @@
+"""logio's readers and writers of a run folder (the checkpoint ones: test_checkpoint.py)."""
+
+import json
+
+import numpy as np
+import pytest
+
+from jbtd3 import config, logio, resolve
+
+
+def rows_of(seeds, steps, skip=()):
+    return [{"seed": s, "env_step": t, "eval_return": 10.0 * t + s, "beta": 0.5}
+            for t in steps for s in range(seeds) if (s, t) not in skip]
+
+
+def test_eval_table_by_hand():
+    rows = rows_of(3, (0, 100, 200), skip={(2, 200)})
+    rows.append({"seed": 1, "env_step": 100, "eval_return": -1.0})  # a rewrite replaces
+    del rows[0]["beta"]  # a missing key is NaN
+    ev = logio.eval_table(rows)
+    np.testing.assert_array_equal(ev.steps, [0, 100])  # step 200 lacks seed 2
+    np.testing.assert_array_equal(ev.seeds, [0, 1, 2])
+    np.testing.assert_array_equal(ev.metrics["eval_return"], [[0, 1000], [1, -1], [2, 1002]])
+    beta = ev.metrics["beta"]
+    assert np.isnan(beta[0, 0]) and np.isnan(beta[1, 1]) and beta[2, 1] == 0.5
+    # seeds=n: the seeds 0..n-1 decide; others are ignored
+    np.testing.assert_array_equal(logio.eval_table(rows, 2).steps, [0, 100, 200])
+    assert logio.eval_table(rows, 4).steps.size == 0
+    empty = logio.eval_table([])
+    assert empty.steps.size == 0 and empty.seeds.size == 0 and empty.metrics == {}
+
+
+def test_metrics_written_and_read_back(tmp_path):
+    w = logio.MetricsWriter(tmp_path, process=1)
+    w.write(rows_of(2, (0, 1000)))
+    w.close()
+    w = logio.MetricsWriter(tmp_path, process=0)
+    w.write([{"seed": 2, "env_step": 0, "eval_return": float("nan")}])
+    w.close()
+    with open(tmp_path / "metrics.process0.jsonl", "a") as f:
+        f.write('{"seed": 2, "env_st')  # cut by an interrupted write: skipped
+    assert [p.name for p in logio.metrics_files(tmp_path)] == [
+        "metrics.process0.jsonl", "metrics.process1.jsonl"]
+    rows = logio.read_metrics(tmp_path)
+    assert len(rows) == 5 and np.isnan(rows[0]["eval_return"])
+    steps, curves = logio.read_curves(tmp_path, 2)
+    assert steps == [0, 1000]
+    np.testing.assert_array_equal(np.stack(curves), [[0, 1], [10000, 10001]])
+    assert logio.read_curves(tmp_path / "nothing", 2) == ([], [])
+    (tmp_path / "metrics.process0.jsonl").write_text('{"oops\n{"seed": 0, "env_step": 0}\n')
+    with pytest.raises(logio.RunFolderError, match="line 1 is not JSON"):
+        logio.read_metrics(tmp_path)
+    (tmp_path / "metrics.process0.jsonl").write_text('{"seed": 0}\n')
+    with pytest.raises(logio.RunFolderError, match="lacks seed or env_step"):
+        logio.read_metrics(tmp_path)
+
+
+def test_config_and_summary_round_trip(tmp_path):
+    cfg = resolve({"env": "point", "seeds": 3})
+    logio.write_config(tmp_path, cfg)
+    rec = logio.read_config(tmp_path)
+    assert rec["derived"]["num_chunks"] == cfg.num_chunks
+    assert config.from_record(rec) == cfg
+    logio.write_summary(tmp_path, {"table1_mean": np.float32(1.5), "per_seed_max": np.ones(2)})
+    assert logio.read_summary(tmp_path) == {"table1_mean": 1.5, "per_seed_max": [1.0, 1.0]}
+
+
+@pytest.mark.parametrize("case,needle", [
+    ("missing", "not a run folder (no such folder)"),
+    ("empty", "not a run folder (no config.json)"),
+    ("bad", "config.json: unreadable"),
+    ("list", "not a JSON object"),
+])
+def test_config_errors_are_one_line(tmp_path, case, needle):
+    folder = tmp_path / "run"
+    if case != "missing":
+        folder.mkdir()
+    if case in ("bad", "list"):
+        (folder / "config.json").write_text("{" if case == "bad" else json.dumps([1]))
+    with pytest.raises(logio.RunFolderError, match="") as e:
+        logio.read_config(folder)
+    assert needle in str(e.value) and "\n" not in str(e.value)
+    if case == "empty":
+        with pytest.raises(logio.RunFolderError, match="no summary"):
+            logio.read_summary(folder)
+
+
+def test_checkpoint_part_reads_one_subtree(tmp_path):
+    import jax
+
+    from jbtd3.train import make_train
+
+    cfg = resolve({"env": "point", "seeds": 2, "buffer_size": 2000, "warmup_steps": 100})
+    init = make_train(cfg).init
+    state = jax.jit(jax.vmap(init))(jax.random.split(jax.random.PRNGKey(0), 2))
+    logio.save_checkpoint(tmp_path, state, {"next_call": 1})
+    assert logio.has_checkpoint(tmp_path) and not logio.has_checkpoint(tmp_path, "other")
+    like = jax.eval_shape(init, jax.random.PRNGKey(0))  # unbatched, abstract
+    got = logio.load_checkpoint_part(tmp_path, like, ("agent", "actor"))
+    want = state.agent.actor
+    assert jax.tree_util.tree_structure(got) == jax.tree_util.tree_structure(want)
+    for a, b in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(want)):
+        assert isinstance(a, np.ndarray)
+        np.testing.assert_array_equal(a, b)
+    with pytest.raises(logio.RunFolderError, match="checkpoint not readable"):
+        logio.load_checkpoint_part(tmp_path, like, ("agent", "actor"), name="other")
