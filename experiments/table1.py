@@ -9,7 +9,10 @@ writing to <out>/<env>-<algo>; a finished folder is skipped, a stopped one is
 resumed. The table (table1.md, table1.json) reports per cell the paper's
 statistic (mean +- std over seeds of each seed's max evaluation), the TD3
 paper's (max over time of the seed-mean curve) and the final evaluation; the
-best mean per env is bold. From the same run folders: fig3.png (learning
+best mean per env is bold. Beside them (Agarwal et al. 2021, jbtd3.stats): the
+interquartile mean of the max and of the final returns with 95% bootstrap
+intervals per cell, and P(BTD3 > baseline) per env and over all envs (seeds
+resampled within each env), of the final and of the max returns. From the same run folders: fig3.png (learning
 curves, mean over seeds with half-std shading, uniform filter of 15 (narrower
 for runs of fewer than 120 evaluations: a eighth of their length), every
 algorithm, a panel per env) and fig2.png (BTD3's beta, mean over seeds, per env).
@@ -42,13 +45,22 @@ def run_cell(folder: Path, env: str, algo: str, extra: list[str]) -> int:
     return subprocess.call(cmd)
 
 
-def table(out: Path, envs, algos) -> tuple[str, dict]:
+def table(out: Path, envs, algos, reps: int = 10_000, seed: int = 0) -> tuple[str, dict]:
+    """table1.md and table1.json from the cells' summary.json. Per cell: the paper's
+    statistic (best mean per env bold), max-of-mean, final, and the IQM of the max
+    and of the final returns with 95% stratified-bootstrap intervals; then
+    P(BTD3 > baseline) per env and over all envs (seeds resampled within each env
+    and algorithm), of the final and of the max returns (jbtd3.stats)."""
+    from jbtd3 import logio, stats
+
     cells = {}
     for env in envs:
         for algo in algos:
-            s = out / f"{env}-{algo}" / "summary.json"
-            if s.is_file():
-                cells[(env, algo)] = json.loads(s.read_text())
+            folder = out / f"{env}-{algo}"
+            if (folder / logio.SUMMARY).is_file():
+                cells[(env, algo)] = dict(logio.read_summary(folder))
+    for c in cells.values():
+        c["iqm"] = stats.reliable(c["per_seed_final"], c["per_seed_max"], reps, seed)
     lines = ["| env | " + " | ".join(algos) + " |", "|---" * (len(algos) + 1) + "|"]
     for env in envs:
         row = [cells.get((env, a)) for a in algos]
@@ -60,12 +72,69 @@ def table(out: Path, envs, algos) -> tuple[str, dict]:
                 continue
             t = f"{c['table1_mean']:.1f} +- {c['table1_std']:.1f}"
             t = f"**{t}**" if c["table1_mean"] == best else t
+            r = c["iqm"]
+            used = "" if r["seeds_used"] == c["seeds"] else f" ({r['seeds_used']} finite)"
             texts.append(f"{t}<br>max-of-mean {c['max_of_mean']:.1f}, final "
-                         f"{c['final_mean']:.1f}<br>{c['seeds']} seeds x "
+                         f"{c['final_mean']:.1f}<br>IQM max {_ci(r['iqm_max'], 1)}<br>"
+                         f"IQM final {_ci(r['iqm_final'], 1)}<br>{c['seeds']} seeds{used} x "
                          f"{c['env_steps_per_seed']:,} steps")
         lines.append(f"| {env} | " + " | ".join(texts) + " |")
+    lines += ["", "Mean +- std over seeds of each seed's max evaluation return (the paper's "
+              "statistic); IQM: interquartile mean over seeds with a 95% percentile-bootstrap "
+              f"interval ({reps:,} resamples, seed {seed})."]
     data = {f"{e}-{a}": c for (e, a), c in cells.items()}
+    poi = improvement(cells, envs, algos, reps, seed)
+    if poi:
+        base = list(poi["over"])
+        lines += ["", "P(BTD3 > baseline): P(X > Y) + 0.5 P(X = Y) for a seed X of BTD3 and Y "
+                  "of the baseline, of the final (and the max) returns, 95% interval; 'all "
+                  "envs': the mean over envs, seeds resampled within each env.", "",
+                  "| env | " + " | ".join(base) + " |", "|---" * (len(base) + 1) + "|"]
+        for env in [*envs, "all envs"]:
+            key = "all_envs" if env == "all envs" else env
+            texts = [(f"{_ci(d['final'], 2)}<br>(max {_ci(d['max'], 2)})" if d else "")
+                     for d in (poi["over"][b].get(key) for b in base)]
+            if any(texts):
+                lines.append(f"| {env} | " + " | ".join(texts) + " |")
+        data["probability_of_improvement"] = poi
     return "\n".join(lines) + "\n", data
+
+
+def _ci(d: dict, digits: int) -> str:
+    lo, hi = (f"{v:.{digits}f}" if v == v else "n/a" for v in (d["low"], d["high"]))
+    return f"{d['value']:.{digits}f} [{lo}, {hi}]"
+
+
+def improvement(cells: dict, envs, algos, reps: int, seed: int) -> dict:
+    """{"over": {baseline: {env: {"final", "max"}, "all_envs": ...}}, "bootstrap"} of
+    BTD3 over each other algorithm, on the finite seeds of the envs where both ran
+    (empty without a BTD3 cell)."""
+    from jbtd3 import stats
+
+    over = {}
+    for b in algos:
+        if b == "btd3":
+            continue
+        both = [e for e in envs if (e, "btd3") in cells and (e, b) in cells]
+        if not both:
+            continue
+        res = {}
+        for kind in ("final", "max"):
+            xs = [stats.finite(cells[(e, "btd3")][f"per_seed_{kind}"]) for e in both]
+            ys = [stats.finite(cells[(e, b)][f"per_seed_{kind}"]) for e in both]
+            keep = [k for k, (x, y) in enumerate(zip(xs, ys)) if x.size and y.size]
+            for k in keep:
+                res.setdefault(both[k], {})[kind] = stats.improvement_with_ci(
+                    xs[k], ys[k], reps, seed)
+            if len(keep) > 1:
+                res.setdefault("all_envs", {})[kind] = stats.improvement_with_ci(
+                    [xs[k] for k in keep], [ys[k] for k in keep], reps, seed)
+                res["all_envs"]["envs"] = [both[k] for k in keep]
+        over[b] = res
+    if not over:
+        return {}
+    return {"over": over, "bootstrap": {"reps": reps, "seed": seed, "level": stats.LEVEL,
+                                        "method": "percentile", "stratified_by": "env"}}
 
 
 def figures(out: Path, envs, algos, width: int = 15) -> list[Path]:

@@ -1,0 +1,69 @@
+"""experiments/table1.py's summary (table1.md, table1.json) on cells written by logio."""
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
+
+import table1  # noqa: E402
+
+from jbtd3 import logio, stats  # noqa: E402
+
+
+def cell(out, env, algo, best, final):
+    folder = out / f"{env}-{algo}"
+    folder.mkdir(parents=True)
+    best, final = np.asarray(best, float), np.asarray(final, float)
+    logio.write_summary(folder, {
+        "per_seed_max": best.tolist(), "per_seed_final": final.tolist(),
+        "table1_mean": float(best.mean()), "table1_std": float(best.std()),
+        "max_of_mean": float(best.mean()), "final_mean": float(final.mean()),
+        "final_std": float(final.std()), "env": env, "algo": algo, "seeds": len(best),
+        "env_steps_per_seed": 1000})
+
+
+def hand_iqm(x):
+    x = sorted(x)
+    return float(np.mean(x[len(x) // 4: len(x) - len(x) // 4]))
+
+
+def hand_poi(x, y):
+    return sum((a > b) + 0.5 * (a == b) for a in x for b in y) / (len(x) * len(y))
+
+
+def test_table_reports_iqm_and_improvement(tmp_path):
+    h_b, h_t = [5.0, 7.0, 9.0, 1.0, 8.0], [4.0, 6.0, 6.0, 2.0, 3.0]
+    w_b, w_t = [100.0, 300.0, 250.0, np.nan], [200.0, 150.0, 260.0, 120.0]
+    cell(tmp_path, "hopper", "btd3", h_b, h_b)
+    cell(tmp_path, "hopper", "td3", h_t, [x - 1 for x in h_t])
+    cell(tmp_path, "walker2d", "btd3", w_b, w_b)
+    cell(tmp_path, "walker2d", "td3", w_t, w_t)
+    md, data = table1.table(tmp_path, ["hopper", "walker2d"], ["btd3", "td3", "sac"], reps=400)
+    iqm = stats.iqm_with_ci(h_b, reps=400, seed=0)
+    assert f"IQM max {hand_iqm(h_b):.1f} [{iqm['low']:.1f}, {iqm['high']:.1f}]" in md
+    assert "3 seeds" not in md and "4 seeds (3 finite)" in md  # walker2d btd3's NaN seed
+    assert data["walker2d-btd3"]["iqm"]["iqm_max"]["value"] == pytest.approx(
+        hand_iqm([100.0, 300.0, 250.0]))
+    assert "| hopper | " in md and "not run" in md  # sac
+    over = data["probability_of_improvement"]["over"]
+    assert list(over) == ["td3"]  # sac has no cell
+    hop = over["td3"]["hopper"]
+    assert hop["max"]["value"] == pytest.approx(hand_poi(h_b, h_t))
+    assert hop["final"]["value"] == pytest.approx(hand_poi(h_b, [x - 1 for x in h_t]))
+    walk = hand_poi([100.0, 300.0, 250.0], w_t)
+    assert over["td3"]["walker2d"]["final"]["value"] == pytest.approx(walk)
+    both = over["td3"]["all_envs"]
+    assert both["envs"] == ["hopper", "walker2d"]
+    assert both["max"]["value"] == pytest.approx((hand_poi(h_b, h_t) + walk) / 2)
+    assert both["max"] == stats.improvement_with_ci([h_b, [100.0, 300.0, 250.0]], [h_t, w_t],
+                                                    reps=400, seed=0)
+    assert f"| all envs | {both['final']['value']:.2f} [" in md
+
+
+def test_table_without_btd3_has_no_improvement(tmp_path):
+    cell(tmp_path, "hopper", "td3", [1.0, 2.0], [1.0, 2.0])
+    md, data = table1.table(tmp_path, ["hopper"], ["td3"], reps=100)
+    assert "P(BTD3 > baseline)" not in md and "probability_of_improvement" not in data
