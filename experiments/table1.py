@@ -12,10 +12,11 @@ paper's (max over time of the seed-mean curve) and the final evaluation; the
 best mean per env is bold. Beside them (Agarwal et al. 2021, jbtd3.stats): the
 interquartile mean of the max and of the final returns with 95% bootstrap
 intervals per cell, and P(BTD3 > baseline) per env and over all envs (seeds
-resampled within each env), of the final and of the max returns. From the same run folders: fig3.png (learning
-curves, mean over seeds with half-std shading, uniform filter of 15 (narrower
-for runs of fewer than 120 evaluations: a eighth of their length), every
-algorithm, a panel per env) and fig2.png (BTD3's beta, mean over seeds, per env).
+resampled within each env), of the final and of the max returns. From the same
+run folders: fig3.png (learning curves, mean over seeds with half-std shading,
+uniform filter of 15 (narrower for runs of fewer than 120 evaluations: a eighth
+of their length), every algorithm, a panel per env) and fig2.png (BTD3's beta,
+mean over seeds, per env).
 """
 
 from __future__ import annotations
@@ -48,7 +49,7 @@ def run_cell(folder: Path, env: str, algo: str, extra: list[str]) -> int:
 def table(out: Path, envs, algos, reps: int = 10_000, seed: int = 0) -> tuple[str, dict]:
     """table1.md and table1.json from the cells' summary.json. Per cell: the paper's
     statistic (best mean per env bold), max-of-mean, final, and the IQM of the max
-    and of the final returns with 95% stratified-bootstrap intervals; then
+    and of the final returns with 95% bootstrap intervals; then
     P(BTD3 > baseline) per env and over all envs (seeds resampled within each env
     and algorithm), of the final and of the max returns (jbtd3.stats)."""
     from jbtd3 import logio, stats

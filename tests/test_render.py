@@ -3,9 +3,10 @@
 The MJX tests share one run folder: a hopper train state of 2 seeds with randomly
 initialized actors, written by `logio.save_checkpoint` as a run writes it (the rest of
 the state is zeros: rendering reads only the actor). The rollout program compiles
-once for the tests' env (`hopper_env`) and once for the CLI's. The browser test drives Debian's headless
-Chromium against the page served from localhost with the local script copies of
-`make viewer-assets`; it skips where Chromium or those copies are missing.
+once for the tests' env (`hopper_env`) and once for the CLI's. The browser test
+drives Debian's headless Chromium against the page served from localhost with
+the local script copies of `make viewer-assets`; it skips where Chromium or those
+copies are missing.
 """
 
 import functools
