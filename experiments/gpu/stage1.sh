@@ -28,7 +28,7 @@ if [ "$mode" = ours ]; then
   pack
 else
   # 10 seeds first (the main job's comparison), each peer row beside ours; then the
-  # env-and-evaluation-only cost of our iteration (no learning: warm-up covers the run)
+  # env-only cost of our iteration with 1 evaluation episode (no learning: warm-up covers the run)
   python3 experiments/peers/rejax_td3.py --seeds 10 --steps 32768 --out $R/rejax10.json 2>&1 | quiet | tail -3
   pack
   python3 experiments/bench.py env=hopper num_envs=1 --seeds 10 --chunks 2 --out $R/bench10_e1.json 2>&1 | quiet | tail -3
@@ -37,6 +37,6 @@ else
   pack
   python3 experiments/bench.py env=hopper num_envs=1 --seeds 1 --chunks 2 --out $R/bench1_e1.json 2>&1 | quiet | tail -3
   pack
-  python3 experiments/bench.py env=hopper num_envs=1 warmup_steps=20000 total_steps=20000 --seeds 10 --chunks 2 --out $R/bench10_e1_nolearn.json 2>&1 | quiet | tail -3
+  python3 experiments/bench.py env=hopper num_envs=1 warmup_steps=20000 total_steps=20000 eval_episodes=1 --seeds 10 --chunks 2 --out $R/bench10_e1_nolearn_ev1.json 2>&1 | quiet | tail -3
   pack
 fi
