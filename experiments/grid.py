@@ -80,7 +80,7 @@ def run_grid(cfg, settings, seeds: int, probe_every: int = 0, probe_pairs: int =
     def init(key, b, r, nz):
         s = trainer.init(key)
         hyper = s.agent.hyper._replace(beta_lr=r, beta_normalize=nz)
-        return s._replace(agent=s.agent._replace(beta=b, hyper=hyper))
+        return s._replace(agent=s.agent._replace(beta=s.agent.beta._replace(value=b), hyper=hyper))
 
     t0 = time.perf_counter()
     state = jax.jit(jax.vmap(init))(keys, beta0, lr, norm)

@@ -9,7 +9,7 @@ scan. The critics' estimates of the same pairs are reported both ways: the mean
 of the critics (what BTD3's actor maximizes) and their min (TD3's convention).
 
 Time limits are ignored on purpose: the critics bootstrap through truncation
-(SPEC.md 4.4), so they estimate the untruncated discounted return; `horizon`
+(docs/algorithm.md 4.4), so they estimate the untruncated discounted return; `horizon`
 only bounds the sum (gamma**horizon of the tail is left out).
 """
 
@@ -22,7 +22,7 @@ import jax.numpy as jnp
 
 from jbtd3 import networks, replay
 from jbtd3.envs import Env
-from jbtd3.types import ReplayState
+from jbtd3.replay import ReplayState
 
 
 class BiasProbe(NamedTuple):

@@ -1,7 +1,7 @@
 """Run configuration: one frozen dataclass, per-env presets, `key=value` parsing.
 
 Precedence when resolving a config: explicit `key=value` overrides > algorithm
-settings > per-env preset (SPEC.md section 2) > architecture preset > defaults.
+settings > per-env preset (docs/algorithm.md 2) > architecture preset > defaults.
 Fields left at `None` are filled in by `resolve`.
 """
 
@@ -12,23 +12,14 @@ import math
 import typing
 from dataclasses import dataclass, field
 
+from jbtd3.envs import BRAX_ENVS, TOY_ENVS
+
 
 class ConfigError(ValueError):
     """A bad `key=value` or an impossible combination: a one-line message."""
 
 
-BRAX_ENVS = (
-    "hopper",
-    "walker2d",
-    "halfcheetah",
-    "ant",
-    "humanoid",
-    "reacher",
-    "inverted_pendulum",
-    "inverted_double_pendulum",
-)
-TOY_ENVS = ("point", "pendulum")
-ENVS = BRAX_ENVS + TOY_ENVS
+ENVS = BRAX_ENVS + tuple(TOY_ENVS)
 ALGOS = ("btd3", "td3", "ddpg", "sac")
 ARCHS = {
     # TD3 2018 code, which the paper extended (lr 1e-3 per the paper).
@@ -38,22 +29,13 @@ ARCHS = {
     # Small nets for CPU tests on the toy envs.
     "tiny": dict(hidden=(64, 64), lr=1e-3, batch_size=64),
 }
-# Paper protocol per env (SPEC.md section 2).
+# Paper protocol per env (docs/algorithm.md 2).
 ENV_PRESETS = {
     "halfcheetah": dict(warmup_steps=10_000),
     "ant": dict(warmup_steps=10_000),
     "humanoid": dict(warmup_steps=10_000, lr=1e-4, total_steps=2_000_000, seeds=5),
     "point": dict(arch="tiny", total_steps=20_000, eval_every=2_000, episode_length=50),
     "pendulum": dict(arch="tiny", total_steps=20_000, eval_every=2_000, episode_length=200),
-}
-# MJX solver settings: "fast" per env; "accurate" keeps Brax's defaults.
-# hopper/walker2d: iterations 1, ls 4 (6x faster on an H100); halfcheetah needs
-# iterations 2, ls 8 (NaN seen at 1/4 with 4096 envs); ant/humanoid: Brax already
-# uses Newton with 1 iteration, 4 line-search steps.
-FAST_PHYSICS = {
-    "hopper": {"opt.iterations": 1, "opt.ls_iterations": 4},
-    "walker2d": {"opt.iterations": 1, "opt.ls_iterations": 4},
-    "halfcheetah": {"opt.iterations": 2, "opt.ls_iterations": 8},
 }
 
 
@@ -316,6 +298,10 @@ def validate(cfg: Config) -> None:
         raise ConfigError(f"beta={cfg.beta}: must be in [0, 1]")
     if not 0.0 < cfg.gamma <= 1.0:
         raise ConfigError(f"gamma={cfg.gamma}: must be in (0, 1]")
+    allowed_q = ("min",) if cfg.algo == "sac" else ("mean", "first")
+    if cfg.actor_q not in allowed_q:
+        raise ConfigError(f"actor_q={cfg.actor_q!r} with algo={cfg.algo}: allowed: "
+                          f"{', '.join(allowed_q)}")
     if cfg.beta_step not in ("literal", "normalized"):
         raise ConfigError(f"beta_step={cfg.beta_step!r}: allowed: literal, normalized")
     if cfg.devices != "auto" and not (cfg.devices.isdigit() and int(cfg.devices) > 0):

@@ -6,8 +6,8 @@ An `Env` is a pair of pure functions over a single (unbatched) env:
     step(state, action [A]) -> (state, obs [O], reward [], terminated [])
     sim_state(state) -> sim [S]         the simulator state as one flat array
     restore(sim [S]) -> (state, obs [O]) rebuild a state from it (bias probe)
-Time limits are not the env's business: `vector_step` counts steps and marks
-truncation separately from termination (truncation bootstraps, SPEC.md 4.4).
+Time limits are not the env's business: `auto_reset` counts steps and marks
+truncation separately from termination (truncation bootstraps, docs/algorithm.md 4.4).
 """
 
 from __future__ import annotations
@@ -17,8 +17,36 @@ from typing import Any, Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from jbtd3.config import BRAX_ENVS, FAST_PHYSICS, ConfigError
-from jbtd3.types import EnvCarry, Transition
+from jbtd3.types import Transition
+
+BRAX_ENVS = (
+    "hopper",
+    "walker2d",
+    "halfcheetah",
+    "ant",
+    "humanoid",
+    "reacher",
+    "inverted_pendulum",
+    "inverted_double_pendulum",
+)
+# MJX solver settings: "fast" per env; "accurate" keeps Brax's defaults.
+# hopper/walker2d: iterations 1, ls 4 (6x faster on an H100); halfcheetah needs
+# iterations 2, ls 8 (NaN seen at 1/4 with 4096 envs); ant/humanoid: Brax already
+# uses Newton with 1 iteration, 4 line-search steps.
+FAST_PHYSICS = {
+    "hopper": {"opt.iterations": 1, "opt.ls_iterations": 4},
+    "walker2d": {"opt.iterations": 1, "opt.ls_iterations": 4},
+    "halfcheetah": {"opt.iterations": 2, "opt.ls_iterations": 8},
+}
+
+
+class EnvCarry(NamedTuple):
+    """Vectorized env state for one seed."""
+
+    state: Any  # the env's own state pytree, leaves [E, ...]
+    obs: jax.Array  # [E, O]
+    t: jax.Array  # [E], int32: steps into the current episode
+    ep_return: jax.Array  # [E], undiscounted return so far
 
 
 class Env(NamedTuple):
@@ -36,6 +64,8 @@ def make_env(name: str, physics: str = "fast") -> Env:
         return TOY_ENVS[name]()
     if name in BRAX_ENVS:
         return brax_env(name, physics)
+    from jbtd3.config import ConfigError  # config imports this module's env names
+
     raise ConfigError(f"env={name!r}: unknown")
 
 
@@ -153,6 +183,7 @@ def pendulum_env() -> Env:
     return Env("pendulum", 3, 1, reset, step, lambda s: jnp.stack(s), restore)
 
 
+# The pure-JAX envs by name (config.ENVS lists these and BRAX_ENVS).
 TOY_ENVS = {"point": point_env, "pendulum": pendulum_env}
 
 
@@ -170,14 +201,6 @@ def vector_reset(env: Env, key: jax.Array, num_envs: int) -> EnvCarry:
     state, obs = jax.vmap(env.reset)(jax.random.split(key, num_envs))
     zeros = jnp.zeros((num_envs,), jnp.float32)
     return EnvCarry(state, obs, jnp.zeros((num_envs,), jnp.int32), zeros)
-
-
-def vector_step(
-    env: Env, episode_length: int, carry: EnvCarry, action: jax.Array, key: jax.Array
-) -> tuple[EnvCarry, Transition, jax.Array]:
-    """Step E envs; reset the finished ones from fresh keys. See `auto_reset`."""
-    stepped = jax.vmap(env.step)(carry.state, action)
-    return auto_reset(env, episode_length, carry, action, stepped, key)
 
 
 def auto_reset(env: Env, episode_length: int, carry: EnvCarry, action, stepped, key,

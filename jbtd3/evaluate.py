@@ -2,12 +2,26 @@
 
 from __future__ import annotations
 
+from typing import Any, NamedTuple
+
 import jax
 import jax.numpy as jnp
 
 from jbtd3 import networks
 from jbtd3.envs import Env
-from jbtd3.types import EvalSlots
+from jbtd3.types import Params
+
+
+class EvalSlots(NamedTuple):
+    """K evaluations in flight, each N episodes of a frozen policy snapshot,
+    stepped in the same batched env call as the training envs."""
+
+    actor: Params  # leaves [K, ...]: the policy being evaluated in each slot
+    state: Any  # env state leaves [K, N, ...]
+    obs: jax.Array  # [K, N, O]
+    t: jax.Array  # [K], int32: steps taken in the slot's episodes
+    alive: jax.Array  # [K, N], bool: not yet terminated
+    total: jax.Array  # [K, N]: undiscounted return so far
 
 
 def evaluate(env: Env, actor, key, n_episodes: int, episode_length: int) -> jax.Array:

@@ -1,11 +1,13 @@
-"""BCDQ losses and the beta update: pure functions of arrays, (loss, aux) style.
+"""BCDQ losses of the TD3 family: pure functions of arrays, (loss, aux) style.
 
 Eq. numbers are those of "Dynamically Balanced Value Estimates for Actor-Critic
-Methods". No optimizer or env code here; targets are stop-gradient'ed.
+Methods"; the beta update (eq. 5) is in beta.py. No optimizer or env code here;
+targets are stop-gradient'ed.
 """
 
 from __future__ import annotations
 
+import chex
 import jax
 import jax.numpy as jnp
 
@@ -20,6 +22,8 @@ def bcdq_target(reward, discount, next_q, beta):
     critics at (s', a~), beta []. Returns [K, B]: one target per critic.
     beta 0 is TD3's clipped double Q; beta 1 gives each critic its own target.
     """
+    chex.assert_rank([reward, discount, next_q, beta], [1, 1, 2, 0])
+    chex.assert_equal_shape([reward, discount, next_q[0]])
     q_min = jnp.min(next_q, axis=0, keepdims=True)
     mixed = beta * next_q + (1.0 - beta) * q_min
     return reward[None] + discount[None] * mixed
@@ -47,28 +51,3 @@ def actor_loss(actor: Params, critic: Params, obs, weights):
     critics), [1, 0] for TD3 (Q1), [1] for DDPG. Returns (loss, q_pi [K, B])."""
     q = networks.critic_apply(critic, obs, networks.actor_apply(actor, obs))
     return -jnp.mean(jnp.tensordot(weights, q, axes=1)), q
-
-
-def beta_gradient(q_mean, returns, mask):
-    """Eq. 5's gradient: g = mean over masked pairs of (Q(s_t, a_t) - R_t).
-
-    q_mean: mean of the online critics; returns: observed discounted returns;
-    mask: 1 for pairs of finished episodes. Returns (g, number of pairs).
-    """
-    mask = mask.astype(jnp.float32)
-    n = jnp.sum(mask)
-    g = jnp.sum(mask * (q_mean - returns)) / jnp.maximum(n, 1.0)
-    return g, n
-
-
-def beta_update(beta, scale, g, lr, normalize, apply=True):
-    """beta <- clip(beta - lr * step, 0, 1), step = g (the paper's literal rule)
-    or g / running mean |g| (normalized; SPEC.md 4.2). Over-estimation (g > 0)
-    lowers beta, moving the targets towards the pessimistic min.
-
-    Returns (beta, scale); unchanged where `apply` is false.
-    """
-    new_scale = jnp.where(scale > 0, 0.9 * scale + 0.1 * jnp.abs(g), jnp.abs(g))
-    step = jnp.where(normalize, g / jnp.maximum(new_scale, 1e-8), g)
-    new_beta = jnp.clip(beta - lr * step, 0.0, 1.0)
-    return jnp.where(apply, new_beta, beta), jnp.where(apply, new_scale, scale)

@@ -10,9 +10,10 @@ code: weights and biases uniform in +-1/sqrt(fan_in).
 
 The SAC actor is the same MLP with 2*A outputs (mean, log_std) wrapped in
 `GaussianActor`. The wrapper type is part of the pytree structure, so it is a
-static flag that survives jit, vmap, scan, tree_map and checkpoints: every
-function that takes actor parameters (`actor_apply`, `update.update_step`) can
-tell a stochastic actor from a deterministic one without a config.
+static flag that survives jit, vmap, scan, tree_map and checkpoints:
+`actor_apply` (evaluation, bias probe, render) gives any actor's deterministic
+action without a config. (The algorithm itself is chosen by the agent's type,
+update.py.)
 """
 
 from __future__ import annotations

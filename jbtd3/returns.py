@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import chex
 import jax
 import jax.numpy as jnp
 
@@ -12,6 +13,8 @@ def discounted_returns(rewards: jax.Array, ends: jax.Array, gamma) -> jax.Array:
     rewards, ends: [T] or [T, N], time first; ends[t] = 1 when the episode ended
     after step t (termination or time limit: both end the observed return).
     """
+    chex.assert_rank(rewards, {1, 2})
+    chex.assert_equal_shape([rewards, ends])
     rewards = jnp.asarray(rewards, jnp.float32)
     cont = gamma * (1.0 - jnp.asarray(ends, jnp.float32))
 
@@ -30,6 +33,8 @@ def next_end(ends: jax.Array, times: jax.Array, never: int) -> jax.Array:
     ends: [T] or [T, N]; times: [T] absolute time of each row; `never` where no
     end follows within the window (the episode is still running).
     """
+    chex.assert_rank([ends, times], [{1, 2}, 1])
+    chex.assert_equal_shape_prefix([ends, times], 1)
     ends = jnp.asarray(ends) > 0
     times = jnp.broadcast_to(times.reshape(times.shape + (1,) * (ends.ndim - 1)), ends.shape)
 

@@ -21,17 +21,41 @@ training chunk, `eval_slots` more chunk calls only finish those evaluations.
 
 from __future__ import annotations
 
-from typing import Callable, NamedTuple
+from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
 
+from jbtd3 import beta as beta_lib
 from jbtd3 import envs as envs_lib
 from jbtd3 import evaluate as ev
-from jbtd3 import losses, networks, replay, returns, sac, update
-from jbtd3.types import ChunkMetrics, TrainState, Transition
+from jbtd3 import replay, update
+from jbtd3.types import Transition
 
-NEVER = jnp.iinfo(jnp.int32).max
+
+class TrainState(NamedTuple):
+    """Everything that changes during a run, for one seed."""
+
+    agent: Any  # update.TD3Agent or update.SACAgent; its `beta` is the beta controller
+    buffer: replay.ReplayState
+    env: envs_lib.EnvCarry
+    eval: ev.EvalSlots
+    key: jax.Array
+
+
+class ChunkMetrics(NamedTuple):
+    """Per-chunk means (per seed)."""
+
+    critic_loss: jax.Array
+    actor_loss: jax.Array
+    q_mean: jax.Array  # mean online Q on the training batches
+    beta: jax.Array  # beta at the end of the chunk
+    beta_g: jax.Array  # last beta gradient g = mean(Q - R)
+    alpha: jax.Array  # SAC temperature at the end of the chunk (NaN for other algos)
+    beta_updates: jax.Array
+    episodes: jax.Array  # training episodes finished in the chunk
+    train_return: jax.Array  # mean undiscounted return of those episodes
+    finite: jax.Array  # bool: losses and Q stayed finite
 
 
 class Trainer(NamedTuple):
@@ -40,50 +64,15 @@ class Trainer(NamedTuple):
     train: Callable  # key -> (TrainState, metrics), the whole run in one program
 
 
-def maybe_update_beta(state: TrainState, cfg) -> tuple[TrainState, jax.Array]:
-    """Eq. 5 over all pairs of episodes finished since the last update, if at
-    least `beta_update_every` env steps passed and an episode ended since.
-
-    Pairs come from the last `beta_window_rows` rows of the replay buffer; R_t is
-    the observed discounted return to the episode's end (no bootstrap). Returns
-    the state and the gradient g (NaN where no update was made).
-    """
-    agent, buf = state.agent, state.buffer
-    window, rows = replay.recent(buf, cfg.beta_window_rows)  # leaves [W, E, ...]
-    since = rows >= state.last_beta_row  # [W]
-    ended = jnp.any((window.done > 0) & since[:, None])
-    due = ((buf.rows - state.last_beta_row) * cfg.num_envs >= cfg.beta_update_every) & ended
-    g_t = returns.discounted_returns(window.reward, window.done, agent.hyper.gamma)
-    end_row = returns.next_end(window.done, rows, NEVER)
-    mask = (end_row != NEVER) & (end_row >= state.last_beta_row) & (rows >= 0)[:, None]
-    w, e = window.reward.shape
-
-    def flat(x):
-        return x.reshape((w * e,) + x.shape[2:])
-
-    q = networks.critic_apply(agent.critic, flat(window.obs), flat(window.action))
-    g, n = losses.beta_gradient(jnp.mean(q, axis=0), flat(g_t), flat(mask))
-    apply = due & (n > 0)
-    h = agent.hyper
-    beta, scale = losses.beta_update(
-        agent.beta, agent.beta_scale, g, h.beta_lr, h.beta_normalize, apply
-    )
-    state = state._replace(
-        agent=agent._replace(beta=beta, beta_scale=scale),
-        last_beta_row=jnp.where(apply, buf.rows, state.last_beta_row),
-        beta_updates=state.beta_updates + apply.astype(jnp.int32),
-    )
-    return state, jnp.where(apply, g, jnp.nan)
-
-
 def make_train(cfg, env: envs_lib.Env | None = None) -> Trainer:
     env = env or envs_lib.make_env(cfg.env, cfg.physics)
     n_env, spi, d = cfg.num_envs, cfg.steps_per_iter, cfg.policy_delay
     n_blocks = cfg.transitions_per_iter // d
+    algo = update.algorithm(cfg)
 
     def init(key) -> TrainState:
         k_agent, k_env, k_eval, k_key = jax.random.split(key, 4)
-        agent = update.init_agent(k_agent, env.obs_size, env.action_size, cfg)
+        agent = algo.init(k_agent, env.obs_size, env.action_size, cfg)
         env_carry = envs_lib.vector_reset(env, k_env, n_env)
         zeros = jnp.zeros((n_env,), jnp.float32)
         sim = jax.vmap(env.sim_state)(env_carry.state) if cfg.store_sim_state else None
@@ -94,22 +83,13 @@ def make_train(cfg, env: envs_lib.Env | None = None) -> Trainer:
             buffer=replay.init(row, cfg.buffer_rows),
             env=env_carry,
             eval=ev.slots_init(env, agent.actor, cfg.eval_slots, cfg.eval_episodes, k_eval),
-            # Beta waits for episodes that finish after learning starts.
-            last_beta_row=jnp.int32(cfg.warmup_iters * spi),
-            beta_updates=jnp.int32(0),
             key=k_key,
         )
 
     def act(state: TrainState, key, warm):
         k_noise, k_rand = jax.random.split(key)
         shape = (n_env, env.action_size)
-        actor = state.agent.actor
-        if networks.is_stochastic(actor):  # SAC: a ~ pi(.|s), no extra noise
-            explore, _ = sac.policy_sample(actor, state.env.obs, k_noise)
-        else:
-            policy = networks.actor_apply(actor, state.env.obs)
-            noise = cfg.expl_noise * jax.random.normal(k_noise, shape)
-            explore = jnp.clip(policy + noise, -1, 1)
+        explore, _ = algo.explore(state.agent, state.env.obs, k_noise, cfg.expl_noise)
         random = jax.random.uniform(k_rand, shape, minval=-1.0, maxval=1.0)
         return jnp.where(warm, random, explore)
 
@@ -149,7 +129,7 @@ def make_train(cfg, env: envs_lib.Env | None = None) -> Trainer:
             batches = jax.tree_util.tree_map(
                 lambda x: x.reshape((d, cfg.batch_size) + x.shape[1:]), batch
             )
-            return update.update_block(agent, batches, k_update)
+            return update.update_block(agent, batches, k_update, algo)
 
         agent, m = jax.lax.scan(block, agent, jax.random.split(key, n_blocks))
         return agent, jax.tree_util.tree_map(jnp.mean, m)
@@ -167,23 +147,15 @@ def make_train(cfg, env: envs_lib.Env | None = None) -> Trainer:
         agent, m = jax.lax.cond(learning, learn, no_learn, state.agent, state.buffer, k_learn)
         state = state._replace(agent=agent)
         check = learning & (it % cfg.beta_check_iters == 0)
-        # The cond returns only the beta fields, keeping the buffer out of its
+        # The cond returns only the BetaState, keeping the buffer out of its
         # outputs (the buffer must never be copied per step; see NOTES.md 2).
-        def small(s):
-            return s.agent.beta, s.agent.beta_scale, s.last_beta_row, s.beta_updates
-
-        def check_beta(s):
-            s, g = maybe_update_beta(s, cfg)
-            return small(s), g
-
-        (beta, scale, last_row, n_updates), g = jax.lax.cond(
-            check, check_beta, lambda s: (small(s), jnp.float32(jnp.nan)), state
+        beta, g = jax.lax.cond(
+            check,
+            lambda s: beta_lib.maybe_update(s.agent, s.buffer, cfg),
+            lambda s: (s.agent.beta, jnp.float32(jnp.nan)),
+            state,
         )
-        state = state._replace(
-            agent=state.agent._replace(beta=beta, beta_scale=scale),
-            last_beta_row=last_row,
-            beta_updates=n_updates,
-        )
+        state = state._replace(agent=state.agent._replace(beta=beta))
         return state, {**m, "learning": learning, "episodes": episodes, "ret_sum": ret_sum,
                        "beta_g": g}
 
@@ -200,11 +172,10 @@ def make_train(cfg, env: envs_lib.Env | None = None) -> Trainer:
             critic_loss=wmean(m["critic_loss"]),
             actor_loss=wmean(m["actor_loss"]),
             q_mean=wmean(m["q_mean"]),
-            beta=state.agent.beta,
+            beta=state.agent.beta.value,
             beta_g=jnp.where(jnp.any(g_seen), m["beta_g"][last], jnp.nan),
-            alpha=(jnp.exp(state.agent.log_alpha) if networks.is_stochastic(state.agent.actor)
-                   else jnp.float32(jnp.nan)),
-            beta_updates=state.beta_updates,
+            alpha=algo.alpha(state.agent),
+            beta_updates=state.agent.beta.updates,
             episodes=episodes,
             train_return=jnp.sum(m["ret_sum"]) / jnp.maximum(episodes, 1.0),
             finite=jnp.all(finite & jnp.isfinite(m["actor_loss"])),

@@ -1,23 +1,35 @@
-"""Gradient steps: critic (BCDQ), actor + targets, and the pure `update_step`.
+"""Gradient steps of the two algorithm families, each chosen once, as data.
 
-All hyperparameters live in `AgentState.hyper` and the learning rates in the
-optimizer states (optax.inject_hyperparams), so `update_step(agent, batch, key)`
-needs no config and jits / vmaps as it is. A SAC agent (its actor a
-`networks.GaussianActor`, a static property of the pytree) takes the SAC steps
-instead: soft critic targets with a' ~ pi(.|s'), and an actor step that also
-updates the temperature and the target critics (there is no target actor).
+An `Algorithm` record holds an algorithm family's functions: how it makes its
+agent, how it explores, its critic step and its actor step. `algorithm(cfg)`
+picks one when the trainer is made:
+
+- TD3 family (btd3, td3, ddpg): `TD3Agent`, deterministic actor with a target
+  actor; BCDQ critic targets (eq. 4) from the smoothed target action; the actor
+  ascends a weighted mean of the critics (`hyper.actor_weights`); Polyak targets.
+- SAC: `SACAgent`, tanh-Gaussian actor, no target actor; soft BCDQ targets with
+  a' ~ pi(.|s'); the actor step also moves the temperature and the target
+  critics.
+
+All hyperparameters live in `agent.hyper` and the learning rates in the
+optimizer states (optax.inject_hyperparams), and beta in `agent.beta` (beta.py's
+BetaState), so the public `update_step(agent, batch, key)` needs no config: it
+finds the algorithm from the agent's type (static) and jits / vmaps as it is.
 """
 
 from __future__ import annotations
 
 import math
+from typing import Any, Callable, NamedTuple
 
+import chex
 import jax
 import jax.numpy as jnp
 import optax
 
+from jbtd3 import beta as beta_lib
 from jbtd3 import losses, networks, sac
-from jbtd3.types import AgentState, Hyper, Transition
+from jbtd3.types import Params, Transition
 
 
 def _adam(lr):
@@ -29,16 +41,91 @@ def _adam(lr):
 _OPT = _adam(0.0)
 
 
-def init_agent(key, obs_size: int, action_size: int, cfg) -> AgentState:
-    """Fresh networks (targets = copies), Adam states, beta and the temperature
-    (used by SAC only: log_alpha = log(cfg.alpha), Adam at cfg.lr) for one seed."""
+def adam_step(loss_fn: Callable, params, opt_state, *args):
+    """One Adam step on `loss_fn(params, *args) -> (loss, aux)`.
+
+    Returns (params, opt_state, loss, aux)."""
+    (loss, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, *args)
+    upd, opt_state = _OPT.update(grads, opt_state, params)
+    return optax.apply_updates(params, upd), opt_state, loss, aux
+
+
+# ------------------------------------------------------------------ records
+class TD3Hyper(NamedTuple):
+    """Hyperparameters as array leaves, so they can be vmapped over (e.g. beta lr)."""
+
+    gamma: jax.Array  # []
+    tau: jax.Array  # []
+    policy_noise: jax.Array  # []
+    noise_clip: jax.Array  # []
+    policy_delay: jax.Array  # [], int32; only used by the standalone update_step
+    beta_lr: jax.Array  # []
+    beta_normalize: jax.Array  # [], bool: divide g by a running mean of |g|
+    actor_weights: jax.Array  # [K], weights of each critic in the actor objective
+
+
+class SACHyper(NamedTuple):
+    gamma: jax.Array  # []
+    tau: jax.Array  # []
+    beta_lr: jax.Array  # []
+    beta_normalize: jax.Array  # [], bool
+    target_entropy: jax.Array  # [], the temperature's target: -|A|
+
+
+class TD3Agent(NamedTuple):
+    """What `update_step` advances for btd3 / td3 / ddpg."""
+
+    actor: Params
+    critic: Params  # leaves with a leading [K] ensemble axis
+    actor_target: Params
+    critic_target: Params
+    actor_opt: Any
+    critic_opt: Any
+    beta: beta_lib.BetaState
+    updates: jax.Array  # [], int32: critic gradient steps taken
+    hyper: TD3Hyper
+
+
+class SACAgent(NamedTuple):
+    """What `update_step` advances for SAC / BSAC (no target actor)."""
+
+    actor: networks.GaussianActor
+    critic: Params  # [K, ...]
+    critic_target: Params
+    actor_opt: Any
+    critic_opt: Any
+    log_alpha: jax.Array  # [], temperature alpha = exp(log_alpha)
+    alpha_opt: Any  # Adam state of log_alpha
+    beta: beta_lib.BetaState
+    updates: jax.Array  # [], int32: critic gradient steps taken
+    hyper: SACHyper
+
+
+class Algorithm(NamedTuple):
+    """An algorithm family's functions (all pure, all jit / vmap as they are)."""
+
+    init: Callable  # (key, obs_size, action_size, cfg) -> agent
+    explore: Callable  # (agent, obs [E, O], key, noise_std) -> (action [E, A], bonus)
+    #                    bonus: SAC's -alpha log pi(a|s) [E]; None for the TD3 family
+    critic_step: Callable  # (agent, batch [B], key) -> (agent, metrics)
+    actor_step: Callable  # (agent, obs [B, O], key) -> (agent, metrics); targets too
+    alpha: Callable  # agent -> [] temperature (NaN for the TD3 family)
+
+
+def _beta_init(cfg) -> beta_lib.BetaState:
+    # Beta waits for episodes that finish after learning starts.
+    return beta_lib.init(cfg.beta, cfg.warmup_iters * cfg.steps_per_iter)
+
+
+# ------------------------------------------------------------------ TD3 family
+def td3_init(key, obs_size: int, action_size: int, cfg) -> TD3Agent:
+    """Fresh networks (targets = copies), Adam states at cfg.lr and beta."""
     ka, kc = jax.random.split(key)
-    stochastic = cfg.algo == "sac"
-    actor = networks.actor_init(ka, obs_size, action_size, cfg.hidden, stochastic)
+    actor = networks.actor_init(ka, obs_size, action_size, cfg.hidden)
     critic = networks.critic_init(kc, obs_size, action_size, cfg.hidden, cfg.n_critics)
     k = cfg.n_critics
     weights = [1.0] + [0.0] * (k - 1) if cfg.actor_q == "first" else [1.0 / k] * k
-    hyper = Hyper(
+    hyper = TD3Hyper(
         gamma=jnp.float32(cfg.gamma),
         tau=jnp.float32(cfg.tau),
         policy_noise=jnp.float32(cfg.policy_noise),
@@ -47,26 +134,36 @@ def init_agent(key, obs_size: int, action_size: int, cfg) -> AgentState:
         beta_lr=jnp.float32(cfg.beta_lr),
         beta_normalize=jnp.bool_(cfg.beta_step == "normalized"),
         actor_weights=jnp.asarray(weights, jnp.float32),
-        target_entropy=jnp.float32(-action_size),
     )
-    log_alpha = jnp.float32(math.log(cfg.alpha))
-    return AgentState(
+    return TD3Agent(
         actor=actor,
         critic=critic,
-        actor_target=() if stochastic else actor,
+        actor_target=actor,
         critic_target=critic,
         actor_opt=_adam(cfg.lr).init(actor),
         critic_opt=_adam(cfg.lr).init(critic),
-        log_alpha=log_alpha,
-        alpha_opt=_adam(cfg.lr).init(log_alpha),
-        beta=jnp.float32(cfg.beta),
-        beta_scale=jnp.float32(0.0),
+        beta=_beta_init(cfg),
         updates=jnp.int32(0),
         hyper=hyper,
     )
 
 
-def critic_step(agent: AgentState, batch: Transition, key) -> tuple[AgentState, dict]:
+def td3_explore(agent: TD3Agent, obs, key, noise_std):
+    """pi(s) + N(0, noise_std), clipped to [-1, 1]."""
+    policy = networks.actor_apply(agent.actor, obs)
+    noise = noise_std * jax.random.normal(key, policy.shape)
+    return jnp.clip(policy + noise, -1, 1), None
+
+
+def _fit_critic(agent, batch: Transition, target):
+    """One Adam step of the critics towards target [K, B]."""
+    critic, opt, loss, q = adam_step(losses.critic_loss, agent.critic, agent.critic_opt,
+                                     target, batch)
+    agent = agent._replace(critic=critic, critic_opt=opt, updates=agent.updates + 1)
+    return agent, {"critic_loss": loss, "q_mean": jnp.mean(q)}
+
+
+def critic_step(agent: TD3Agent, batch: Transition, key) -> tuple[TD3Agent, dict]:
     """One BCDQ critic gradient step (eq. 4 targets from the target networks)."""
     h = agent.hyper
     next_a = losses.smoothed_target_action(
@@ -74,32 +171,16 @@ def critic_step(agent: AgentState, batch: Transition, key) -> tuple[AgentState, 
     )
     next_q = networks.critic_apply(agent.critic_target, batch.next_obs, next_a)
     discount = h.gamma * (1.0 - batch.terminal)
-    target = losses.bcdq_target(batch.reward, discount, next_q, agent.beta)
+    target = losses.bcdq_target(batch.reward, discount, next_q, agent.beta.value)
     return _fit_critic(agent, batch, target)
 
 
-def _fit_critic(agent: AgentState, batch: Transition, target) -> tuple[AgentState, dict]:
-    """One Adam step of the critics towards target [K, B]."""
-    (loss, q), grads = jax.value_and_grad(losses.critic_loss, has_aux=True)(
-        agent.critic, target, batch
-    )
-    upd, opt = _OPT.update(grads, agent.critic_opt, agent.critic)
-    agent = agent._replace(
-        critic=optax.apply_updates(agent.critic, upd),
-        critic_opt=opt,
-        updates=agent.updates + 1,
-    )
-    return agent, {"critic_loss": loss, "q_mean": jnp.mean(q)}
-
-
-def actor_step(agent: AgentState, obs) -> tuple[AgentState, dict]:
-    """One actor step on the critics' weighted mean, then Polyak target updates."""
+def actor_step(agent: TD3Agent, obs, key=None) -> tuple[TD3Agent, dict]:
+    """One actor step on the critics' weighted mean, then Polyak target updates
+    (`key` unused: the TD3 actor step is deterministic)."""
     h = agent.hyper
-    (loss, _), grads = jax.value_and_grad(losses.actor_loss, has_aux=True)(
-        agent.actor, agent.critic, obs, h.actor_weights
-    )
-    upd, opt = _OPT.update(grads, agent.actor_opt, agent.actor)
-    actor = optax.apply_updates(agent.actor, upd)
+    actor, opt, loss, _ = adam_step(losses.actor_loss, agent.actor, agent.actor_opt,
+                                    agent.critic, obs, h.actor_weights)
     agent = agent._replace(
         actor=actor,
         actor_opt=opt,
@@ -109,58 +190,121 @@ def actor_step(agent: AgentState, obs) -> tuple[AgentState, dict]:
     return agent, {"actor_loss": loss}
 
 
-def sac_critic_step(agent: AgentState, batch: Transition, key) -> tuple[AgentState, dict]:
+TD3_FAMILY = Algorithm(td3_init, td3_explore, critic_step, actor_step,
+                       lambda agent: jnp.float32(jnp.nan))
+
+
+# ------------------------------------------------------------------ SAC
+def sac_init(key, obs_size: int, action_size: int, cfg) -> SACAgent:
+    """Fresh networks, Adam states at cfg.lr (actor, critics and temperature),
+    log_alpha = log(cfg.alpha), target entropy -|A|, beta."""
+    ka, kc = jax.random.split(key)
+    actor = networks.actor_init(ka, obs_size, action_size, cfg.hidden, stochastic=True)
+    critic = networks.critic_init(kc, obs_size, action_size, cfg.hidden, cfg.n_critics)
+    log_alpha = jnp.float32(math.log(cfg.alpha))
+    hyper = SACHyper(
+        gamma=jnp.float32(cfg.gamma),
+        tau=jnp.float32(cfg.tau),
+        beta_lr=jnp.float32(cfg.beta_lr),
+        beta_normalize=jnp.bool_(cfg.beta_step == "normalized"),
+        target_entropy=jnp.float32(-action_size),
+    )
+    return SACAgent(
+        actor=actor,
+        critic=critic,
+        critic_target=critic,
+        actor_opt=_adam(cfg.lr).init(actor),
+        critic_opt=_adam(cfg.lr).init(critic),
+        log_alpha=log_alpha,
+        alpha_opt=_adam(cfg.lr).init(log_alpha),
+        beta=_beta_init(cfg),
+        updates=jnp.int32(0),
+        hyper=hyper,
+    )
+
+
+def sac_explore(agent: SACAgent, obs, key, noise_std=None):
+    """a ~ pi(.|s) (no extra noise) and its entropy bonus -alpha log pi(a|s) [E]."""
+    a, log_prob = sac.policy_sample(agent.actor, obs, key)
+    return a, -jnp.exp(agent.log_alpha) * log_prob
+
+
+def sac_critic_step(agent: SACAgent, batch: Transition, key) -> tuple[SACAgent, dict]:
     """One soft critic step: targets of eq. 4's mixing minus alpha log pi(a'|s'),
-    a' ~ pi(.|s') from the current actor, q' from the target critics."""
+    a' ~ pi(.|s') from the current actor (first half of split(key)), q' from
+    the target critics."""
     h = agent.hyper
-    next_a, next_log_prob = sac.policy_sample(agent.actor, batch.next_obs, key)
+    k_critic, _ = jax.random.split(key)
+    next_a, next_log_prob = sac.policy_sample(agent.actor, batch.next_obs, k_critic)
     next_q = networks.critic_apply(agent.critic_target, batch.next_obs, next_a)
     discount = h.gamma * (1.0 - batch.terminal)
-    target = sac.sac_critic_target(
-        batch.reward, discount, next_q, next_log_prob, jnp.exp(agent.log_alpha), agent.beta
-    )
+    target = sac.sac_critic_target(batch.reward, discount, next_q, next_log_prob,
+                                   jnp.exp(agent.log_alpha), agent.beta.value)
     return _fit_critic(agent, batch, target)
 
 
-def sac_actor_step(agent: AgentState, obs, key) -> tuple[AgentState, dict]:
-    """One SAC actor step (alpha log pi - min_k Q_k, reparameterized), one
-    temperature step on the same samples' log pi, then Polyak target critics."""
+def sac_actor_step(agent: SACAgent, obs, key) -> tuple[SACAgent, dict]:
+    """One SAC actor step (alpha log pi - min_k Q_k, reparameterized with the
+    second half of split(key)), one temperature step on the same samples'
+    log pi, then Polyak target critics."""
     h = agent.hyper
-    (loss, log_prob), grads = jax.value_and_grad(sac.sac_actor_loss, has_aux=True)(
-        agent.actor, agent.critic, obs, jnp.exp(agent.log_alpha), key
-    )
-    upd, opt = _OPT.update(grads, agent.actor_opt, agent.actor)
-    alpha_grad = jax.grad(sac.temperature_loss)(agent.log_alpha, log_prob, h.target_entropy)
-    alpha_upd, alpha_opt = _OPT.update(alpha_grad, agent.alpha_opt, agent.log_alpha)
+    _, k_actor = jax.random.split(key)
+    actor, opt, loss, log_prob = adam_step(sac.sac_actor_loss, agent.actor, agent.actor_opt,
+                                           agent.critic, obs, jnp.exp(agent.log_alpha), k_actor)
+    log_alpha, alpha_opt, _, _ = adam_step(
+        lambda la: (sac.temperature_loss(la, log_prob, h.target_entropy), None),
+        agent.log_alpha, agent.alpha_opt)
     agent = agent._replace(
-        actor=optax.apply_updates(agent.actor, upd),
+        actor=actor,
         actor_opt=opt,
-        log_alpha=optax.apply_updates(agent.log_alpha, alpha_upd),
+        log_alpha=log_alpha,
         alpha_opt=alpha_opt,
         critic_target=optax.incremental_update(agent.critic, agent.critic_target, h.tau),
     )
     return agent, {"actor_loss": loss}
 
 
-def _steps(agent: AgentState, key):
-    """(critic step, its key, actor step of (agent, obs)) for the agent's algorithm;
-    a SAC agent splits the key between its critic and actor steps."""
-    if networks.is_stochastic(agent.actor):
-        k_critic, k_actor = jax.random.split(key)
-        return sac_critic_step, k_critic, lambda a, obs: sac_actor_step(a, obs, k_actor)
-    return critic_step, key, actor_step
+SAC = Algorithm(sac_init, sac_explore, sac_critic_step, sac_actor_step,
+                lambda agent: jnp.exp(agent.log_alpha))
 
 
-def update_step(agent: AgentState, batch: Transition, key) -> tuple[AgentState, dict]:
-    """One gradient step on a batch [B]: a critic step, and every
-    `policy_delay`-th call an actor + target step (lax.cond); SAC's steps for a
-    SAC agent (its policy_delay is 1)."""
-    critic, k_critic, actor = _steps(agent, key)
-    agent, metrics = critic(agent, batch, k_critic)
+# ------------------------------------------------------------------ choice
+def algorithm(cfg) -> Algorithm:
+    """The algorithm family of `cfg.algo`."""
+    return SAC if cfg.algo == "sac" else TD3_FAMILY
+
+
+def algorithm_of(agent) -> Algorithm:
+    """The algorithm family of an agent (its type: static under jit / vmap)."""
+    return SAC if isinstance(agent, SACAgent) else TD3_FAMILY
+
+
+def init_agent(key, obs_size: int, action_size: int, cfg):
+    """A fresh agent of cfg's algorithm for one seed."""
+    return algorithm(cfg).init(key, obs_size, action_size, cfg)
+
+
+def _check_batch(batch: Transition, leading: int) -> None:
+    chex.assert_rank([batch.obs, batch.action, batch.next_obs], leading + 1)
+    chex.assert_rank([batch.reward, batch.terminal], leading)
+    chex.assert_equal_shape_prefix([batch.obs, batch.action, batch.reward, batch.next_obs,
+                                    batch.terminal], leading)
+
+
+def update_step(agent, batch: Transition, key) -> tuple[Any, dict]:
+    """One gradient step on a batch [B]: a critic step and, every
+    `policy_delay`-th call, an actor + target step (lax.cond); SAC's steps for a
+    SAC agent (a critic and an actor step on every call)."""
+    _check_batch(batch, 1)
+    algo = algorithm_of(agent)
+    agent, metrics = algo.critic_step(agent, batch, key)
+    if algo is SAC:
+        agent, actor_metrics = algo.actor_step(agent, batch.obs, key)
+        return agent, {**metrics, **actor_metrics}
     do_actor = agent.updates % agent.hyper.policy_delay == 0
 
     def with_actor(a):
-        return actor(a, batch.obs)
+        return algo.actor_step(a, batch.obs, key)
 
     def without(a):
         return a, {"actor_loss": jnp.float32(0.0)}
@@ -169,17 +313,20 @@ def update_step(agent: AgentState, batch: Transition, key) -> tuple[AgentState, 
     return agent, {**metrics, **actor_metrics}
 
 
-def update_block(agent: AgentState, batches: Transition, key) -> tuple[AgentState, dict]:
+def update_block(agent, batches: Transition, key, algo: Algorithm | None = None):
     """`d` critic steps then one actor + target step, d = batches' leading axis
     (the policy delay as loop structure: no per-seed cond that runs both sides).
-    Equal to `d` calls of `update_step` with the same keys."""
+    Equal to `d` calls of `update_step` with keys fold_in(key, i). `algo`: the
+    trainer's record (default: the agent's, `algorithm_of`)."""
+    _check_batch(batches, 2)
+    algo = algo or algorithm_of(agent)
     d = batches.reward.shape[0]
     metrics = []
     for i in range(d):
         batch = jax.tree_util.tree_map(lambda x: x[i], batches)
-        critic, k_critic, actor = _steps(agent, jax.random.fold_in(key, i))
-        agent, m = critic(agent, batch, k_critic)
+        k = jax.random.fold_in(key, i)
+        agent, m = algo.critic_step(agent, batch, k)
         metrics.append(m)
-    agent, am = actor(agent, batch.obs)
+    agent, am = algo.actor_step(agent, batch.obs, k)
     mean = jax.tree_util.tree_map(lambda *x: jnp.mean(jnp.stack(x)), *metrics)
     return agent, {**mean, **am}

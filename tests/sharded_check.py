@@ -31,7 +31,7 @@ def main():
     layout = parallel.make_layout(seeds, 4)
     keys = parallel.seed_keys(cfg.seed, layout.padded)
     rets, actor, state = run(trainer, cfg, layout, keys)
-    shard_devices = sorted({d.id for d in state.agent.beta.sharding.device_set})
+    shard_devices = sorted({d.id for d in state.agent.beta.value.sharding.device_set})
     # unsharded: the same seeds in groups of the per-device batch
     alone = parallel.make_layout(per_device, 1)
     ref_rets, ref_actor = [], []

@@ -6,6 +6,12 @@ import pytest
 from jbtd3 import envs
 
 
+def vector_step(env, episode_length, carry, action, key):
+    """E env steps then the auto-reset, as the trainer composes them."""
+    stepped = jax.vmap(env.step)(carry.state, action)
+    return envs.auto_reset(env, episode_length, carry, action, stepped, key)
+
+
 def counter_env(terminate_at=3):
     """obs = [count, tag]; reward = new count; terminates when count hits terminate_at."""
 
@@ -26,7 +32,7 @@ def run(env, length, n_steps, num_envs=2):
     out = []
     for i in range(n_steps):
         a = jnp.zeros((num_envs, 1))
-        new, tr, fin = envs.vector_step(env, length, carry, a, jax.random.PRNGKey(i + 1))
+        new, tr, fin = vector_step(env, length, carry, a, jax.random.PRNGKey(i + 1))
         out.append((carry, new, tr, fin))
         carry = new
     return out
@@ -75,7 +81,7 @@ def test_brax_hopper_adapter_true_terminal_obs():
     state (unhealthy), the carried obs is a fresh reset, truncation stays apart."""
     env = envs.make_env("hopper", "fast")
     carry = envs.vector_reset(env, jax.random.PRNGKey(0), 2)
-    step = jax.jit(lambda c, a, k: envs.vector_step(env, 1000, c, a, k))
+    step = jax.jit(lambda c, a, k: vector_step(env, 1000, c, a, k))
     key = jax.random.PRNGKey(1)
     for _ in range(400):
         key, ka, ks = jax.random.split(key, 3)

@@ -1,5 +1,6 @@
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from jbtd3 import bcdq_target, beta_gradient, beta_update
 
@@ -53,3 +54,11 @@ def test_beta_step_normalized():
     # running mean: .9 * 40 + .1 * 20 = 38; step = -20 / 38
     b2, s2 = beta_update(b, s, -20.0, 0.05, True)
     np.testing.assert_allclose([s2, b2], [38.0, 0.45 + 0.05 * 20 / 38], rtol=1e-6)
+
+
+def test_bcdq_target_rejects_wrong_shapes():
+    q = jnp.zeros((2, 4))
+    with pytest.raises(AssertionError):  # next_q without its critic axis
+        bcdq_target(jnp.zeros(4), jnp.zeros(4), jnp.zeros(4), 0.5)
+    with pytest.raises(AssertionError):  # batch sizes differ
+        bcdq_target(jnp.zeros(3), jnp.zeros(4), q, 0.5)

@@ -1,6 +1,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from jbtd3 import replay
 from jbtd3.types import Transition
@@ -49,3 +50,11 @@ def test_skipped_add_changes_nothing_visible():
     batch = replay.sample(skipped, jax.random.PRNGKey(0), 300)
     assert 99.0 not in np.asarray(batch.reward)
     np.testing.assert_array_equal(replay.recent(skipped, 3)[0].reward[:, 0], [2, 3, 4])
+
+
+def test_add_rejects_a_row_of_another_shape():
+    buf = replay.init(row(0), 4)
+    with pytest.raises(AssertionError):
+        replay.add(buf, row(1, e=3))
+    with pytest.raises(AssertionError):
+        replay.recent(buf, 5)

@@ -1,6 +1,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from jbtd3 import discounted_returns
 from jbtd3.returns import next_end
@@ -54,3 +55,10 @@ def test_next_end_oracle():
                 nxt = times[t]
             expect[t, e] = nxt
     np.testing.assert_array_equal(out, expect)
+
+
+def test_discounted_returns_rejects_mismatched_shapes():
+    with pytest.raises(AssertionError):
+        discounted_returns(jnp.zeros((5, 2)), jnp.zeros((5, 3)), 0.9)
+    with pytest.raises(AssertionError):
+        discounted_returns(jnp.zeros((5, 2, 2)), jnp.zeros((5, 2, 2)), 0.9)

@@ -122,7 +122,7 @@ def test_sac_agent_and_settings():
         0.0, 0.0, 2, 1, 0.0)
     assert resolve({"algo": "sac"}).lr == 1e-3
     assert resolve({"algo": "sac", "arch": "td3"}).lr == 3e-4
-    assert networks.is_stochastic(agent.actor) and agent.actor_target == ()
+    assert networks.is_stochastic(agent.actor) and not hasattr(agent, "actor_target")
     assert float(agent.log_alpha) == 0.0 and float(agent.hyper.target_entropy) == -2.0
     bsac = resolve({"algo": "sac", "beta": 0.5, "beta_lr": 0.05})
     assert bsac.beta == 0.5 and bsac.beta_lr == 0.05
@@ -133,7 +133,7 @@ def test_sac_critic_step_soft_target_oracle():
     agent = agent._replace(log_alpha=jnp.log(jnp.float32(0.3)))
     key = jax.random.PRNGKey(7)
     _, m = sac_critic_step(agent, batch, key)
-    a, logp = sac.policy_sample(agent.actor, batch.next_obs, key)
+    a, logp = sac.policy_sample(agent.actor, batch.next_obs, jax.random.split(key)[0])
     q1, q2 = networks.critic_apply(agent.critic_target, batch.next_obs, a)
     y = batch.reward + 0.99 * (1 - batch.terminal) * (np.minimum(q1, q2) - 0.3 * logp)
     c1, c2 = networks.critic_apply(agent.critic, batch.obs, batch.action)
@@ -147,7 +147,6 @@ def test_sac_update_step_moves_actor_temperature_and_targets():
     assert np.isfinite(m["actor_loss"]) and float(m["actor_loss"]) != 0.0
     assert not np.allclose(new.actor.layers[0]["w"], agent.actor.layers[0]["w"])
     assert float(new.log_alpha) != float(agent.log_alpha)
-    assert new.actor_target == ()
     moved = jax.tree_util.tree_map(lambda a, b: np.abs(a - b).max(), new.critic_target,
                                    agent.critic_target)
     assert max(jax.tree_util.tree_leaves(moved)) > 0
@@ -184,9 +183,9 @@ def test_sac_train_runs_jitted(over):
     assert out["chunks"].alpha.shape == (cfg.num_chunks,)
     assert networks.is_stochastic(state.agent.actor)
     if over:  # BSAC: beta is learned by the BTD3 beta update
-        assert int(state.beta_updates) > 0 and float(state.agent.beta) != 0.5
+        assert int(state.agent.beta.updates) > 0 and float(state.agent.beta.value) != 0.5
     else:
-        assert float(state.agent.beta) == 0.0
+        assert float(state.agent.beta.value) == 0.0
 
 
 def test_sac_learns_point_env():

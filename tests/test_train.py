@@ -5,7 +5,8 @@ import pytest
 
 from jbtd3 import envs, networks, replay, resolve
 from jbtd3.evaluate import evaluate
-from jbtd3.train import make_train, maybe_update_beta
+from jbtd3 import beta as beta_lib
+from jbtd3.train import make_train
 from jbtd3.types import Transition
 
 POINT = {"env": "point", "buffer_size": 20_000, "warmup_steps": 500, "eval_every": 1_000}
@@ -112,15 +113,15 @@ def test_beta_update_matches_loop_oracle(last_row, rows_total):
         )
         buf = replay.add(buf, row)
         rows.append(row)
-    state = state._replace(buffer=buf, last_beta_row=jnp.int32(last_row))
-    new, g = jax.jit(lambda s: maybe_update_beta(s, cfg))(state)
+    agent = state.agent._replace(beta=state.agent.beta._replace(last_row=jnp.int32(last_row)))
+    new, g = jax.jit(lambda a, b: beta_lib.maybe_update(a, b, cfg))(agent, buf)
     window, _ = replay.recent(buf, cfg.beta_window_rows)
     window = jax.tree_util.tree_map(np.asarray, window)
     want, applied = beta_oracle(window, last_row, rows_total, state.agent.critic, 0.99, 0.5,
                                 0.05, cfg.beta_update_every, 2)
-    np.testing.assert_allclose(float(new.agent.beta), want, rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(float(new.value), want, rtol=1e-4, atol=1e-6)
     assert bool(np.isfinite(g)) == applied
-    assert int(new.last_beta_row) == (rows_total if applied else last_row)
+    assert int(new.last_row) == (rows_total if applied else last_row)
 
 
 @pytest.mark.parametrize("over", [{"algo": "td3"}, {"algo": "ddpg"},
@@ -132,9 +133,9 @@ def test_variants_run(over):
     assert np.all(np.isfinite(out["eval_returns"]))
     assert np.all(np.isnan(out["chunks"].alpha))  # SAC's temperature only
     if "beta" in over:
-        assert float(state.agent.beta) == 0.25
+        assert float(state.agent.beta.value) == 0.25
     if over.get("algo") == "td3":
-        assert float(state.agent.beta) == 0.0
+        assert float(state.agent.beta.value) == 0.0
 
 
 def test_btd3_learns_point_env():

@@ -1,9 +1,10 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from helpers import agent_and_batch
 
-from jbtd3 import networks
+from jbtd3 import networks, update
 from jbtd3.update import critic_step, init_agent, update_block, update_step
 
 
@@ -54,7 +55,7 @@ def test_update_step_vmaps_over_seeds_and_learns():
     for i in range(200):
         agents, m = step(agents, batch, jax.random.PRNGKey(i))
         first = m["critic_loss"] if first is None else first
-    assert agents.beta.shape == (3,)
+    assert agents.beta.value.shape == (3,)
     assert np.all(np.asarray(m["critic_loss"]) < 0.5 * np.asarray(first))
 
 
@@ -62,9 +63,27 @@ def test_algorithm_settings():
     _, btd3, _ = setup("btd3")
     _, td3, _ = setup("td3")
     _, ddpg, _ = setup("ddpg")
-    assert float(btd3.beta) == 0.5 and np.isclose(float(btd3.hyper.beta_lr), 0.05)
+    assert float(btd3.beta.value) == 0.5 and np.isclose(float(btd3.hyper.beta_lr), 0.05)
     np.testing.assert_allclose(btd3.hyper.actor_weights, [0.5, 0.5])
-    assert float(td3.beta) == 0.0 and float(td3.hyper.beta_lr) == 0.0
+    assert float(td3.beta.value) == 0.0 and float(td3.hyper.beta_lr) == 0.0
     np.testing.assert_allclose(td3.hyper.actor_weights, [1.0, 0.0])
     assert jax.tree_util.tree_leaves(ddpg.critic)[0].shape[0] == 1
     assert float(ddpg.hyper.policy_noise) == 0.0 and int(ddpg.hyper.policy_delay) == 1
+
+
+def test_update_step_rejects_wrong_batch_shapes():
+    _, agent, batch = setup()
+    with pytest.raises(AssertionError, match="rank"):
+        update_step(agent, batch._replace(reward=batch.reward[:, None]), jax.random.PRNGKey(0))
+    with pytest.raises(AssertionError):
+        update_step(agent, batch._replace(terminal=batch.terminal[:5]), jax.random.PRNGKey(0))
+
+
+def test_td3_family_agent_has_no_sac_leaves():
+    _, td3, _ = setup("td3")
+    _, sac_agent, _ = setup("sac")
+    assert isinstance(td3, update.TD3Agent) and not hasattr(td3, "log_alpha")
+    assert not hasattr(td3.hyper, "target_entropy")
+    assert isinstance(sac_agent, update.SACAgent) and not hasattr(sac_agent, "actor_target")
+    assert update.algorithm_of(td3) is update.TD3_FAMILY
+    assert update.algorithm_of(sac_agent) is update.SAC

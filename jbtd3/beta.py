@@ -1,0 +1,110 @@
+"""The beta controller: the paper's contribution, readable in one file.
+
+"Dynamically Balanced Value Estimates for Actor-Critic Methods" replaces TD3's
+clipped double-Q target by a balanced one (eq. 4, `losses.bcdq_target`):
+
+    y_k = r + gamma * (beta * Q'_k(s', a') + (1 - beta) * min_j Q'_j(s', a')),
+
+beta = 0 being TD3's pessimistic min and beta = 1 each critic's own target. beta
+is learned from the observed bias of the critics (eq. 5): over the (s_t, a_t)
+pairs of the episodes finished since the last update,
+
+    g = mean_t (Q(s_t, a_t) - R_t),      beta <- clip(beta - lr * g, 0, 1),
+
+with Q the mean of the online critics and R_t the observed discounted return to
+the episode's end (no bootstrap). Over-estimation (g > 0) lowers beta, moving
+the targets towards the min. The paper updates "every time the sum over all
+time steps in the episodes since the last update exceeds a fixed threshold"
+(the max episode length); here a check every `beta_check_iters` iterations
+(train.py) tests whether an update is due.
+
+The controller's state is one record, `BetaState`, carried in the agent
+(`agent.beta`): the critic target reads `agent.beta.value`, so
+`update.update_step(agent, batch, key)` needs nothing else. Its step size and
+step rule are array leaves of `agent.hyper` (beta_lr, beta_normalize) so that a
+grid of beta settings is one vmapped program (experiments/grid.py).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from jbtd3 import networks, replay, returns
+
+NEVER = jnp.iinfo(jnp.int32).max  # "no episode end follows" (returns.next_end)
+
+
+class BetaState(NamedTuple):
+    """The beta controller of one seed."""
+
+    value: jax.Array  # [], beta in [0, 1]: the mixing weight of eq. 4
+    scale: jax.Array  # [], running mean of |g| (normalized step); 0 = unset
+    last_row: jax.Array  # [], int32: buffer rows at the last update (at first:
+    #                      the row where learning starts)
+    updates: jax.Array  # [], int32: updates made
+
+
+def init(beta0: float, start_row: int = 0) -> BetaState:
+    """beta = beta0; the first update counts episodes ending at or after `start_row`."""
+    return BetaState(jnp.float32(beta0), jnp.float32(0.0), jnp.int32(start_row), jnp.int32(0))
+
+
+def beta_gradient(q_mean, ret, mask):
+    """Eq. 5's gradient: g = mean over masked pairs of (Q(s_t, a_t) - R_t).
+
+    q_mean: mean of the online critics; ret: observed discounted returns; mask:
+    1 for the pairs of finished episodes. Returns (g, number of pairs).
+    """
+    mask = mask.astype(jnp.float32)
+    n = jnp.sum(mask)
+    g = jnp.sum(mask * (q_mean - ret)) / jnp.maximum(n, 1.0)
+    return g, n
+
+
+def beta_update(beta, scale, g, lr, normalize, apply=True):
+    """Eq. 5's step: beta <- clip(beta - lr * step, 0, 1), step = g (the paper's
+    literal rule) or g / running mean |g| (normalized; docs/algorithm.md 4.2).
+
+    Returns (beta, scale); unchanged where `apply` is false.
+    """
+    new_scale = jnp.where(scale > 0, 0.9 * scale + 0.1 * jnp.abs(g), jnp.abs(g))
+    step = jnp.where(normalize, g / jnp.maximum(new_scale, 1e-8), g)
+    new_beta = jnp.clip(beta - lr * step, 0.0, 1.0)
+    return jnp.where(apply, new_beta, beta), jnp.where(apply, new_scale, scale)
+
+
+def maybe_update(agent, buffer: replay.ReplayState, cfg) -> tuple[BetaState, jax.Array]:
+    """Eq. 5 over all pairs of episodes finished since the last update, if at
+    least `beta_update_every` env steps passed and an episode ended since.
+
+    Pairs come from the last `cfg.beta_window_rows` rows of the replay buffer;
+    R_t is the observed discounted return to the episode's end (no bootstrap).
+    Returns the agent's new BetaState and g (NaN where no update was made).
+    """
+    b, h = agent.beta, agent.hyper
+    window, rows = replay.recent(buffer, cfg.beta_window_rows)  # leaves [W, E, ...]
+    since = rows >= b.last_row  # [W]
+    ended = jnp.any((window.done > 0) & since[:, None])
+    due = ((buffer.rows - b.last_row) * cfg.num_envs >= cfg.beta_update_every) & ended
+    g_t = returns.discounted_returns(window.reward, window.done, h.gamma)
+    end_row = returns.next_end(window.done, rows, NEVER)
+    mask = (end_row != NEVER) & (end_row >= b.last_row) & (rows >= 0)[:, None]
+    w, e = window.reward.shape
+
+    def flat(x):
+        return x.reshape((w * e,) + x.shape[2:])
+
+    q = networks.critic_apply(agent.critic, flat(window.obs), flat(window.action))
+    g, n = beta_gradient(jnp.mean(q, axis=0), flat(g_t), flat(mask))
+    apply = due & (n > 0)
+    value, scale = beta_update(b.value, b.scale, g, h.beta_lr, h.beta_normalize, apply)
+    new = BetaState(
+        value=value,
+        scale=scale,
+        last_row=jnp.where(apply, buffer.rows, b.last_row),
+        updates=b.updates + apply.astype(jnp.int32),
+    )
+    return new, jnp.where(apply, g, jnp.nan)
