@@ -103,7 +103,7 @@ def run_grid(cfg, settings, seeds: int, probe_every: int = 0, probe_pairs: int =
                 probe_key, k = jax.random.split(probe_key)
                 out = probe(state, jax.random.split(k, n_set * seeds))
                 probes.append(jax.tree_util.tree_map(np.asarray, out))
-                probe_steps.append((c + 1) * cfg.env_steps_per_chunk)
+                probe_steps.append(cfg.eval_steps[c + 1])
         if c >= cfg.eval_slots - 1:
             rets.append(np.asarray(ret).mean(-1))
         if (c + 1) % max(1, cfg.num_calls // 10) == 0:
@@ -112,7 +112,7 @@ def run_grid(cfg, settings, seeds: int, probe_every: int = 0, probe_pairs: int =
     result = {
         "eval": np.stack(rets, 1).reshape(shape),
         "beta": np.stack(betas, 1).reshape(shape),
-        "eval_steps": np.arange(len(rets)) * cfg.env_steps_per_chunk,
+        "eval_steps": np.array(cfg.eval_steps),
         "compile_s": compile_s,
         "wall_s": time.perf_counter() - t0,
         "members": n_set * seeds,

@@ -15,8 +15,15 @@ with Q the mean of the online critics and R_t the observed discounted return to
 the episode's end (no bootstrap). Over-estimation (g > 0) lowers beta, moving
 the targets towards the min. The paper updates "every time the sum over all
 time steps in the episodes since the last update exceeds a fixed threshold"
-(the max episode length); here a check every `beta_check_iters` iterations
-(train.py) tests whether an update is due.
+(the max episode length): here an update fires when the pairs of episodes
+finished since the last update number at least `beta_update_every`, tested
+every `beta_check_iters` iterations (train.py). For BSAC (algo=sac, learned
+beta) the critics estimate soft values, so R_t is the soft return (below).
+
+A fixed beta (beta_lr = 0: TD3, DDPG, fixed-beta ablations) is never updated:
+the trainer leaves the update out of the program when cfg.beta_lr is 0, and
+where beta_lr is a traced leaf (a vmapped grid of settings) `beta_update`
+keeps beta as it was, so a NaN g cannot leak into a fixed beta.
 
 The controller's state is one record, `BetaState`, carried in the agent
 (`agent.beta`): the critic target reads `agent.beta.value`, so
@@ -68,38 +75,61 @@ def beta_update(beta, scale, g, lr, normalize, apply=True):
     """Eq. 5's step: beta <- clip(beta - lr * step, 0, 1), step = g (the paper's
     literal rule) or g / running mean |g| (normalized; docs/algorithm.md 4.2).
 
-    Returns (beta, scale); unchanged where `apply` is false.
+    Returns (beta, scale); unchanged where `apply` is false or lr is 0 (then
+    even a NaN g leaves them as they were).
     """
+    apply = apply & (lr > 0)
     new_scale = jnp.where(scale > 0, 0.9 * scale + 0.1 * jnp.abs(g), jnp.abs(g))
     step = jnp.where(normalize, g / jnp.maximum(new_scale, 1e-8), g)
     new_beta = jnp.clip(beta - lr * step, 0.0, 1.0)
     return jnp.where(apply, new_beta, beta), jnp.where(apply, new_scale, scale)
 
 
-def maybe_update(agent, buffer: replay.ReplayState, cfg) -> tuple[BetaState, jax.Array]:
-    """Eq. 5 over all pairs of episodes finished since the last update, if at
-    least `beta_update_every` env steps passed and an episode ended since.
+def soft_returns(reward, bonus, done, gamma):
+    """BSAC's R_t: the observed soft return of the soft critic target
+    y = r + gamma (mix(q') - alpha log pi(a'|s')), i.e.
 
-    Pairs come from the last `cfg.beta_window_rows` rows of the replay buffer;
-    R_t is the observed discounted return to the episode's end (no bootstrap).
+        R_t = r_t + sum_{k>=1} gamma^k (r_{t+k} + b_{t+k}),   b = -alpha log pi(a|s),
+
+    summed to the episode's end. It is the discounted return of r + b less the
+    step's own bonus: R_t = D_t - b_t with D = discounted_returns(r + b).
+    reward, bonus, done: [T] or [T, N], time first."""
+    return returns.discounted_returns(reward + bonus, done, gamma) - bonus
+
+
+def pair_mask(done, rows, last_row):
+    """[W, E] bool: the pairs of the episodes that ended at or after row
+    `last_row` (all their steps, also those before it). done [W, E] of the
+    window's rows `rows` [W] (negative where nothing was written yet)."""
+    end_row = returns.next_end(done, rows, NEVER)
+    return (end_row != NEVER) & (end_row >= last_row) & (rows >= 0)[:, None]
+
+
+def maybe_update(agent, buffer: replay.ReplayState, cfg) -> tuple[BetaState, jax.Array]:
+    """Eq. 5 over all pairs of the episodes finished since the last update, if
+    they are at least `cfg.beta_update_every` pairs (else nothing changes).
+
+    Pairs come from the last `cfg.beta_window_rows` rows of the replay buffer,
+    which hold every such pair (config.Config.beta_window_rows). R_t is the
+    observed discounted return to the episode's end (no bootstrap); the soft
+    return where the buffer stores SAC's entropy bonus (`Transition.bonus`).
     Returns the agent's new BetaState and g (NaN where no update was made).
     """
     b, h = agent.beta, agent.hyper
     window, rows = replay.recent(buffer, cfg.beta_window_rows)  # leaves [W, E, ...]
-    since = rows >= b.last_row  # [W]
-    ended = jnp.any((window.done > 0) & since[:, None])
-    due = ((buffer.rows - b.last_row) * cfg.num_envs >= cfg.beta_update_every) & ended
-    g_t = returns.discounted_returns(window.reward, window.done, h.gamma)
-    end_row = returns.next_end(window.done, rows, NEVER)
-    mask = (end_row != NEVER) & (end_row >= b.last_row) & (rows >= 0)[:, None]
+    if window.bonus is None:
+        r_t = returns.discounted_returns(window.reward, window.done, h.gamma)
+    else:
+        r_t = soft_returns(window.reward, window.bonus, window.done, h.gamma)
+    mask = pair_mask(window.done, rows, b.last_row)
     w, e = window.reward.shape
 
     def flat(x):
         return x.reshape((w * e,) + x.shape[2:])
 
     q = networks.critic_apply(agent.critic, flat(window.obs), flat(window.action))
-    g, n = beta_gradient(jnp.mean(q, axis=0), flat(g_t), flat(mask))
-    apply = due & (n > 0)
+    g, n = beta_gradient(jnp.mean(q, axis=0), flat(r_t), flat(mask))
+    apply = (n >= cfg.beta_update_every) & (h.beta_lr > 0)
     value, scale = beta_update(b.value, b.scale, g, h.beta_lr, h.beta_normalize, apply)
     new = BetaState(
         value=value,

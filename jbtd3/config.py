@@ -2,12 +2,15 @@
 
 Precedence when resolving a config: explicit `key=value` overrides > algorithm
 settings > per-env preset (docs/algorithm.md 2) > architecture preset > defaults.
+algo=sac's architecture preset is "sac" unless arch= or the env preset names one,
+and it ignores the env presets' lr.
 Fields left at `None` are filled in by `resolve`.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import typing
 from dataclasses import dataclass, field
@@ -28,6 +31,9 @@ ARCHS = {
     "td3": dict(hidden=(256, 256), lr=3e-4, batch_size=256),
     # Small nets for CPU tests on the toy envs.
     "tiny": dict(hidden=(64, 64), lr=1e-3, batch_size=64),
+    # SAC's authors (Haarnoja et al. 2018): Adam 3e-4 for actor, critics and
+    # temperature; algo=sac's default arch.
+    "sac": dict(hidden=(256, 256), lr=3e-4, batch_size=256),
 }
 # Paper protocol per env (docs/algorithm.md 2).
 ENV_PRESETS = {
@@ -147,13 +153,42 @@ class Config:
     def transitions_per_iter(self) -> int:
         return self.steps_per_iter * self.num_envs
 
+    @functools.cached_property
+    def eval_iters(self) -> tuple[int, ...]:
+        """Iteration boundaries of the evaluations: 0, then the boundary nearest
+        to each multiple of eval_every (exactly it where one iteration's env
+        steps divide it; halves round up), the last one nearest to total_steps
+        (dropped where that is the previous one). Training ends there."""
+        t = self.transitions_per_iter
+        targets = range(self.eval_every, self.total_steps + self.eval_every, self.eval_every)
+        out = [0]
+        for m in targets:
+            b = (2 * min(m, self.total_steps) + t) // (2 * t)
+            if b > out[-1]:
+                out.append(b)
+        return tuple(out)
+
     @property
-    def iters_per_chunk(self) -> int:
-        return -(-self.eval_every // self.transitions_per_iter)
+    def eval_steps(self) -> tuple[int, ...]:
+        """Env steps per seed at which each evaluation is taken (its label):
+        eval_steps[c] for the policy evaluated at the start of chunk call c, and
+        call c < num_chunks trains env steps eval_steps[c] .. eval_steps[c + 1]."""
+        return tuple(b * self.transitions_per_iter for b in self.eval_iters)
+
+    @property
+    def total_iters(self) -> int:
+        """Training iterations of a run (eval_steps[-1] env steps)."""
+        return self.eval_iters[-1]
 
     @property
     def num_chunks(self) -> int:
-        return -(-self.total_steps // (self.iters_per_chunk * self.transitions_per_iter))
+        """Training chunk calls: one per evaluation interval."""
+        return len(self.eval_iters) - 1
+
+    @property
+    def iters_per_chunk(self) -> int:
+        """Iterations of the longest chunk (a drain call runs this many)."""
+        return max(b - a for a, b in zip(self.eval_iters[:-1], self.eval_iters[1:]))
 
     @property
     def warmup_iters(self) -> int:
@@ -170,18 +205,40 @@ class Config:
 
     @property
     def beta_window_rows(self) -> int:
-        """Rows that surely hold every episode finished since the last beta update:
-        steps until due, one episode to end, the episode's own length, one check."""
+        """Rows that surely hold every pair of the episodes finished since the
+        last beta update: while fewer than U = beta_update_every pairs have
+        finished, fewer than U / E + episode_length rows passed (every env ends an
+        episode at least every episode_length steps); one check later it is due;
+        the oldest pair is up to one episode older than the last update."""
         rows_due = -(-self.beta_update_every // self.num_envs)
         check = self.beta_check_iters * self.steps_per_iter
         return rows_due + 2 * self.episode_length + check
 
     @property
+    def chunk_iters(self) -> tuple[int, ...]:
+        """Iterations of each chunk call: the training chunks', then
+        iters_per_chunk for each call that only finishes evaluations."""
+        e = self.eval_iters
+        train = tuple(b - a for a, b in zip(e[:-1], e[1:]))
+        return train + (self.iters_per_chunk,) * self.eval_slots
+
+    @functools.cached_property
     def eval_slots(self) -> int:
-        """Evaluations in flight: an evaluation started at a chunk's start has
-        `eval_slots` chunks of env steps to run its episodes to the time limit."""
-        eval_iters = -(-self.episode_length // self.steps_per_iter)
-        return -(-eval_iters // self.iters_per_chunk)
+        """Evaluations in flight: an evaluation started at a call's start gets
+        `eval_slots` calls of env steps, enough to run its episodes to the time
+        limit (the shortest such run of calls counts)."""
+        need = -(-self.episode_length // self.steps_per_iter)
+        e = self.eval_iters
+        lengths = [b - a for a, b in zip(e[:-1], e[1:])]
+        tail = self.iters_per_chunk  # calls after the last training chunk
+        slots = 1
+        for c in range(len(lengths) + 1):
+            total, k = 0, 0
+            while total < need:
+                total += lengths[c + k] if c + k < len(lengths) else tail
+                k += 1
+            slots = max(slots, k)
+        return slots
 
     @property
     def num_calls(self) -> int:
@@ -191,6 +248,8 @@ class Config:
 
     @property
     def env_steps_per_chunk(self) -> int:
+        """Env steps of the longest chunk (eval_every where it divides evenly);
+        the label of each evaluation is `eval_steps`."""
         return self.iters_per_chunk * self.transitions_per_iter
 
 
@@ -202,8 +261,9 @@ ALGO_SETTINGS = {
     "ddpg": dict(beta=1.0, beta_lr=0.0, n_critics=1, policy_noise=0.0,
                  policy_delay=1, actor_q="mean"),
     # SAC: the clipped double-Q (min) soft target; beta=0.5 beta_lr=0.05 gives BSAC.
+    # Its nets and Adam rates come from the "sac" arch (target entropy -|A|, update.py).
     "sac": dict(beta=0.0, beta_lr=0.0, n_critics=2, policy_noise=0.0,
-                policy_delay=1, actor_q="min"),
+                policy_delay=1, actor_q="min", tau=0.005),
 }
 _FIELDS = {f.name: f for f in dataclasses.fields(Config)}
 _HINTS = typing.get_type_hints(Config)
@@ -263,7 +323,10 @@ def resolve(overrides: dict | None = None) -> Config:
     if algo not in ALGOS:
         raise ConfigError(f"algo={algo!r}: unknown; allowed: {', '.join(ALGOS)}")
     values = dict(ENV_PRESETS.get(env, {}))
-    arch = overrides.get("arch", values.pop("arch", Config.arch))
+    if algo == "sac":  # its authors' Adam 3e-4 on every env (humanoid's 1e-4 is TD3's)
+        values.pop("lr", None)
+    # algo=sac defaults to its own arch; a toy env's preset arch (tiny) still wins.
+    arch = overrides.get("arch", values.pop("arch", "sac" if algo == "sac" else Config.arch))
     if arch not in ARCHS:
         raise ConfigError(f"arch={arch!r}: unknown; allowed: {', '.join(ARCHS)}")
     merged = {**ARCHS[arch], **values, **ALGO_SETTINGS[algo], **overrides, "arch": arch}
@@ -318,6 +381,11 @@ def validate(cfg: Config) -> None:
         raise ConfigError(
             f"buffer_size={cfg.buffer_size}: must hold the beta window of "
             f"{cfg.beta_window_rows * cfg.num_envs} transitions"
+        )
+    if cfg.eval_every < cfg.transitions_per_iter:
+        raise ConfigError(
+            f"eval_every={cfg.eval_every}: must be >= the {cfg.transitions_per_iter} env "
+            f"steps of one iteration (num_envs x steps_per_iter)"
         )
     if cfg.warmup_steps < cfg.batch_size:
         raise ConfigError(

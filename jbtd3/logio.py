@@ -46,7 +46,7 @@ def config_record(cfg) -> dict:
         "iters_per_chunk": cfg.iters_per_chunk,
         "env_steps_per_chunk": cfg.env_steps_per_chunk,
         "num_chunks": cfg.num_chunks,
-        "total_env_steps_per_seed": cfg.num_chunks * cfg.env_steps_per_chunk,
+        "total_env_steps_per_seed": cfg.eval_steps[-1],
         "warmup_iters": cfg.warmup_iters,
         "beta_window_rows": cfg.beta_window_rows,
     }

@@ -212,7 +212,7 @@ def main(argv: list[str] | None = None) -> int:
 
     print(
         f"jbtd3: {cfg.algo} on {cfg.env} ({env.obs_size} obs, {env.action_size} act), "
-        f"{cfg.seeds} seeds x {cfg.num_chunks * cfg.env_steps_per_chunk:,} steps, "
+        f"{cfg.seeds} seeds x {cfg.eval_steps[-1]:,} steps, "
         f"{cfg.num_envs} envs/seed, on {n_dev} x {jax.devices()[0].device_kind}"
         f"{f' ({layout.padded} seeds run, padded)' if layout.padded != cfg.seeds else ''}; replay "
         f"{per_seed / 2**20:.0f} MiB/seed; {'resuming' if resume else 'writing'} {folder}",
@@ -294,7 +294,7 @@ def run_training(cfg, argv, folder, resume, env, layout, main_process,
     first_call = progress["next_call"]
 
     def steps_trained(calls: int) -> int:
-        return min(calls, cfg.num_chunks) * cfg.env_steps_per_chunk
+        return cfg.eval_steps[min(calls, cfg.num_chunks)]
 
     report = Reporter(cfg.progress, steps_trained(cfg.num_calls), steps_trained(first_call))
 
@@ -303,13 +303,13 @@ def run_training(cfg, argv, folder, resume, env, layout, main_process,
         m, ret, ok = parallel.gather((m, ret, ok))
         m, ret, ok = jax.tree_util.tree_map(lambda x: np.asarray(x)[: cfg.seeds], (m, ret, ok))
         latest["beta"] = m.beta
-        if c < cfg.num_chunks:  # call c trained env steps c*E .. (c+1)*E
+        if c < cfg.num_chunks:  # call c trained env steps eval_steps[c] .. [c + 1]
             rows = [train_row(m, s) for s in range(cfg.seeds)]
-            pending[str((c + 1) * cfg.env_steps_per_chunk)] = rows
+            pending[str(cfg.eval_steps[c + 1])] = rows
             # Losses and Q during the chunk, and the parameters it ended with.
             for s in np.flatnonzero(~(m.finite & ok)):
                 if str(s) not in bad_seeds:
-                    bad_seeds[str(s)] = (c + 1) * cfg.env_steps_per_chunk
+                    bad_seeds[str(s)] = cfg.eval_steps[c + 1]
                     kept = logio.keep_last_finite(folder) if main_process else None
                     at = (steps_trained(logio.read_json(kept / "progress.json")["next_call"])
                           if kept else None)
@@ -321,7 +321,7 @@ def run_training(cfg, argv, folder, resume, env, layout, main_process,
         progress["next_call"] = c + 1
         if c < lag:
             return None
-        step = (c - lag) * cfg.env_steps_per_chunk  # the evaluated policy's step
+        step = cfg.eval_steps[c - lag]  # the evaluated policy's step
         steps.append(step)
         curves.append(ret.mean(axis=1))
         trained = pending.pop(str(step), None)

@@ -6,12 +6,17 @@ One iteration (static shapes, no per-seed conds):
      stored in the ring buffer;
   2. as many gradient steps as transitions collected (UTD 1), as blocks of
      `policy_delay` critic steps + 1 actor/target step;
-  3. every `beta_check_iters` iterations, the beta update of eq. 5 if due.
+  3. every `beta_check_iters` iterations, the beta update of eq. 5 if due
+     (beta.py; left out of the program when cfg.beta_lr is 0).
 The phase predicates depend on the iteration number only, which is the same for
 every seed and is never batched, so under `vmap` each `lax.cond` stays a real
 branch.
 
-A chunk = `iters_per_chunk` iterations (eval_every env steps). Evaluation
+A chunk = the iterations between two evaluations: eval_every env steps, or
+the iteration boundary nearest to each multiple of it where one iteration's
+env steps do not divide it; each evaluation is labelled with the env steps at
+which it was taken (`Config.eval_steps`), and training ends at the boundary
+nearest to total_steps. Evaluation
 overlaps training: at each chunk's start the current policy is snapshotted into
 an evaluation slot whose episodes step in the training envs' batched env call
 (evaluate.py); the result is read out `eval_slots` chunks later. After the last
@@ -21,6 +26,7 @@ training chunk, `eval_slots` more chunk calls only finish those evaluations.
 
 from __future__ import annotations
 
+import itertools
 from typing import Any, Callable, NamedTuple
 
 import jax
@@ -69,6 +75,10 @@ def make_train(cfg, env: envs_lib.Env | None = None) -> Trainer:
     n_env, spi, d = cfg.num_envs, cfg.steps_per_iter, cfg.policy_delay
     n_blocks = cfg.transitions_per_iter // d
     algo = update.algorithm(cfg)
+    # A fixed beta (beta_lr 0) is never updated: no check, no cond in the program.
+    learn_beta = cfg.beta_lr > 0
+    # BSAC's beta compares soft values with soft returns: keep the entropy bonus.
+    keep_bonus = learn_beta and cfg.algo == "sac"
 
     def init(key) -> TrainState:
         k_agent, k_env, k_eval, k_key = jax.random.split(key, 4)
@@ -77,7 +87,7 @@ def make_train(cfg, env: envs_lib.Env | None = None) -> Trainer:
         zeros = jnp.zeros((n_env,), jnp.float32)
         sim = jax.vmap(env.sim_state)(env_carry.state) if cfg.store_sim_state else None
         row = Transition(env_carry.obs, jnp.zeros((n_env, env.action_size)), zeros,
-                         env_carry.obs, zeros, zeros, sim)
+                         env_carry.obs, zeros, zeros, sim, zeros if keep_bonus else None)
         return TrainState(
             agent=agent,
             buffer=replay.init(row, cfg.buffer_rows),
@@ -89,9 +99,11 @@ def make_train(cfg, env: envs_lib.Env | None = None) -> Trainer:
     def act(state: TrainState, key, warm):
         k_noise, k_rand = jax.random.split(key)
         shape = (n_env, env.action_size)
-        explore, _ = algo.explore(state.agent, state.env.obs, k_noise, cfg.expl_noise)
+        explore, bonus = algo.explore(state.agent, state.env.obs, k_noise, cfg.expl_noise)
         random = jax.random.uniform(k_rand, shape, minval=-1.0, maxval=1.0)
-        return jnp.where(warm, random, explore)
+        # Warm-up actions are not the policy's: no entropy bonus for them.
+        bonus = jnp.where(warm, 0.0, bonus) if keep_bonus else None
+        return jnp.where(warm, random, explore), bonus
 
     def collect(state: TrainState, key, warm, drain):
         """spi env steps of the training envs and the evaluation slots in one
@@ -100,7 +112,7 @@ def make_train(cfg, env: envs_lib.Env | None = None) -> Trainer:
         episodes, ret_sum = jnp.float32(0.0), jnp.float32(0.0)
         for k in jax.random.split(key, spi):
             k_act, k_env = jax.random.split(k)
-            action = act(state, k_act, warm)
+            action, bonus = act(state, k_act, warm)
             train_out, eval_out = envs_lib.step_together(
                 env,
                 [state.env.state, ev.flat_states(state.eval)],
@@ -110,7 +122,7 @@ def make_train(cfg, env: envs_lib.Env | None = None) -> Trainer:
                 env, cfg.episode_length, state.env, action, train_out, k_env,
                 cfg.store_sim_state,
             )
-            buffer = replay.add(state.buffer, tr, skip=drain)
+            buffer = replay.add(state.buffer, tr._replace(bonus=bonus), skip=drain)
             state = state._replace(
                 env=jax.tree_util.tree_map(lambda o, n: jnp.where(drain, o, n), state.env,
                                            env_carry),
@@ -141,27 +153,46 @@ def make_train(cfg, env: envs_lib.Env | None = None) -> Trainer:
     def iteration(state: TrainState, it):
         key, k_collect, k_learn = jax.random.split(state.key, 3)
         state = state._replace(key=key)
-        drain = it >= cfg.num_chunks * cfg.iters_per_chunk
+        drain = it >= cfg.total_iters
         learning = (it >= cfg.warmup_iters) & ~drain
         state, episodes, ret_sum = collect(state, k_collect, it < cfg.warmup_iters, drain)
         agent, m = jax.lax.cond(learning, learn, no_learn, state.agent, state.buffer, k_learn)
         state = state._replace(agent=agent)
-        check = learning & (it % cfg.beta_check_iters == 0)
-        # The cond returns only the BetaState, keeping the buffer out of its
-        # outputs (the buffer must never be copied per step; see NOTES.md 2).
-        beta, g = jax.lax.cond(
-            check,
-            lambda s: beta_lib.maybe_update(s.agent, s.buffer, cfg),
-            lambda s: (s.agent.beta, jnp.float32(jnp.nan)),
-            state,
-        )
-        state = state._replace(agent=state.agent._replace(beta=beta))
+        g = jnp.float32(jnp.nan)
+        if learn_beta:
+            check = learning & (it % cfg.beta_check_iters == 0)
+            # The cond returns only the BetaState, keeping the buffer out of its
+            # outputs (the buffer must never be copied per step; see NOTES.md 2).
+            beta, g = jax.lax.cond(
+                check,
+                lambda s: beta_lib.maybe_update(s.agent, s.buffer, cfg),
+                lambda s: (s.agent.beta, jnp.float32(jnp.nan)),
+                state,
+            )
+            state = state._replace(agent=state.agent._replace(beta=beta))
         return state, {**m, "learning": learning, "episodes": episodes, "ret_sum": ret_sum,
                        "beta_g": g}
 
+    # Call c runs chunk_iters[c] iterations from iteration first_iter[c]. Chunks
+    # may differ by one iteration (num_envs not dividing eval_every), so the
+    # iterations are a loop whose trip count is looked up by the call index:
+    # never batched, so under vmap it stays one loop, and the metrics go into
+    # [iters_per_chunk] arrays whose unused tail is masked (learning = False).
+    lengths = jnp.asarray(cfg.chunk_iters, jnp.int32)
+    firsts = jnp.asarray((0,) + tuple(itertools.accumulate(cfg.chunk_iters))[:-1], jnp.int32)
+
     def train_iterations(state: TrainState, index):
-        its = index * cfg.iters_per_chunk + jnp.arange(cfg.iters_per_chunk)
-        state, m = jax.lax.scan(iteration, state, its)
+        first, n, size = firsts[index], lengths[index], cfg.iters_per_chunk
+        shapes = jax.eval_shape(iteration, state, first)[1]
+        m = {k: jnp.full((size,) + x.shape, jnp.nan if k == "beta_g" else 0, x.dtype)
+             for k, x in shapes.items()}
+
+        def body(j, carry):
+            state, m = carry
+            state, out = iteration(state, first + j)
+            return state, {k: m[k].at[j].set(out[k]) for k in m}
+
+        state, m = jax.lax.fori_loop(0, n, body, (state, m))
         w = m["learning"].astype(jnp.float32)
         wmean = lambda x: jnp.sum(w * x) / jnp.maximum(jnp.sum(w), 1.0)  # noqa: E731
         g_seen = ~jnp.isnan(m["beta_g"])
@@ -183,7 +214,7 @@ def make_train(cfg, env: envs_lib.Env | None = None) -> Trainer:
 
     def chunk(state: TrainState, index):
         """Call `index` of 0 .. num_calls - 1: start evaluating the current policy
-        (env step index * eval_every) in slot index % K, run one chunk of
+        (env step cfg.eval_steps[index]) in slot index % K, run one chunk of
         iterations (training while index < num_chunks, else only the evaluations),
         then read out the evaluation started K - 1 calls ago (NaN before any).
         `index` is never batched: one program serves every call."""
@@ -203,7 +234,7 @@ def make_train(cfg, env: envs_lib.Env | None = None) -> Trainer:
 
     def train(key):
         """The whole run in one program: (final state, {"eval_returns":
-        [num_chunks + 1, eval_episodes] at env steps 0, eval_every, ...,
+        [num_chunks + 1, eval_episodes] at env steps cfg.eval_steps,
         "chunks": ChunkMetrics with leaves [num_chunks]})."""
 
         def body(state, index):

@@ -26,3 +26,6 @@ class Transition(NamedTuple):
     # The simulator state behind `obs` (Env.sim_state, e.g. qpos ++ qvel), kept
     # only with store_sim_state=true for the bias probe; None (no leaf) otherwise.
     sim: Any = None  # [..., S]
+    # SAC's entropy bonus -alpha log pi(a|s) of the step, kept only for BSAC
+    # (algo=sac with a learned beta: its soft returns, beta.soft_returns).
+    bonus: Any = None  # [...]

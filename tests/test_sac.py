@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from helpers import agent_and_batch
 
+from jbtd3 import beta as beta_lib
 from jbtd3 import networks, resolve, sac
 from jbtd3.train import make_train
 from jbtd3.update import init_agent, sac_critic_step, update_block, update_step
@@ -120,12 +121,56 @@ def test_sac_agent_and_settings():
     cfg, agent, _ = setup()
     assert (cfg.beta, cfg.beta_lr, cfg.n_critics, cfg.policy_delay, cfg.policy_noise) == (
         0.0, 0.0, 2, 1, 0.0)
-    assert resolve({"algo": "sac"}).lr == 1e-3
-    assert resolve({"algo": "sac", "arch": "td3"}).lr == 3e-4
+    assert (cfg.hidden, cfg.lr, cfg.batch_size) == ((64, 64), 1e-3, 32)  # point: tiny arch
     assert networks.is_stochastic(agent.actor) and not hasattr(agent, "actor_target")
     assert float(agent.log_alpha) == 0.0 and float(agent.hyper.target_entropy) == -2.0
     bsac = resolve({"algo": "sac", "beta": 0.5, "beta_lr": 0.05})
     assert bsac.beta == 0.5 and bsac.beta_lr == 0.05
+
+
+@pytest.mark.parametrize("env", ["hopper", "humanoid", "halfcheetah"])
+def test_sac_runs_at_its_authors_settings(env):
+    """algo=sac: 256-256 nets, Adam 3e-4 for actor, critics and temperature,
+    batch 256, tau 0.005, target entropy -|A| on every Brax env (humanoid's
+    TD3 lr 1e-4 does not apply); explicit keys and arch= still win."""
+    cfg = resolve({"env": env, "algo": "sac"})
+    assert (cfg.hidden, cfg.lr, cfg.batch_size, cfg.tau) == ((256, 256), 3e-4, 256, 0.005)
+    agent = init_agent(jax.random.PRNGKey(0), 11, 3, cfg)
+    assert float(agent.hyper.target_entropy) == -3.0
+    assert float(agent.alpha_opt.hyperparams["learning_rate"]) == np.float32(3e-4)
+    assert float(agent.critic_opt.hyperparams["learning_rate"]) == np.float32(3e-4)
+    assert agent.critic[0]["w"].shape == (2, 14, 256)
+    over = resolve({"env": env, "algo": "sac", "lr": 1e-3, "batch_size": 100, "tau": 0.01})
+    assert (over.lr, over.batch_size, over.tau, over.hidden) == (1e-3, 100, 0.01, (256, 256))
+    assert resolve({"env": env, "algo": "sac", "arch": "paper"}).hidden == (400, 300)
+    assert resolve({"env": env}).hidden == (400, 300)  # the TD3 family keeps the paper's
+
+
+def test_soft_returns_loop_oracle():
+    """R_t = r_t + sum_{k>=1} gamma^k (r_{t+k} + b_{t+k}) to the episode's end."""
+    rng = np.random.default_rng(0)
+    r, b = rng.normal(size=(12, 2)), rng.normal(size=(12, 2))
+    done = np.zeros((12, 2))
+    done[[3, 8, 11], 0] = 1
+    done[[5], 1] = 1
+    want = np.zeros((12, 2))
+    for e in range(2):
+        for t in range(12):
+            ret, k = r[t, e], 1
+            while not done[t + k - 1, e] and t + k < 12:
+                ret += 0.9**k * (r[t + k, e] + b[t + k, e])
+                k += 1
+            want[t, e] = ret
+    got = beta_lib.soft_returns(*(jnp.asarray(x, jnp.float32) for x in (r, b, done)), 0.9)
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
+
+
+def test_only_bsac_buffers_store_the_entropy_bonus():
+    for over, stored in [({"algo": "sac", "beta": 0.5, "beta_lr": 0.05}, True),
+                         ({"algo": "sac"}, False), ({}, False)]:
+        cfg = resolve({**POINT, **over})
+        state = jax.eval_shape(make_train(cfg).init, jax.random.PRNGKey(0))
+        assert (state.buffer.data.bonus is not None) == stored, over
 
 
 def test_sac_critic_step_soft_target_oracle():

@@ -3,7 +3,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jbtd3 import envs, networks, replay, resolve
+from jbtd3 import ConfigError, envs, networks, replay, resolve
 from jbtd3.evaluate import evaluate
 from jbtd3 import beta as beta_lib
 from jbtd3.train import make_train
@@ -22,7 +22,7 @@ def test_jit_vmap_train_two_seeds_shapes():
     assert np.all(out["chunks"].finite)
     # seeds differ
     assert not np.allclose(out["eval_returns"][0], out["eval_returns"][1])
-    assert int(state.buffer.rows[0]) * cfg.num_envs == cfg.num_chunks * cfg.env_steps_per_chunk
+    assert int(state.buffer.rows[0]) * cfg.num_envs == cfg.eval_steps[-1] == 2_000
 
 
 def test_run_compiles_training_program_once():
@@ -65,63 +65,123 @@ def test_overlapped_evaluation_equals_separate_evaluation():
     assert not np.allclose(got[0], got[cfg.num_chunks])
 
 
-def beta_oracle(window, last_row, rows_total, critic, gamma, beta, lr, U, E):
-    """Plain-loop version of eq. 5 over episodes finished since `last_row`."""
-    W = window.reward.shape[0]
-    first_row = rows_total - W
-    if (rows_total - last_row) * E < U:
-        return beta, False
-    pairs_q, pairs_r = [], []
-    any_end = False
-    for e in range(E):
-        t = W - 1
-        g = 0.0
-        end_row = None
-        for t in reversed(range(W)):
-            row = first_row + t
-            if window.done[t, e]:
-                g, end_row = 0.0, row
-            g = window.reward[t, e] + gamma * g
-            if window.done[t, e] and row >= last_row:
-                any_end = True
-            if end_row is not None and end_row >= last_row and row >= 0:
-                q = networks.critic_apply(critic, window.obs[t, e][None], window.action[t, e][None])
-                pairs_q.append(float(jnp.mean(q)))
-                pairs_r.append(g)
-    if not any_end or not pairs_q:
-        return beta, False
-    grad = np.mean(np.array(pairs_q) - np.array(pairs_r))
-    return float(np.clip(beta - lr * grad, 0, 1)), True
+def episode_rows(lengths_per_env, n_rows, seed):
+    """A synthetic buffer's rows: env e runs episodes of the given lengths in turn
+    (uneven), with random obs, actions, rewards and SAC-style bonuses."""
+    rng = np.random.default_rng(seed)
+    E = len(lengths_per_env)
+    done = np.zeros((n_rows, E), np.float32)
+    for e, lengths in enumerate(lengths_per_env):
+        t, i = 0, 0
+        while True:
+            t += lengths[i % len(lengths)]
+            if t > n_rows:
+                break
+            done[t - 1, e] = 1.0
+            i += 1
+    return dict(obs=rng.normal(size=(n_rows, E, 4)).astype(np.float32),
+                action=rng.uniform(-1, 1, size=(n_rows, E, 2)).astype(np.float32),
+                reward=rng.normal(size=(n_rows, E)).astype(np.float32),
+                bonus=rng.normal(size=(n_rows, E)).astype(np.float32) * 0.3,
+                done=done)
 
 
-@pytest.mark.parametrize("last_row,rows_total", [(8, 30), (25, 30), (0, 12)])
-def test_beta_update_matches_loop_oracle(last_row, rows_total):
-    cfg = resolve({**POINT, "num_envs": 2, "episode_length": 5, "beta_update_every": 10,
-                   "beta_check_every": 2, "warmup_steps": 64})
-    trainer = make_train(cfg)
-    state = trainer.init(jax.random.PRNGKey(0))
-    rng = np.random.default_rng(rows_total)
+def oracle_updates(d, critic, U, gamma, beta, lr, soft):
+    """Plain loops: after each row, the pairs of every episode that ended since
+    the last update (all its steps); an update fires once they are >= U pairs.
+    R_t sums rewards to the episode's end, plus gamma^k bonus_{t+k} for k >= 1
+    when `soft`. Returns [(rows when fired, g, beta after)]."""
+    n_rows, E = d["done"].shape
+    q = {}
+    out, last = [], 0
+    for now in range(1, n_rows + 1):
+        pairs = []
+        for e in range(E):
+            start = 0
+            for t in range(now):
+                if d["done"][t, e]:
+                    if t >= last:  # this episode ended since the last update
+                        for s in range(start, t + 1):
+                            ret = d["reward"][s, e]
+                            for k in range(1, t - s + 1):
+                                extra = d["bonus"][s + k, e] if soft else 0.0
+                                ret += gamma**k * (d["reward"][s + k, e] + extra)
+                            pairs.append((s, e, ret))
+                    start = t + 1
+        if len(pairs) >= U:
+            diffs = []
+            for s, e, ret in pairs:
+                if (s, e) not in q:
+                    qq = networks.critic_apply(critic, d["obs"][s, e][None],
+                                               d["action"][s, e][None])
+                    q[s, e] = float(jnp.mean(qq))
+                diffs.append(q[s, e] - ret)
+            g = float(np.mean(diffs))
+            beta = float(np.clip(beta - lr * g, 0, 1))
+            out.append((now, g, beta))
+            last = now
+    return out
+
+
+@pytest.mark.parametrize("soft", [False, True])
+def test_beta_updates_fire_on_finished_pairs_oracle(soft):
+    """Eq. 5's schedule: an update fires when the pairs of the episodes finished
+    since the last one reach the threshold (here 12), never on fewer; g is the
+    mean of Q - R over exactly those pairs (soft returns for BSAC's buffer)."""
+    U, n_rows = 12, 60
+    cfg = resolve({**POINT, "num_envs": 2, "episode_length": 9, "beta_update_every": U,
+                   "beta_check_every": 1, "warmup_steps": 64})
+    state = make_train(cfg).init(jax.random.PRNGKey(0))
+    d = episode_rows([[3, 9, 2, 7], [5, 1, 8]], n_rows, seed=1)
+    agent = state.agent._replace(beta=beta_lib.init(0.5, 0))
     buf = state.buffer
-    rows = []
-    for _ in range(rows_total):
-        done = (rng.random(2) < 0.3).astype(np.float32)
-        row = Transition(
-            obs=jnp.asarray(rng.normal(size=(2, 4)), jnp.float32),
-            action=jnp.asarray(rng.uniform(-1, 1, size=(2, 2)), jnp.float32),
-            reward=jnp.asarray(rng.normal(size=2), jnp.float32),
-            next_obs=jnp.zeros((2, 4)), terminal=jnp.asarray(done), done=jnp.asarray(done),
-        )
+    if soft:  # a BSAC buffer: the same rows with the entropy bonus stored
+        buf = buf._replace(data=buf.data._replace(bonus=jnp.zeros_like(buf.data.reward)))
+    update = jax.jit(lambda a, b: beta_lib.maybe_update(a, b, cfg))
+    got = []
+    for t in range(n_rows):
+        row = Transition(obs=d["obs"][t], action=d["action"][t], reward=d["reward"][t],
+                         next_obs=d["obs"][t], terminal=d["done"][t], done=d["done"][t],
+                         bonus=d["bonus"][t] if soft else None)
         buf = replay.add(buf, row)
-        rows.append(row)
-    agent = state.agent._replace(beta=state.agent.beta._replace(last_row=jnp.int32(last_row)))
-    new, g = jax.jit(lambda a, b: beta_lib.maybe_update(a, b, cfg))(agent, buf)
-    window, _ = replay.recent(buf, cfg.beta_window_rows)
-    window = jax.tree_util.tree_map(np.asarray, window)
-    want, applied = beta_oracle(window, last_row, rows_total, state.agent.critic, 0.99, 0.5,
-                                0.05, cfg.beta_update_every, 2)
-    np.testing.assert_allclose(float(new.value), want, rtol=1e-4, atol=1e-6)
-    assert bool(np.isfinite(g)) == applied
-    assert int(new.last_row) == (rows_total if applied else last_row)
+        new, g = update(agent, buf)
+        if int(new.updates) > int(agent.beta.updates):
+            got.append((t + 1, float(g), float(new.value)))
+            assert int(new.last_row) == t + 1
+        else:
+            assert np.isnan(g) and float(new.value) == float(agent.beta.value)
+        agent = agent._replace(beta=new)
+    want = oracle_updates(d, state.agent.critic, U, 0.99, 0.5, 0.05, soft)
+    assert len(want) >= 3
+    assert [w[0] for w in got] == [w[0] for w in want]
+    np.testing.assert_allclose([w[1:] for w in got], [w[1:] for w in want], rtol=1e-4,
+                               atol=1e-5)
+
+
+def test_fixed_beta_never_moves_even_on_a_nan_gradient():
+    """beta_lr = 0 (traced, as in a vmapped grid of beta settings): a NaN g
+    (diverged critics) leaves beta, its scale and the update count as they were."""
+    b, sc = jax.jit(beta_lib.beta_update)(0.3, 2.0, jnp.nan, 0.0, False)
+    assert float(b) == np.float32(0.3) and float(sc) == 2.0
+    cfg = resolve({**POINT, "num_envs": 2, "episode_length": 5, "beta_update_every": 4,
+                   "beta_check_every": 1, "warmup_steps": 64})
+    state = make_train(cfg).init(jax.random.PRNGKey(0))
+    d = episode_rows([[3], [4]], 20, seed=0)
+    buf = state.buffer
+    for t in range(20):
+        buf = replay.add(buf, Transition(d["obs"][t], d["action"][t], d["reward"][t],
+                                         d["obs"][t], d["done"][t], d["done"][t]))
+    nan_critic = jax.tree_util.tree_map(lambda x: x * jnp.nan, state.agent.critic)
+    agent = state.agent._replace(critic=nan_critic, beta=beta_lib.init(0.3, 0))
+
+    def update(agent, lr):
+        agent = agent._replace(hyper=agent.hyper._replace(beta_lr=lr))
+        return beta_lib.maybe_update(agent, buf, cfg)
+
+    new, g = jax.jit(update)(agent, jnp.float32(0.0))
+    assert float(new.value) == np.float32(0.3) and int(new.updates) == 0 and np.isnan(g)
+    new, g = jax.jit(update)(agent, jnp.float32(0.05))  # a learned beta does take it
+    assert int(new.updates) == 1 and np.isnan(float(new.value))
 
 
 @pytest.mark.parametrize("over", [{"algo": "td3"}, {"algo": "ddpg"},
@@ -132,6 +192,9 @@ def test_variants_run(over):
     state, out = jax.jit(make_train(cfg).train)(jax.random.PRNGKey(1))
     assert np.all(np.isfinite(out["eval_returns"]))
     assert np.all(np.isnan(out["chunks"].alpha))  # SAC's temperature only
+    if state.agent.hyper.beta_lr == 0:  # a fixed beta: no update in the program
+        assert np.all(out["chunks"].beta_updates == 0)
+        assert np.all(np.isnan(out["chunks"].beta_g))
     if "beta" in over:
         assert float(state.agent.beta.value) == 0.25
     if over.get("algo") == "td3":
@@ -146,3 +209,39 @@ def test_btd3_learns_point_env():
     curves = np.asarray(out["eval_returns"]).mean(-1)
     assert np.all(curves[:, 0] < -25)
     assert np.all(curves[:, -1] > -12), curves
+
+
+def test_evaluations_at_the_stated_steps_with_num_envs_not_dividing():
+    """num_envs=3 (6 env steps per iteration) and eval_every=200: each
+    evaluation at the iteration boundary nearest to a multiple of 200, labelled
+    with its actual env step; training ends at the boundary nearest total_steps."""
+    cfg = resolve({**POINT, "num_envs": 3, "eval_every": 200, "total_steps": 1_000,
+                   "warmup_steps": 120, "buffer_size": 6_000})
+    t = cfg.transitions_per_iter
+    assert t == 6 and cfg.eval_steps == (0, 198, 402, 600, 798, 1002)
+    for i, step in enumerate(cfg.eval_steps):
+        assert step % t == 0 and abs(step - min(200 * i, 1_000)) <= t / 2
+    # exact where an iteration's steps divide eval_every; the last at total_steps
+    assert resolve({**POINT, "total_steps": 3_000}).eval_steps == (0, 1_000, 2_000, 3_000)
+    assert resolve({**POINT, "total_steps": 2_500}).eval_steps[-2:] == (2_000, 2_500)
+    state, out = jax.jit(make_train(cfg).train)(jax.random.PRNGKey(0))
+    assert out["eval_returns"].shape == (len(cfg.eval_steps), cfg.eval_episodes)
+    assert int(state.buffer.rows) * cfg.num_envs == cfg.eval_steps[-1]
+    assert np.all(np.isfinite(out["eval_returns"]))
+    with pytest.raises(ConfigError, match="eval_every"):
+        resolve({**POINT, "num_envs": 16, "eval_every": 10})
+
+
+def test_cli_labels_evaluations_with_their_env_steps(tmp_path):
+    from jbtd3 import logio
+    from jbtd3 import run as run_mod
+
+    out = tmp_path / "r"
+    rc = run_mod.main(["env=point", "seeds=1", "num_envs=3", "eval_every=200",
+                       "total_steps=600", "warmup_steps=120", "buffer_size=6000",
+                       "tensorboard=false", "progress=off", f"out={out}"])
+    assert rc == 0
+    steps = sorted({r["env_step"] for r in logio.read_metrics(out)})
+    assert steps == [0, 198, 402, 600]
+    rows = [r for r in logio.read_metrics(out) if r["env_step"] == 402]
+    assert "critic_loss" in rows[0]  # the chunk's training metrics join its evaluation
