@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from jbtd3 import ConfigError, envs, networks, replay, resolve
-from jbtd3.evaluate import evaluate
 from jbtd3 import beta as beta_lib
+from jbtd3.evaluate import evaluate
 from jbtd3.train import make_train
 from jbtd3.types import Transition
 
