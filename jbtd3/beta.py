@@ -98,7 +98,7 @@ def soft_returns(reward, bonus, done, gamma):
 
 
 def pair_mask(done, rows, last_row):
-    """[W, E] bool: the pairs of the episodes that ended at or after row
+    """Eq. 5's pairs, [W, E] bool: those of the episodes that ended at or after row
     `last_row` (all their steps, also those before it). done [W, E] of the
     window's rows `rows` [W] (negative where nothing was written yet)."""
     end_row = returns.next_end(done, rows, NEVER)
