@@ -6,12 +6,17 @@ One iteration (static shapes, no per-seed conds):
      stored in the ring buffer;
   2. as many gradient steps as transitions collected (UTD 1), as blocks of
      `policy_delay` critic steps + 1 actor/target step;
-  3. every `beta_check_iters` iterations, the beta update of eq. 5 if due.
+  3. every `beta_check_iters` iterations, the beta update of eq. 5 if due
+     (beta.py; left out of the program when cfg.beta_lr is 0).
 The phase predicates depend on the iteration number only, which is the same for
 every seed and is never batched, so under `vmap` each `lax.cond` stays a real
 branch.
 
-A chunk = `iters_per_chunk` iterations (eval_every env steps). Evaluation
+A chunk = the iterations between two evaluations: eval_every env steps, or
+the iteration boundary nearest to each multiple of it where one iteration's
+env steps do not divide it; each evaluation is labelled with the env steps at
+which it was taken (`Config.eval_steps`), and training ends at the boundary
+nearest to total_steps. Evaluation
 overlaps training: at each chunk's start the current policy is snapshotted into
 an evaluation slot whose episodes step in the training envs' batched env call
 (evaluate.py); the result is read out `eval_slots` chunks later. After the last
@@ -21,17 +26,42 @@ training chunk, `eval_slots` more chunk calls only finish those evaluations.
 
 from __future__ import annotations
 
-from typing import Callable, NamedTuple
+import itertools
+from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
 
+from jbtd3 import beta as beta_lib
 from jbtd3 import envs as envs_lib
 from jbtd3 import evaluate as ev
-from jbtd3 import losses, networks, replay, returns, sac, update
-from jbtd3.types import ChunkMetrics, TrainState, Transition
+from jbtd3 import replay, update
+from jbtd3.types import Transition
 
-NEVER = jnp.iinfo(jnp.int32).max
+
+class TrainState(NamedTuple):
+    """Everything that changes during a run, for one seed."""
+
+    agent: Any  # update.TD3Agent or update.SACAgent; its `beta` is the beta controller
+    buffer: replay.ReplayState
+    env: envs_lib.EnvCarry
+    eval: ev.EvalSlots
+    key: jax.Array
+
+
+class ChunkMetrics(NamedTuple):
+    """Per-chunk means (per seed)."""
+
+    critic_loss: jax.Array
+    actor_loss: jax.Array
+    q_mean: jax.Array  # mean online Q on the training batches
+    beta: jax.Array  # beta at the end of the chunk
+    beta_g: jax.Array  # last beta gradient g = mean(Q - R)
+    alpha: jax.Array  # SAC temperature at the end of the chunk (NaN for other algos)
+    beta_updates: jax.Array
+    episodes: jax.Array  # training episodes finished in the chunk
+    train_return: jax.Array  # mean undiscounted return of those episodes
+    finite: jax.Array  # bool: losses and Q stayed finite
 
 
 class Trainer(NamedTuple):
@@ -40,78 +70,40 @@ class Trainer(NamedTuple):
     train: Callable  # key -> (TrainState, metrics), the whole run in one program
 
 
-def maybe_update_beta(state: TrainState, cfg) -> tuple[TrainState, jax.Array]:
-    """Eq. 5 over all pairs of episodes finished since the last update, if at
-    least `beta_update_every` env steps passed and an episode ended since.
-
-    Pairs come from the last `beta_window_rows` rows of the replay buffer; R_t is
-    the observed discounted return to the episode's end (no bootstrap). Returns
-    the state and the gradient g (NaN where no update was made).
-    """
-    agent, buf = state.agent, state.buffer
-    window, rows = replay.recent(buf, cfg.beta_window_rows)  # leaves [W, E, ...]
-    since = rows >= state.last_beta_row  # [W]
-    ended = jnp.any((window.done > 0) & since[:, None])
-    due = ((buf.rows - state.last_beta_row) * cfg.num_envs >= cfg.beta_update_every) & ended
-    g_t = returns.discounted_returns(window.reward, window.done, agent.hyper.gamma)
-    end_row = returns.next_end(window.done, rows, NEVER)
-    mask = (end_row != NEVER) & (end_row >= state.last_beta_row) & (rows >= 0)[:, None]
-    w, e = window.reward.shape
-
-    def flat(x):
-        return x.reshape((w * e,) + x.shape[2:])
-
-    q = networks.critic_apply(agent.critic, flat(window.obs), flat(window.action))
-    g, n = losses.beta_gradient(jnp.mean(q, axis=0), flat(g_t), flat(mask))
-    apply = due & (n > 0)
-    h = agent.hyper
-    beta, scale = losses.beta_update(
-        agent.beta, agent.beta_scale, g, h.beta_lr, h.beta_normalize, apply
-    )
-    state = state._replace(
-        agent=agent._replace(beta=beta, beta_scale=scale),
-        last_beta_row=jnp.where(apply, buf.rows, state.last_beta_row),
-        beta_updates=state.beta_updates + apply.astype(jnp.int32),
-    )
-    return state, jnp.where(apply, g, jnp.nan)
-
-
 def make_train(cfg, env: envs_lib.Env | None = None) -> Trainer:
     env = env or envs_lib.make_env(cfg.env, cfg.physics)
     n_env, spi, d = cfg.num_envs, cfg.steps_per_iter, cfg.policy_delay
     n_blocks = cfg.transitions_per_iter // d
+    algo = update.algorithm(cfg)
+    # A fixed beta (beta_lr 0) is never updated: no check, no cond in the program.
+    learn_beta = cfg.beta_lr > 0
+    # BSAC's beta compares soft values with soft returns: keep the entropy bonus.
+    keep_bonus = learn_beta and cfg.algo == "sac"
 
     def init(key) -> TrainState:
         k_agent, k_env, k_eval, k_key = jax.random.split(key, 4)
-        agent = update.init_agent(k_agent, env.obs_size, env.action_size, cfg)
+        agent = algo.init(k_agent, env.obs_size, env.action_size, cfg)
         env_carry = envs_lib.vector_reset(env, k_env, n_env)
         zeros = jnp.zeros((n_env,), jnp.float32)
         sim = jax.vmap(env.sim_state)(env_carry.state) if cfg.store_sim_state else None
         row = Transition(env_carry.obs, jnp.zeros((n_env, env.action_size)), zeros,
-                         env_carry.obs, zeros, zeros, sim)
+                         env_carry.obs, zeros, zeros, sim, zeros if keep_bonus else None)
         return TrainState(
             agent=agent,
             buffer=replay.init(row, cfg.buffer_rows),
             env=env_carry,
             eval=ev.slots_init(env, agent.actor, cfg.eval_slots, cfg.eval_episodes, k_eval),
-            # Beta waits for episodes that finish after learning starts.
-            last_beta_row=jnp.int32(cfg.warmup_iters * spi),
-            beta_updates=jnp.int32(0),
             key=k_key,
         )
 
     def act(state: TrainState, key, warm):
         k_noise, k_rand = jax.random.split(key)
         shape = (n_env, env.action_size)
-        actor = state.agent.actor
-        if networks.is_stochastic(actor):  # SAC: a ~ pi(.|s), no extra noise
-            explore, _ = sac.policy_sample(actor, state.env.obs, k_noise)
-        else:
-            policy = networks.actor_apply(actor, state.env.obs)
-            noise = cfg.expl_noise * jax.random.normal(k_noise, shape)
-            explore = jnp.clip(policy + noise, -1, 1)
+        explore, bonus = algo.explore(state.agent, state.env.obs, k_noise, cfg.expl_noise)
         random = jax.random.uniform(k_rand, shape, minval=-1.0, maxval=1.0)
-        return jnp.where(warm, random, explore)
+        # Warm-up actions are not the policy's: no entropy bonus for them.
+        bonus = jnp.where(warm, 0.0, bonus) if keep_bonus else None
+        return jnp.where(warm, random, explore), bonus
 
     def collect(state: TrainState, key, warm, drain):
         """spi env steps of the training envs and the evaluation slots in one
@@ -120,7 +112,7 @@ def make_train(cfg, env: envs_lib.Env | None = None) -> Trainer:
         episodes, ret_sum = jnp.float32(0.0), jnp.float32(0.0)
         for k in jax.random.split(key, spi):
             k_act, k_env = jax.random.split(k)
-            action = act(state, k_act, warm)
+            action, bonus = act(state, k_act, warm)
             train_out, eval_out = envs_lib.step_together(
                 env,
                 [state.env.state, ev.flat_states(state.eval)],
@@ -130,7 +122,7 @@ def make_train(cfg, env: envs_lib.Env | None = None) -> Trainer:
                 env, cfg.episode_length, state.env, action, train_out, k_env,
                 cfg.store_sim_state,
             )
-            buffer = replay.add(state.buffer, tr, skip=drain)
+            buffer = replay.add(state.buffer, tr._replace(bonus=bonus), skip=drain)
             state = state._replace(
                 env=jax.tree_util.tree_map(lambda o, n: jnp.where(drain, o, n), state.env,
                                            env_carry),
@@ -149,7 +141,7 @@ def make_train(cfg, env: envs_lib.Env | None = None) -> Trainer:
             batches = jax.tree_util.tree_map(
                 lambda x: x.reshape((d, cfg.batch_size) + x.shape[1:]), batch
             )
-            return update.update_block(agent, batches, k_update)
+            return update.update_block(agent, batches, k_update, algo)
 
         agent, m = jax.lax.scan(block, agent, jax.random.split(key, n_blocks))
         return agent, jax.tree_util.tree_map(jnp.mean, m)
@@ -161,35 +153,46 @@ def make_train(cfg, env: envs_lib.Env | None = None) -> Trainer:
     def iteration(state: TrainState, it):
         key, k_collect, k_learn = jax.random.split(state.key, 3)
         state = state._replace(key=key)
-        drain = it >= cfg.num_chunks * cfg.iters_per_chunk
+        drain = it >= cfg.total_iters
         learning = (it >= cfg.warmup_iters) & ~drain
         state, episodes, ret_sum = collect(state, k_collect, it < cfg.warmup_iters, drain)
         agent, m = jax.lax.cond(learning, learn, no_learn, state.agent, state.buffer, k_learn)
         state = state._replace(agent=agent)
-        check = learning & (it % cfg.beta_check_iters == 0)
-        # The cond returns only the beta fields, keeping the buffer out of its
-        # outputs (the buffer must never be copied per step; see NOTES.md 2).
-        def small(s):
-            return s.agent.beta, s.agent.beta_scale, s.last_beta_row, s.beta_updates
-
-        def check_beta(s):
-            s, g = maybe_update_beta(s, cfg)
-            return small(s), g
-
-        (beta, scale, last_row, n_updates), g = jax.lax.cond(
-            check, check_beta, lambda s: (small(s), jnp.float32(jnp.nan)), state
-        )
-        state = state._replace(
-            agent=state.agent._replace(beta=beta, beta_scale=scale),
-            last_beta_row=last_row,
-            beta_updates=n_updates,
-        )
+        g = jnp.float32(jnp.nan)
+        if learn_beta:
+            check = learning & (it % cfg.beta_check_iters == 0)
+            # The cond returns only the BetaState, keeping the buffer out of its
+            # outputs (the buffer must never be copied per step; see NOTES.md 2).
+            beta, g = jax.lax.cond(
+                check,
+                lambda s: beta_lib.maybe_update(s.agent, s.buffer, cfg),
+                lambda s: (s.agent.beta, jnp.float32(jnp.nan)),
+                state,
+            )
+            state = state._replace(agent=state.agent._replace(beta=beta))
         return state, {**m, "learning": learning, "episodes": episodes, "ret_sum": ret_sum,
                        "beta_g": g}
 
+    # Call c runs chunk_iters[c] iterations from iteration first_iter[c]. Chunks
+    # may differ by one iteration (num_envs not dividing eval_every), so the
+    # iterations are a loop whose trip count is looked up by the call index:
+    # never batched, so under vmap it stays one loop, and the metrics go into
+    # [iters_per_chunk] arrays whose unused tail is masked (learning = False).
+    lengths = jnp.asarray(cfg.chunk_iters, jnp.int32)
+    firsts = jnp.asarray((0,) + tuple(itertools.accumulate(cfg.chunk_iters))[:-1], jnp.int32)
+
     def train_iterations(state: TrainState, index):
-        its = index * cfg.iters_per_chunk + jnp.arange(cfg.iters_per_chunk)
-        state, m = jax.lax.scan(iteration, state, its)
+        first, n, size = firsts[index], lengths[index], cfg.iters_per_chunk
+        shapes = jax.eval_shape(iteration, state, first)[1]
+        m = {k: jnp.full((size,) + x.shape, jnp.nan if k == "beta_g" else 0, x.dtype)
+             for k, x in shapes.items()}
+
+        def body(j, carry):
+            state, m = carry
+            state, out = iteration(state, first + j)
+            return state, {k: m[k].at[j].set(out[k]) for k in m}
+
+        state, m = jax.lax.fori_loop(0, n, body, (state, m))
         w = m["learning"].astype(jnp.float32)
         wmean = lambda x: jnp.sum(w * x) / jnp.maximum(jnp.sum(w), 1.0)  # noqa: E731
         g_seen = ~jnp.isnan(m["beta_g"])
@@ -200,11 +203,10 @@ def make_train(cfg, env: envs_lib.Env | None = None) -> Trainer:
             critic_loss=wmean(m["critic_loss"]),
             actor_loss=wmean(m["actor_loss"]),
             q_mean=wmean(m["q_mean"]),
-            beta=state.agent.beta,
+            beta=state.agent.beta.value,
             beta_g=jnp.where(jnp.any(g_seen), m["beta_g"][last], jnp.nan),
-            alpha=(jnp.exp(state.agent.log_alpha) if networks.is_stochastic(state.agent.actor)
-                   else jnp.float32(jnp.nan)),
-            beta_updates=state.beta_updates,
+            alpha=algo.alpha(state.agent),
+            beta_updates=state.agent.beta.updates,
             episodes=episodes,
             train_return=jnp.sum(m["ret_sum"]) / jnp.maximum(episodes, 1.0),
             finite=jnp.all(finite & jnp.isfinite(m["actor_loss"])),
@@ -212,7 +214,7 @@ def make_train(cfg, env: envs_lib.Env | None = None) -> Trainer:
 
     def chunk(state: TrainState, index):
         """Call `index` of 0 .. num_calls - 1: start evaluating the current policy
-        (env step index * eval_every) in slot index % K, run one chunk of
+        (env step cfg.eval_steps[index]) in slot index % K, run one chunk of
         iterations (training while index < num_chunks, else only the evaluations),
         then read out the evaluation started K - 1 calls ago (NaN before any).
         `index` is never batched: one program serves every call."""
@@ -232,7 +234,7 @@ def make_train(cfg, env: envs_lib.Env | None = None) -> Trainer:
 
     def train(key):
         """The whole run in one program: (final state, {"eval_returns":
-        [num_chunks + 1, eval_episodes] at env steps 0, eval_every, ...,
+        [num_chunks + 1, eval_episodes] at env steps cfg.eval_steps,
         "chunks": ChunkMetrics with leaves [num_chunks]})."""
 
         def body(state, index):
