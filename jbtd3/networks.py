@@ -82,6 +82,8 @@ def gaussian_apply(params: GaussianActor, obs: jax.Array) -> tuple[jax.Array, ja
 def actor_apply(params: Params, obs: jax.Array) -> jax.Array:
     """Deterministic policy: obs [..., O] -> action [..., A] in [-1, 1];
     tanh(mean) for a `GaussianActor`."""
+    if isinstance(params, (QPolicy, QEnsemble)):  # discrete: one-hot greedy action
+        return greedy_action(params, obs)
     if is_stochastic(params):
         return jnp.tanh(gaussian_apply(params, obs)[0])
     return jnp.tanh(mlp_apply(params, obs))
@@ -94,6 +96,47 @@ def critic_init(key, obs_size: int, action_size: int, hidden: tuple[int, ...], k
 
 
 def critic_apply(params: Params, obs: jax.Array, action: jax.Array) -> jax.Array:
-    """All K critics: obs [B, O], action [B, A] -> Q [K, B]."""
+    """All K critics: obs [B, O], action [B, A] -> Q [K, B]. For a discrete
+    `QEnsemble`, Q_k(s, argmax(action)) (the action as a score vector)."""
+    if isinstance(params, QEnsemble):
+        q = q_values(params, obs)  # [K, B, A]
+        idx = jnp.argmax(action, axis=-1)
+        return jnp.take_along_axis(q, jnp.broadcast_to(idx[None, ..., None],
+                                                       q.shape[:-1] + (1,)), axis=-1)[..., 0]
     x = jnp.concatenate([obs, action], axis=-1)
     return jax.vmap(lambda p: mlp_apply(p, x)[..., 0])(params)
+
+
+# ------------------------------------------------------------------ discrete actions
+# A discrete agent (update.py's DQN family) has K Q networks obs -> Q [A], one
+# output per action. Actions travel through the trainer as vectors of A scores
+# (a one-hot from the agent, uniform noise in the warm-up) and an env or a
+# critic reads the action index as their argmax (envs.gymnax_env): the replay
+# buffer, evaluation and beta update stay those of the continuous path.
+class QEnsemble(NamedTuple):
+    """K discrete-action Q networks, layers with a leading [K] axis."""
+
+    layers: Params
+
+
+class QPolicy(NamedTuple):
+    """The greedy policy of a `QEnsemble`: argmax_a of the mean over its nets."""
+
+    layers: Params
+
+
+def q_init(key, obs_size: int, n_actions: int, hidden: tuple[int, ...], k: int) -> QEnsemble:
+    """K Q networks obs [O] -> Q [A], stacked on a leading axis."""
+    sizes = (obs_size, *hidden, n_actions)
+    return QEnsemble(jax.vmap(lambda kk: mlp_init(kk, sizes))(jax.random.split(key, k)))
+
+
+def q_values(params: QEnsemble | QPolicy, obs: jax.Array) -> jax.Array:
+    """All K nets' Q of every action: obs [..., O] -> [K, ..., A]."""
+    return jax.vmap(lambda p: mlp_apply(p, obs))(params.layers)
+
+
+def greedy_action(params: QEnsemble | QPolicy, obs: jax.Array) -> jax.Array:
+    """One-hot of argmax_a mean_k Q_k(s, a): obs [..., O] -> [..., A]."""
+    q = jnp.mean(q_values(params, obs), axis=0)
+    return jax.nn.one_hot(jnp.argmax(q, axis=-1), q.shape[-1], dtype=q.dtype)
