@@ -15,15 +15,18 @@ import math
 import typing
 from dataclasses import dataclass, field
 
-from jbtd3.envs import BRAX_ENVS, TOY_ENVS
+from jbtd3.envs import BRAX_ENVS, DISCRETE_ENVS, TOY_ENVS
 
 
 class ConfigError(ValueError):
     """A bad `key=value` or an impossible combination: a one-line message."""
 
 
-ENVS = BRAX_ENVS + tuple(TOY_ENVS)
-ALGOS = ("btd3", "td3", "ddpg", "sac")
+ENVS = BRAX_ENVS + tuple(TOY_ENVS) + DISCRETE_ENVS
+CONTINUOUS_ALGOS = ("btd3", "td3", "ddpg", "sac")
+# Discrete actions (issue 13): one update path, update.DQN_FAMILY.
+DISCRETE_ALGOS = ("dqn", "ddqn", "cdqn", "bdqn")
+ALGOS = CONTINUOUS_ALGOS + DISCRETE_ALGOS
 ARCHS = {
     # TD3 2018 code, which the paper extended (lr 1e-3 per the paper).
     "paper": dict(hidden=(400, 300), lr=1e-3, batch_size=100),
@@ -34,6 +37,9 @@ ARCHS = {
     # SAC's authors (Haarnoja et al. 2018): Adam 3e-4 for actor, critics and
     # temperature; algo=sac's default arch.
     "sac": dict(hidden=(256, 256), lr=3e-4, batch_size=256),
+    # CleanRL's dqn_jax.py CartPole-v1 defaults (120-84 MLP, Adam 2.5e-4, batch
+    # 128); the discrete envs' preset arch.
+    "dqn": dict(hidden=(120, 84), lr=2.5e-4, batch_size=128),
 }
 # Paper protocol per env (docs/algorithm.md 2).
 ENV_PRESETS = {
@@ -42,6 +48,12 @@ ENV_PRESETS = {
     "humanoid": dict(warmup_steps=10_000, lr=1e-4, total_steps=2_000_000, seeds=5),
     "point": dict(arch="tiny", total_steps=20_000, eval_every=2_000, episode_length=50),
     "pendulum": dict(arch="tiny", total_steps=20_000, eval_every=2_000, episode_length=200),
+    # gymnax classic control with CleanRL dqn_jax.py's CartPole-v1 protocol:
+    # 500k steps, buffer 10k, 10k random steps before learning (README_DISC.md).
+    "cartpole": dict(arch="dqn", total_steps=500_000, eval_every=10_000, episode_length=500,
+                     buffer_size=10_000, warmup_steps=10_000),
+    "acrobot": dict(arch="dqn", total_steps=500_000, eval_every=10_000, episode_length=500,
+                    buffer_size=10_000, warmup_steps=10_000),
 }
 
 
@@ -137,6 +149,20 @@ class Config:
     time_limit: float = 0.0
     """Stop after the chunk that passes this many seconds of training (0: none);
     the summary then covers the evaluations made so far."""
+    eps_start: float = 1.0
+    """Discrete algos: epsilon of the epsilon-greedy exploration at env step 0."""
+    eps_end: float = 0.05
+    """Discrete algos: final epsilon."""
+    eps_decay_steps: int | None = None
+    """Discrete algos: env steps of the linear epsilon decay (default: half of
+    total_steps, CleanRL's exploration_fraction 0.5)."""
+    target_update: str = "hard"
+    """Discrete algos: hard (copy every target_every gradient steps) or polyak
+    (rate tau at every step)."""
+    target_every: int = 500
+    """Discrete algos: gradient steps between hard target copies."""
+    loss: str = "mse"
+    """Discrete algos: TD loss, mse or huber (delta 1)."""
     n_critics: int = field(default=2, repr=False)
     """Critic ensemble size (set by algo: 2; ddpg 1)."""
     actor_q: str = field(default="mean", repr=False)
@@ -253,6 +279,7 @@ class Config:
         return self.iters_per_chunk * self.transitions_per_iter
 
 
+_DISCRETE = dict(policy_noise=0.0, policy_delay=1, actor_q="mean")
 ALGO_SETTINGS = {
     "btd3": dict(beta=0.5, beta_lr=0.05, n_critics=2, policy_noise=0.2,
                  policy_delay=2, actor_q="mean"),
@@ -264,12 +291,18 @@ ALGO_SETTINGS = {
     # Its nets and Adam rates come from the "sac" arch (target entropy -|A|, update.py).
     "sac": dict(beta=0.0, beta_lr=0.0, n_critics=2, policy_noise=0.0,
                 policy_delay=1, actor_q="min", tau=0.005),
+    # Discrete (issue 13): one Q net with its own target (dqn max, ddqn online
+    # argmax); two nets with the min (cdqn, beta 0) or the learned BCDQ mix (bdqn).
+    "dqn": dict(beta=1.0, beta_lr=0.0, n_critics=1, **_DISCRETE),
+    "ddqn": dict(beta=1.0, beta_lr=0.0, n_critics=1, **_DISCRETE),
+    "cdqn": dict(beta=0.0, beta_lr=0.0, n_critics=2, **_DISCRETE),
+    "bdqn": dict(beta=0.5, beta_lr=0.05, n_critics=2, **_DISCRETE),
 }
 _FIELDS = {f.name: f for f in dataclasses.fields(Config)}
 _HINTS = typing.get_type_hints(Config)
 _POSITIVE = ("seeds", "total_steps", "num_envs", "batch_size", "buffer_size",
              "policy_delay", "beta_update_every", "beta_check_every", "eval_every",
-             "eval_episodes", "episode_length", "alpha")
+             "eval_episodes", "episode_length", "alpha", "target_every")
 _NONNEG = ("checkpoint_every", "time_limit", "warmup_steps", "lr", "beta_lr", "tau",
            "expl_noise", "policy_noise", "noise_clip")
 
@@ -322,6 +355,11 @@ def resolve(overrides: dict | None = None) -> Config:
     algo = overrides.get("algo", Config.algo)
     if algo not in ALGOS:
         raise ConfigError(f"algo={algo!r}: unknown; allowed: {', '.join(ALGOS)}")
+    if (env in DISCRETE_ENVS) != (algo in DISCRETE_ALGOS):
+        kind, allowed = (("discrete", DISCRETE_ALGOS) if env in DISCRETE_ENVS
+                         else ("continuous", CONTINUOUS_ALGOS))
+        raise ConfigError(f"algo={algo} does not fit env={env} ({kind} actions); "
+                          f"allowed: {', '.join(allowed)}")
     values = dict(ENV_PRESETS.get(env, {}))
     if algo == "sac":  # its authors' Adam 3e-4 on every env (humanoid's 1e-4 is TD3's)
         values.pop("lr", None)
@@ -333,6 +371,8 @@ def resolve(overrides: dict | None = None) -> Config:
     merged.setdefault("seeds", 10)
     merged.setdefault("total_steps", 1_000_000)
     merged.setdefault("beta_update_every", merged.get("episode_length", 1_000))
+    if algo in DISCRETE_ALGOS:
+        merged.setdefault("eps_decay_steps", max(1, merged["total_steps"] // 2))
     cfg = Config(**merged)
     validate(cfg)
     return cfg
@@ -365,6 +405,12 @@ def validate(cfg: Config) -> None:
     if cfg.actor_q not in allowed_q:
         raise ConfigError(f"actor_q={cfg.actor_q!r} with algo={cfg.algo}: allowed: "
                           f"{', '.join(allowed_q)}")
+    if cfg.target_update not in ("hard", "polyak"):
+        raise ConfigError(f"target_update={cfg.target_update!r}: allowed: hard, polyak")
+    if cfg.loss not in ("mse", "huber"):
+        raise ConfigError(f"loss={cfg.loss!r}: allowed: mse, huber")
+    if not (0.0 <= cfg.eps_end <= 1.0 and 0.0 <= cfg.eps_start <= 1.0):
+        raise ConfigError(f"eps_start={cfg.eps_start}, eps_end={cfg.eps_end}: must be in [0, 1]")
     if cfg.beta_step not in ("literal", "normalized"):
         raise ConfigError(f"beta_step={cfg.beta_step!r}: allowed: literal, normalized")
     if cfg.devices != "auto" and not (cfg.devices.isdigit() and int(cfg.devices) > 0):

@@ -57,6 +57,9 @@ class Env(NamedTuple):
     step: Callable[[Any, jax.Array], tuple[Any, jax.Array, jax.Array, jax.Array]]
     sim_state: Callable[[Any], jax.Array] | None = None  # None: no bias probe
     restore: Callable[[jax.Array], tuple[Any, jax.Array]] | None = None
+    # Discrete envs take a vector of `action_size` scores and play its argmax
+    # (gymnax_env); action_size is then the number of actions.
+    discrete: bool = False
 
 
 def make_env(name: str, physics: str = "fast") -> Env:
@@ -64,6 +67,8 @@ def make_env(name: str, physics: str = "fast") -> Env:
         return TOY_ENVS[name]()
     if name in BRAX_ENVS:
         return brax_env(name, physics)
+    if name in GYMNAX_ENVS:
+        return gymnax_env(name)
     from jbtd3.config import ConfigError  # config imports this module's env names
 
     raise ConfigError(f"env={name!r}: unknown")
@@ -126,6 +131,43 @@ def _brax_obs(env, pipeline_state):
     if len(inspect.signature(env._get_obs).parameters) == 2:
         return env._get_obs(pipeline_state, jnp.zeros(env.action_size))
     return env._get_obs(pipeline_state)
+
+
+# --------------------------------------------------------------------- gymnax (discrete)
+GYMNAX_ENVS = {"cartpole": "CartPole-v1", "acrobot": "Acrobot-v1"}
+DISCRETE_ENVS = tuple(GYMNAX_ENVS)
+
+
+def gymnax_env(name: str) -> Env:
+    """A gymnax classic-control env through its `step_env` (no auto-reset) with
+    the time limit taken out of gymnax's hands (max_steps_in_episode set out of
+    reach), so that `terminated` is the true termination only
+    (`is_terminated`) and `auto_reset` truncates at cfg.episode_length
+    (bootstrapping) while keeping the true final observation.
+
+    The state is (gymnax state, key): step_env takes a key (used by acrobot's
+    torque noise when set), split at every step. Actions are score vectors of
+    length n_actions; the env plays their argmax."""
+    import gymnax
+
+    genv, params = gymnax.make(GYMNAX_ENVS[name])
+    params = params.replace(max_steps_in_episode=2**30)
+    n_actions = genv.num_actions
+
+    def reset(key):
+        k_reset, k_next = jax.random.split(key)
+        obs, s = genv.reset_env(k_reset, params)
+        return (s, k_next), obs.astype(jnp.float32)
+
+    def step(state, action):
+        s, key = state
+        key, k_step = jax.random.split(key)
+        obs, s, reward, _, _ = genv.step_env(k_step, s, jnp.argmax(action, axis=-1), params)
+        terminated = genv.is_terminated(s, params).astype(jnp.float32)
+        return (s, key), obs.astype(jnp.float32), jnp.asarray(reward, jnp.float32), terminated
+
+    obs_size = jax.eval_shape(reset, jax.random.PRNGKey(0))[1].shape[-1]
+    return Env(name, obs_size, n_actions, reset, step, discrete=True)
 
 
 # --------------------------------------------------------------------- toy envs

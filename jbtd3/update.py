@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import optax
 
 from jbtd3 import beta as beta_lib
-from jbtd3 import losses, networks, sac
+from jbtd3 import dqn, losses, networks, sac
 from jbtd3.types import Params, Transition
 
 
@@ -268,14 +268,113 @@ SAC = Algorithm(sac_init, sac_explore, sac_critic_step, sac_actor_step,
                 lambda agent: jnp.exp(agent.log_alpha))
 
 
+# ------------------------------------------------------------------ discrete (issue 13)
+class DQNHyper(NamedTuple):
+    gamma: jax.Array  # []
+    tau: jax.Array  # [], Polyak rate (target_update=polyak)
+    policy_delay: jax.Array  # [], int32: 1 (a "actor step" is the target update)
+    beta_lr: jax.Array  # []
+    beta_normalize: jax.Array  # [], bool
+    double: jax.Array  # [], bool: a* from the online nets' mean (ddqn, cdqn, bdqn)
+    huber: jax.Array  # [], bool: Huber TD loss (else squared error)
+    hard: jax.Array  # [], bool: hard target copies (else Polyak)
+    target_every: jax.Array  # [], int32: gradient steps between hard copies
+    eps_start: jax.Array  # []
+    eps_end: jax.Array  # []
+    eps_decay: jax.Array  # [], env steps of the linear decay
+    step0: jax.Array  # [], int32: env steps per seed before learning starts
+
+
+class DQNAgent(NamedTuple):
+    """What `update_step` advances for dqn / ddqn / cdqn / bdqn: K Q nets
+    (`critic`, a networks.QEnsemble) and their targets; the policy is greedy in
+    the nets' mean (`actor`, for evaluation)."""
+
+    critic: networks.QEnsemble  # [K, ...]
+    critic_target: networks.QEnsemble
+    critic_opt: Any
+    beta: beta_lib.BetaState
+    updates: jax.Array  # [], int32: gradient steps taken
+    hyper: DQNHyper
+
+    @property
+    def actor(self) -> networks.QPolicy:
+        return networks.QPolicy(self.critic.layers)
+
+
+def dqn_init(key, obs_size: int, n_actions: int, cfg) -> DQNAgent:
+    """K fresh Q nets (targets = copies), Adam at cfg.lr, beta."""
+    q = networks.q_init(key, obs_size, n_actions, cfg.hidden, cfg.n_critics)
+    hyper = DQNHyper(
+        gamma=jnp.float32(cfg.gamma),
+        tau=jnp.float32(cfg.tau),
+        policy_delay=jnp.int32(1),
+        beta_lr=jnp.float32(cfg.beta_lr),
+        beta_normalize=jnp.bool_(cfg.beta_step == "normalized"),
+        double=jnp.bool_(cfg.algo != "dqn"),
+        huber=jnp.bool_(cfg.loss == "huber"),
+        hard=jnp.bool_(cfg.target_update == "hard"),
+        target_every=jnp.int32(cfg.target_every),
+        eps_start=jnp.float32(cfg.eps_start),
+        eps_end=jnp.float32(cfg.eps_end),
+        eps_decay=jnp.float32(cfg.eps_decay_steps),
+        step0=jnp.int32(cfg.warmup_iters * cfg.transitions_per_iter),
+    )
+    return DQNAgent(q, q, _adam(cfg.lr).init(q), _beta_init(cfg), jnp.int32(0), hyper)
+
+
+def dqn_explore(agent: DQNAgent, obs, key, noise_std=None):
+    """Epsilon-greedy one-hot actions [E, A]; epsilon decays linearly with the
+    env step, which is step0 + updates (one gradient step per env step)."""
+    h = agent.hyper
+    eps = dqn.epsilon(h.step0 + agent.updates, h.eps_start, h.eps_end, h.eps_decay)
+    return dqn.epsilon_greedy(agent.critic, obs, key, eps), None
+
+
+def dqn_critic_step(agent: DQNAgent, batch: Transition, key=None) -> tuple[DQNAgent, dict]:
+    """One Adam step of the Q nets towards dqn.discrete_target (target nets at
+    s', a* by the algo's rule, BCDQ mix with agent.beta)."""
+    h = agent.hyper
+    next_online = networks.q_values(agent.critic, batch.next_obs)
+    next_target = networks.q_values(agent.critic_target, batch.next_obs)
+    discount = h.gamma * (1.0 - batch.terminal)
+    target = dqn.discrete_target(batch.reward, discount, next_online, next_target,
+                                 agent.beta.value, h.double)
+    critic, opt, loss, q = adam_step(dqn.q_loss, agent.critic, agent.critic_opt, target,
+                                     batch.obs, batch.action, h.huber)
+    agent = agent._replace(critic=critic, critic_opt=opt, updates=agent.updates + 1)
+    return agent, {"critic_loss": loss, "q_mean": jnp.mean(q)}
+
+
+def dqn_target_step(agent: DQNAgent, obs=None, key=None) -> tuple[DQNAgent, dict]:
+    """The family's "actor step": the target update only, a hard copy every
+    target_every gradient steps or a Polyak step of rate tau."""
+    h = agent.hyper
+    due = agent.updates % h.target_every == 0
+    polyak = optax.incremental_update(agent.critic, agent.critic_target, h.tau)
+    hard = jax.tree_util.tree_map(lambda o, t: jnp.where(due, o, t), agent.critic,
+                                  agent.critic_target)
+    new = jax.tree_util.tree_map(lambda a, b: jnp.where(h.hard, a, b), hard, polyak)
+    return agent._replace(critic_target=new), {"actor_loss": jnp.float32(0.0)}
+
+
+DQN_FAMILY = Algorithm(dqn_init, dqn_explore, dqn_critic_step, dqn_target_step,
+                       lambda agent: jnp.float32(jnp.nan))
+DISCRETE_ALGOS = ("dqn", "ddqn", "cdqn", "bdqn")
+
+
 # ------------------------------------------------------------------ choice
 def algorithm(cfg) -> Algorithm:
     """The algorithm family of `cfg.algo`."""
+    if cfg.algo in DISCRETE_ALGOS:
+        return DQN_FAMILY
     return SAC if cfg.algo == "sac" else TD3_FAMILY
 
 
 def algorithm_of(agent) -> Algorithm:
     """The algorithm family of an agent (its type: static under jit / vmap)."""
+    if isinstance(agent, DQNAgent):
+        return DQN_FAMILY
     return SAC if isinstance(agent, SACAgent) else TD3_FAMILY
 
 

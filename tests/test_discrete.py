@@ -119,3 +119,97 @@ def test_critic_apply_reads_taken_action():
     idx = np.argmax(scores, -1)
     for k, b in itertools.product(range(2), range(6)):
         assert float(got[k, b]) == pytest.approx(float(full[k, b, idx[b]]))
+
+
+# ------------------------------------------------------------------ gymnax adapter
+@pytest.mark.parametrize("name,n_obs,n_act", [("cartpole", 4, 2), ("acrobot", 6, 3)])
+def test_gymnax_adapter_shapes_and_termination(name, n_obs, n_act):
+    from jbtd3 import envs
+
+    env = envs.make_env(name)
+    assert (env.obs_size, env.action_size, env.discrete) == (n_obs, n_act, True)
+    state, obs = env.reset(jax.random.PRNGKey(0))
+    assert obs.shape == (n_obs,) and obs.dtype == jnp.float32
+    # far past gymnax's own 500-step limit: the adapter never truncates, only
+    # `auto_reset` does (at cfg.episode_length)
+    step = jax.jit(env.step)
+    push = jax.nn.one_hot(0, n_act)
+    terminated_at = None
+    for t in range(600):
+        state, obs, reward, term = step(state, push)
+        if float(term) == 1.0:
+            terminated_at = t
+            break
+    if name == "cartpole":  # pushing one way always tips the pole within ~10-60 steps
+        assert terminated_at is not None and terminated_at < 100
+        assert float(reward) == 1.0
+
+
+def test_auto_reset_keeps_final_obs_and_separates_flags():
+    from jbtd3 import envs
+
+    env = envs.make_env("cartpole")
+    carry = envs.vector_reset(env, jax.random.PRNGKey(0), 2)
+    # env 0 pushes one way until it terminates; time limit 30 for both
+    action = jnp.stack([jax.nn.one_hot(0, 2), jax.nn.one_hot(0, 2)])
+    alt = jnp.stack([jax.nn.one_hot(0, 2), jax.nn.one_hot(1, 2)])
+    seen_term = seen_trunc = False
+    for t in range(40):
+        a = action if t % 2 == 0 else alt  # env 1 alternates: no termination by 30
+        stepped = jax.vmap(env.step)(carry.state, a)
+        raw_next = stepped[1]
+        carry, tr, _ = envs.auto_reset(env, 30, carry, a, stepped, jax.random.PRNGKey(t))
+        np.testing.assert_array_equal(tr.next_obs, raw_next)  # the true s', not the reset
+        for e in range(2):
+            if tr.terminal[e] == 1:
+                seen_term = True
+                assert tr.done[e] == 1
+                assert not np.allclose(carry.obs[e], raw_next[e])  # reset happened
+            elif tr.done[e] == 1:  # time limit: done but not terminal (bootstraps)
+                seen_trunc = True
+                assert t == 29 and e == 1
+    assert seen_term and seen_trunc
+
+
+# ------------------------------------------------------------------ trainer
+SMALL = {"env": "cartpole", "total_steps": 2_000, "eval_every": 1_000, "warmup_steps": 500,
+         "buffer_size": 5_000, "eval_episodes": 2, "episode_length": 200, "hidden": (32, 32)}
+
+
+@pytest.mark.parametrize("algo", ["dqn", "ddqn", "cdqn", "bdqn"])
+def test_jit_vmap_train_two_seeds(algo):
+    from jbtd3 import resolve
+    from jbtd3.train import make_train
+
+    cfg = resolve({**SMALL, "algo": algo, "target_every": 100})
+    state, out = jax.jit(jax.vmap(make_train(cfg).train))(
+        jax.random.split(jax.random.PRNGKey(0), 2))
+    assert out["eval_returns"].shape == (2, cfg.num_chunks + 1, cfg.eval_episodes)
+    assert np.all(np.isfinite(out["eval_returns"])) and np.all(out["chunks"].finite)
+    assert int(state.buffer.rows[0]) == 2_000
+    k = 1 if algo in ("dqn", "ddqn") else 2
+    assert jax.tree_util.tree_leaves(state.agent.critic)[0].shape[:2] == (2, k)
+    beta = np.asarray(out["chunks"].beta)
+    if algo == "cdqn":
+        assert np.all(beta == 0.0)
+    if algo == "bdqn":
+        assert np.all(np.asarray(state.agent.beta.updates) > 0)
+    # hard targets: the last copy was at a multiple of target_every
+    if algo == "dqn":
+        steps = int(state.agent.updates[0])
+        assert steps == 1_500
+
+
+def test_bad_combos_are_config_errors():
+    from jbtd3 import ConfigError, resolve
+
+    with pytest.raises(ConfigError, match="does not fit env=cartpole"):
+        resolve({"env": "cartpole", "algo": "btd3"})
+    with pytest.raises(ConfigError, match="does not fit env=pendulum"):
+        resolve({"env": "pendulum", "algo": "bdqn"})
+    with pytest.raises(ConfigError, match="target_update"):
+        resolve({"env": "cartpole", "algo": "dqn", "target_update": "soft"})
+    cfg = resolve({"env": "cartpole", "algo": "bdqn"})
+    assert (cfg.hidden, cfg.lr, cfg.batch_size, cfg.buffer_size) == ((120, 84), 2.5e-4, 128,
+                                                                      10_000)
+    assert (cfg.eps_decay_steps, cfg.target_every, cfg.loss) == (250_000, 500, "mse")
