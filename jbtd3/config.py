@@ -358,7 +358,7 @@ def resolve(overrides: dict | None = None) -> Config:
     if (env in DISCRETE_ENVS) != (algo in DISCRETE_ALGOS):
         kind, allowed = (("discrete", DISCRETE_ALGOS) if env in DISCRETE_ENVS
                          else ("continuous", CONTINUOUS_ALGOS))
-        raise ConfigError(f"algo={algo} does not fit env={env} ({kind} actions); "
+        raise ConfigError(f"algo={algo!r} does not fit env={env!r} ({kind} actions); "
                           f"allowed: {', '.join(allowed)}")
     values = dict(ENV_PRESETS.get(env, {}))
     if algo == "sac":  # its authors' Adam 3e-4 on every env (humanoid's 1e-4 is TD3's)

@@ -203,9 +203,9 @@ def test_jit_vmap_train_two_seeds(algo):
 def test_bad_combos_are_config_errors():
     from jbtd3 import ConfigError, resolve
 
-    with pytest.raises(ConfigError, match="does not fit env=cartpole"):
+    with pytest.raises(ConfigError, match="does not fit env='cartpole'"):
         resolve({"env": "cartpole", "algo": "btd3"})
-    with pytest.raises(ConfigError, match="does not fit env=pendulum"):
+    with pytest.raises(ConfigError, match="does not fit env='pendulum'"):
         resolve({"env": "pendulum", "algo": "bdqn"})
     with pytest.raises(ConfigError, match="target_update"):
         resolve({"env": "cartpole", "algo": "dqn", "target_update": "soft"})
@@ -213,3 +213,47 @@ def test_bad_combos_are_config_errors():
     assert (cfg.hidden, cfg.lr, cfg.batch_size, cfg.buffer_size) == ((120, 84), 2.5e-4, 128,
                                                                       10_000)
     assert (cfg.eps_decay_steps, cfg.target_every, cfg.loss) == (250_000, 500, "mse")
+
+
+# ------------------------------------------------------------------ CLI and learning
+def test_cli_run_folder_summary_and_beta(tmp_path):
+    import json
+    import os
+    import subprocess
+    import sys
+
+    out = tmp_path / "run"
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    r = subprocess.run([sys.executable, "-m", "jbtd3.run", "env=cartpole", "algo=bdqn",
+                        "seeds=2", "total_steps=2000", "eval_every=1000", "warmup_steps=500",
+                        "eval_episodes=2", "hidden=32,32", "tensorboard=false",
+                        "progress=off", f"out={out}"],
+                       capture_output=True, text=True, env=env, timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert "Table 1 (bdqn, cartpole" in r.stdout
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["algo"] == "bdqn" and len(summary["per_seed_max"]) == 2
+    rows = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
+    assert {"beta", "beta_updates", "q_mean"} <= set(rows[-1])
+    bad = subprocess.run([sys.executable, "-m", "jbtd3.run", "env=cartpole", "algo=td3",
+                          f"out={tmp_path / 'bad'}"], capture_output=True, text=True, env=env,
+                         timeout=600)
+    assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
+    assert "does not fit" in bad.stderr
+
+
+LEARN_STEPS, LEARN_TARGET = 20_000, 150.0
+
+
+def test_bdqn_learns_cartpole():
+    """bdqn on cartpole, 2 seeds x 20k env steps (CPU, ~40-60 s): every seed's
+    best evaluation (10 greedy episodes) reaches a mean return >= 150."""
+    from jbtd3 import resolve
+    from jbtd3.train import make_train
+
+    cfg = resolve({"env": "cartpole", "algo": "bdqn", "total_steps": LEARN_STEPS,
+                   "eval_every": 5_000, "warmup_steps": 1_000, "eps_decay_steps": 10_000})
+    _, out = jax.jit(jax.vmap(make_train(cfg).train))(
+        jax.random.split(jax.random.PRNGKey(0), 2))
+    best = np.asarray(out["eval_returns"]).mean(-1).max(-1)
+    assert np.all(best >= LEARN_TARGET), best
