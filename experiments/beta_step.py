@@ -1,4 +1,4 @@
-"""The paper's literal beta step against the normalized one (SPEC.md 4, point 2),
+"""The paper's literal beta step against the normalized one (docs/algorithm.md 4.2),
 both learned, as ONE compiled program per env (experiments/grid.py): which keeps
 beta off the bounds, and which learns better.
 
