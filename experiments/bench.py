@@ -1,12 +1,15 @@
 """Throughput benchmark: compile time, steady-state env steps/s and gradient
-updates/s, per seed and in total, for several seed counts, on one device.
+updates/s, per seed and in total, for several seed counts
+(on the devices `jbtd3.run` would use).
 
     python experiments/bench.py env=hopper arch=td3 num_envs=16 --seeds 1,10,100 \
         --chunks 3 --out bench.json
 
-Any key=value is a Config override. Each seed count compiles its own program;
-the first chunk call (the evaluation-only call 0) is excluded from the timing,
-then `--chunks` training chunks are timed. Writes JSON and a Markdown table.
+Any key=value is a Config override. Each seed count compiles its own program,
+built as `jbtd3.run` builds it (`parallel.programs`, seeds sharded over
+`devices=`, keys from `parallel.seed_keys`, so seed i is the CLI's seed i); the
+first chunk call is excluded from the timing, then `--chunks` training chunks are
+timed. Writes JSON and a Markdown table.
 """
 
 from __future__ import annotations
@@ -19,16 +22,16 @@ import time
 import jax
 import numpy as np
 
-from jbtd3 import config
+from jbtd3 import config, parallel
 from jbtd3.train import make_train
 
 
 def bench_one(cfg, seeds: int, chunks: int) -> dict:
     trainer = make_train(cfg)
-    keys = jax.random.split(jax.random.PRNGKey(0), seeds)
+    layout = parallel.make_layout(seeds, parallel.resolve_devices(cfg.devices))
     t0 = time.perf_counter()
-    state = jax.jit(jax.vmap(trainer.init))(keys)
-    chunk = jax.jit(jax.vmap(trainer.chunk, in_axes=(0, None)), donate_argnums=0)
+    init, chunk = parallel.programs(trainer, layout)
+    state = init(parallel.seed_keys(cfg.seed, layout.padded))
     chunk = chunk.lower(state, np.int32(0)).compile()
     compile_s = time.perf_counter() - t0
     state, _, ret = chunk(state, np.int32(0))
@@ -48,7 +51,8 @@ def bench_one(cfg, seeds: int, chunks: int) -> dict:
         "updates_per_s_total": steps * seeds / dt,  # UTD 1: one update per env step
         "us_per_update_step": dt / steps * 1e6,
         "est_1M_steps_s": 1e6 / (steps / dt),
-        "finite": bool(np.all(jax.device_get(m.finite))),
+        "finite": bool(np.all(np.asarray(parallel.gather(m.finite))[:seeds])),
+        "devices": 1 if layout.mesh is None else layout.mesh.size, "seeds_run": layout.padded,
     }
 
 
@@ -60,7 +64,8 @@ def main(argv=None) -> int:
     args, rest = p.parse_known_args(argv)
     try:
         cfg = config.resolve(config.parse_overrides(rest))
-    except config.ConfigError as e:
+        parallel.resolve_devices(cfg.devices)
+    except (config.ConfigError, ValueError) as e:
         print(f"bench: error: {e}", file=sys.stderr)
         return 2
     dev = jax.devices()[0].device_kind

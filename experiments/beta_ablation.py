@@ -1,5 +1,5 @@
 """Figure 4: fixed beta in {0, .25, .5, .75, 1} against learned beta, each env ONE
-compiled program of (6 settings x seeds) members (experiments/grid.py).
+compiled program of (6 settings x seeds) members (jbtd3/grid.py).
 
     python experiments/beta_ablation.py --envs hopper,walker2d,halfcheetah,ant \
         seeds=10 num_envs=16 --out experiments/results/fig4
@@ -14,10 +14,9 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-import grid
 import numpy as np
 
-from jbtd3 import stats
+from jbtd3 import grid, stats
 
 SETTINGS = [("beta=0 (TD3 target)", 0.0, 0.0), ("beta=0.25", 0.25, 0.0), ("beta=0.5", 0.5, 0.0),
             ("beta=0.75", 0.75, 0.0), ("beta=1", 1.0, 0.0), ("learned", 0.5, 0.05)]

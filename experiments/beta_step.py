@@ -1,5 +1,5 @@
 """The paper's literal beta step against the normalized one (SPEC.md 4, point 2),
-both learned, as ONE compiled program per env (experiments/grid.py): which keeps
+both learned, as ONE compiled program per env (jbtd3/grid.py): which keeps
 beta off the bounds, and which learns better.
 
     python experiments/beta_step.py --envs hopper,walker2d seeds=10 num_envs=16 \
@@ -15,10 +15,9 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-import grid
 import numpy as np
 
-from jbtd3 import stats
+from jbtd3 import grid, stats
 
 SETTINGS = [("literal step", 0.5, 0.05, "literal"), ("normalized step", 0.5, 0.05, "normalized")]
 

@@ -85,6 +85,15 @@ def programs(trainer, layout: Layout):
     )
 
 
+def eval_index(cfg, call: int) -> int | None:
+    """The evaluation whose result chunk call `call` returns: evaluation e (of the
+    policy after e training chunks) starts at call e and is read out
+    `cfg.eval_slots - 1` calls later; None for the calls before the first result.
+    Every host loop (run, grid, bench) maps calls to evaluations through this."""
+    e = call - (cfg.eval_slots - 1)
+    return e if e >= 0 else None
+
+
 def gather(x):
     """A seed-sharded pytree as host numpy arrays holding every seed (across
     processes on a multi-host mesh)."""

@@ -11,7 +11,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
 
 import beta_ablation  # noqa: E402
 import beta_step  # noqa: E402
-import bias as bias_script  # noqa: E402
+import fig1_bias as bias_script  # noqa: E402
 
 TINY = ["total_steps=2000", "eval_every=1000", "warmup_steps=300", "seeds=2"]
 

@@ -9,6 +9,6 @@ nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | 
 envs=$1; steps=$2; seeds=$3
 common="seeds=$seeds num_envs=16 total_steps=$steps buffer_size=$steps"
 stage() { t=$1; shift; [ "$t" = 0 ] && return; timeout $t python3 "$@" 2>&1 | grep -v -i warp | tee -a $OUT/log.txt; }
-stage $4 experiments/bias.py --envs $envs $common --probe-every 8 --pairs 500 --horizon 500 --out $OUT/fig1
+stage $4 experiments/fig1_bias.py --envs $envs $common --probe-every 8 --pairs 500 --horizon 500 --out $OUT/fig1
 stage $5 experiments/beta_ablation.py --envs $envs $common --out $OUT/fig4
 stage $6 experiments/beta_step.py --envs $envs $common --out $OUT/beta_step

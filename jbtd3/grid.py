@@ -1,5 +1,8 @@
-"""Shared by the figure scripts: a grid of beta settings x seeds as ONE compiled
-program, with an optional bias probe (Fig. 1) between chunks.
+"""The figure scripts' library (experiments/fig1_bias.py, beta_ablation.py,
+beta_step.py): a grid of beta settings x seeds as ONE compiled program, with an
+optional bias probe (Fig. 1) between chunks. Host-side like `jbtd3.run`: it parses
+the scripts' command lines, prints and writes their results; its programs and
+keys come from `jbtd3.parallel` (programs, seed_keys, eval_index), as the CLI's do.
 
 beta and its step size are array leaves of the agent state, so fixed and learned
 beta are the same program with different data: the grid is one wider vmap axis.
@@ -64,27 +67,38 @@ def run_grid(cfg, settings, seeds: int, probe_every: int = 0, probe_pairs: int =
              probe_horizon: int = 1000, log=print) -> dict:
     """settings: [(name, beta0, beta_lr)] or [(name, beta0, beta_lr, beta_step)]
     (beta_step "literal" | "normalized"; default cfg.beta_step). Members =
-    settings x seeds (the same seed keys for every setting). Returns numpy
+    settings x seeds (the same seed keys as `jbtd3.run` for every setting), sharded
+    over `cfg.devices` like the CLI's seeds (padded members dropped). Returns numpy
     arrays shaped [S, seeds, ...]: eval [.., evals], beta [.., chunks], and with
     probe_every > 0 the probe's q_mean / q_min / true_return [.., probes] at
     probe_steps (every probe_every chunks and after the last training chunk)."""
     env = envs.make_env(cfg.env, cfg.physics)
     trainer = make_train(cfg, env)
     n_set = len(settings)
-    beta0 = np.repeat([s[1] for s in settings], seeds).astype(np.float32)
-    lr = np.repeat([s[2] for s in settings], seeds).astype(np.float32)
-    norm = np.repeat([(s[3] if len(s) > 3 else cfg.beta_step) == "normalized"
-                      for s in settings], seeds)
-    keys = jnp.concatenate([parallel.seed_keys(cfg.seed, seeds)] * n_set)
+    members = n_set * seeds
+    layout = parallel.make_layout(members, parallel.resolve_devices(cfg.devices))
+    pad = layout.padded - members
 
-    def init(key, b, r, nz):
+    def column(values, dtype):  # one value per member, padding repeats the last
+        per_member = np.repeat(np.asarray(values), seeds)
+        return np.concatenate([per_member, per_member[-1:].repeat(pad)]).astype(dtype)
+
+    beta0 = column([s[1] for s in settings], np.float32)
+    lr = column([s[2] for s in settings], np.float32)
+    norm = column([(s[3] if len(s) > 3 else cfg.beta_step) == "normalized"
+                   for s in settings], bool)
+    seed_keys = parallel.seed_keys(cfg.seed, seeds + pad)
+    keys = jnp.concatenate([seed_keys[:seeds]] * n_set + [seed_keys[seeds:]])
+
+    def member_init(member):
+        key, b, r, nz = member
         s = trainer.init(key)
         hyper = s.agent.hyper._replace(beta_lr=r, beta_normalize=nz)
         return s._replace(agent=s.agent._replace(beta=b, hyper=hyper))
 
     t0 = time.perf_counter()
-    state = jax.jit(jax.vmap(init))(keys, beta0, lr, norm)
-    chunk = jax.jit(jax.vmap(trainer.chunk, in_axes=(0, None)), donate_argnums=0)
+    init, chunk = parallel.programs(trainer._replace(init=member_init), layout)
+    state = init((keys, beta0, lr, norm))
     chunk = chunk.lower(state, np.int32(0)).compile()
     probe = None
     if probe_every:
@@ -92,20 +106,24 @@ def run_grid(cfg, settings, seeds: int, probe_every: int = 0, probe_pairs: int =
             lambda s, k: bias.probe(env, s.agent, s.buffer, k, probe_pairs, probe_horizon)))
         probe = probe.lower(state, keys).compile()
     compile_s = time.perf_counter() - t0
-    log(f"{cfg.env}: {n_set * seeds} members compiled in {compile_s:.0f} s")
+    log(f"{cfg.env}: {members} members compiled in {compile_s:.0f} s"
+        + (f" ({layout.padded} run on {layout.mesh.size} devices)" if layout.mesh else ""))
+
+    def host(x):  # every member's values, padding dropped
+        return jax.tree_util.tree_map(lambda a: np.asarray(a)[:members], parallel.gather(x))
+
     rets, betas, probes, probe_steps = [], [], [], []
     probe_key = jax.random.PRNGKey(cfg.seed + 7919)
     for c in range(cfg.num_calls):
         state, m, ret = chunk(state, np.int32(c))
         if c < cfg.num_chunks:
-            betas.append(np.asarray(m.beta))
+            betas.append(host(m.beta))
             if probe is not None and ((c + 1) % probe_every == 0 or c == cfg.num_chunks - 1):
                 probe_key, k = jax.random.split(probe_key)
-                out = probe(state, jax.random.split(k, n_set * seeds))
-                probes.append(jax.tree_util.tree_map(np.asarray, out))
+                probes.append(host(probe(state, jax.random.split(k, layout.padded))))
                 probe_steps.append((c + 1) * cfg.env_steps_per_chunk)
-        if c >= cfg.eval_slots - 1:
-            rets.append(np.asarray(ret).mean(-1))
+        if parallel.eval_index(cfg, c) is not None:
+            rets.append(host(ret).mean(-1))
         if (c + 1) % max(1, cfg.num_calls // 10) == 0:
             log(f"{cfg.env}: call {c + 1}/{cfg.num_calls}, {time.perf_counter() - t0:.0f} s")
     shape = (n_set, seeds, -1)
@@ -115,7 +133,7 @@ def run_grid(cfg, settings, seeds: int, probe_every: int = 0, probe_pairs: int =
         "eval_steps": np.arange(len(rets)) * cfg.env_steps_per_chunk,
         "compile_s": compile_s,
         "wall_s": time.perf_counter() - t0,
-        "members": n_set * seeds,
+        "members": members,
     }
     if probes:
         for field in bias.BiasProbe._fields[:3]:

@@ -1,11 +1,11 @@
 """Figure 1: value bias over training. DDPG-style (beta=1), TD3 (beta=0) and BTD3
-(learned beta) are one compiled program per env (experiments/grid.py); every
+(learned beta) are one compiled program per env (jbtd3/grid.py); every
 --probe-every chunks, --pairs (s, a) pairs per member are drawn from the replay
 buffer and their critic estimates (mean of the critics, and their min) are
 compared with the discounted return of rolling the current policy out from the
 pair's stored simulator state (jbtd3/bias.py).
 
-    python experiments/bias.py --envs hopper,walker2d,halfcheetah seeds=5 \
+    python experiments/fig1_bias.py --envs hopper,walker2d,halfcheetah seeds=5 \
         num_envs=16 --out experiments/results/fig1
 
 Writes <out>/<env>/results.json, <out>/summary.md and <out>/fig1.png, rebuilt
@@ -19,8 +19,9 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-import grid
 import numpy as np
+
+from jbtd3 import grid
 
 SETTINGS = [("DDPG-style (beta=1)", 1.0, 0.0), ("TD3 (beta=0)", 0.0, 0.0),
             ("BTD3 (learned beta)", 0.5, 0.05)]
@@ -33,11 +34,11 @@ def main(argv=None) -> int:
         pairs=(int, 1000, "(s, a) pairs per member and probe"),
         horizon=(int, 1000, "rollout steps (gamma**horizon of the tail is left out)"))
     if args.probe_every <= 0 or args.pairs <= 0 or args.horizon <= 0:
-        print("bias: error: --probe-every, --pairs and --horizon must be positive",
+        print("fig1_bias: error: --probe-every, --pairs and --horizon must be positive",
               file=sys.stderr)
         return 2
     out = Path(args.out)
-    command = grid.command("bias.py", argv)
+    command = grid.command("fig1_bias.py", argv)
     records = {}
     lines = ["| env | setting | final estimate (mean of critics) | min of critics | true return "
              "| bias (mean - true) |", "|---" * 6 + "|"]
