@@ -130,8 +130,8 @@ class Config:
     """Evaluations between checkpoints of the whole train state (also written at
     the end, at time_limit and on Ctrl-C); 0: only those."""
     resume: str = ""
-    """A run folder to continue from its checkpoint (other keys: only
-    time_limit and checkpoint_every may be given with it)."""
+    """A run folder to continue from its checkpoint; with total_steps=N, to extend
+    it to N steps (other keys: only time_limit, checkpoint_every, progress)."""
     tensorboard: bool = True
     """Also write TensorBoard event files under <out>/tb (tensorboardX)."""
     progress: str = "auto"
@@ -256,17 +256,31 @@ def _convert(name: str, text: str):
         raise ConfigError(f"{name}={text!r}: expected {tname}") from None
 
 
+# Fields the algorithm sets (ALGO_SETTINGS), not keys of the command line.
+INTERNAL = ("n_critics", "actor_q")
+
+
+def keys() -> list[str]:
+    """The keys `key=value` may set."""
+    return [k for k in _FIELDS if k not in INTERNAL]
+
+
 def parse_overrides(args: list[str]) -> dict:
-    """`["env=hopper", "seeds=10"]` -> typed dict; ConfigError on bad input."""
+    """`["env=hopper", "seeds=10"]` -> typed dict; ConfigError on bad input (an
+    unknown key names the closest valid one)."""
+    import difflib
+
     out = {}
     for arg in args:
         key, sep, text = arg.partition("=")
         key = key.strip().lstrip("-").replace("-", "_")
         if not sep:
             raise ConfigError(f"{arg!r}: expected key=value")
-        if key not in _FIELDS or key in ("n_critics", "actor_q"):
-            allowed = ", ".join(k for k in _FIELDS if k not in ("n_critics", "actor_q"))
-            raise ConfigError(f"unknown key {key!r}; allowed: {allowed}")
+        if key not in keys():
+            close = difflib.get_close_matches(key, keys(), n=1, cutoff=0.5)
+            raise ConfigError(f"unknown key {key!r}; "
+                              + (f"did you mean {close[0]!r}?" if close else
+                                 "python -m jbtd3.run --help lists the keys"))
         out[key] = _convert(key, text)
     return out
 

@@ -1,9 +1,11 @@
 """The CLI: `python -m jbtd3.run env=hopper seeds=10 [key=value ...]`.
 
 Parses overrides, builds one program for all seeds (jit of vmap, seeds sharded
-over the devices), loops over chunk calls on the host to print progress, write
-metrics and checkpoints, and prints a per-seed table and the Table 1 statistic.
-`resume=<folder>` continues a stopped run from its checkpoint.
+over the devices, `parallel.programs`), loops over chunk calls on the host to
+report progress (`progress.Reporter`), write metrics and checkpoints, and prints
+a per-seed table and the Table 1 statistic. `resume=<folder>` continues a stopped
+run from its checkpoint; `resume=<folder> total_steps=N` extends it to N steps.
+`--help` prints every key (`cli_help`).
 """
 
 from __future__ import annotations
@@ -12,13 +14,9 @@ import signal
 import sys
 import time
 from pathlib import Path
+from typing import NamedTuple
 
-USAGE = """usage: python -m jbtd3.run [key=value ...]
-  e.g. python -m jbtd3.run env=hopper seeds=10
-       python -m jbtd3.run env=walker2d algo=td3 total_steps=200000 out=runs/w
-       python -m jbtd3.run resume=runs/w
-Every field of jbtd3.config.Config can be set; see README.md."""
-RESUME_KEYS = ("resume", "time_limit", "checkpoint_every", "progress")
+RESUME_KEYS = ("resume", "total_steps", "time_limit", "checkpoint_every", "progress")
 
 
 def fail(msg: str) -> int:
@@ -64,110 +62,58 @@ def finite_per_seed(tree):
     return jnp.all(jnp.stack(ok), axis=0)
 
 
-def clock(seconds: float) -> str:
-    seconds = max(0, round(seconds))
-    return f"{seconds // 3600}:{seconds // 60 % 60:02d}:{seconds % 60:02d}"
+class Resume(NamedTuple):
+    folder: Path
+    record: dict  # its config.json
+    old: object  # the Config it was started (or last extended) with
+    extended: bool  # total_steps= changes its number of training chunks
 
 
-class Reporter:
-    """Per-chunk progress as a rich bar, plain lines or nothing (`progress=`), and
-    the messages printed while training, so that a live bar is never garbled:
-    while it is shown, warnings go through its console, above the bar."""
-
-    def __init__(self, mode: str, total_steps: int, done_steps: int):
-        if mode == "auto":
-            isatty = getattr(sys.stdout, "isatty", None)
-            mode = "bar" if isatty is not None and isatty() else "lines"
-        self.mode, self.bar, self.last_line, self.eval = mode, None, 0.0, "eval -"
-        self.total, self.t0 = total_steps, time.perf_counter()
-        if mode != "bar":
-            return
-        from rich.console import Console
-        from rich.progress import BarColumn, Progress, TextColumn
-        from rich.text import Text
-
-        class Bar(Progress):  # the bar line, and under it a line of statistics
-            stats = ""
-
-            def get_renderables(self):
-                yield self.make_tasks_table(self.tasks)
-                yield Text(self.stats)
-
-        # progress=bar draws even into a file or a pipe; auto only on a terminal.
-        # Redrawn once per chunk (and when a message is printed above it).
-        self.bar = Bar(BarColumn(bar_width=24), TextColumn("{task.fields[info]}"),
-                       console=Console(file=sys.stdout, force_terminal=True),
-                       auto_refresh=False)
-        self.task = self.bar.add_task("train", total=total_steps, completed=done_steps,
-                                      info=f"{done_steps:,}/{total_steps:,} steps")
-        self.bar.stats = "eval -  beta -"
-        self.bar.start()
-
-    def chunk(self, done_steps: int, rate: float, eta_s: float, evaluation, beta: float,
-              last: bool) -> None:
-        """After every chunk call; `evaluation`: (step, mean, std) of the latest
-        evaluation over the finite seeds, or None (lines are printed only then)."""
-        if self.bar is not None:
-            if evaluation is not None:
-                step, mean, std = evaluation
-                self.eval = f"eval {mean:.2f} +- {std:.2f} (step {step:,})"
-            self.bar.stats = (f"{self.eval}  beta {beta:.3f}  "
-                              f"elapsed {clock(time.perf_counter() - self.t0)}")
-            self.bar.update(self.task, completed=done_steps,
-                            info=f"{done_steps:,}/{self.total:,} steps  {rate:,.0f} steps/s  "
-                                 f"eta {clock(eta_s)}")
-            self.bar.refresh()
-            return
-        now = time.perf_counter()
-        if (self.mode != "lines" or evaluation is None or evaluation[0] == 0
-                or not (now - self.last_line > 5.0 or last)):
-            return
-        self.last_line = now
-        step, mean, std = evaluation
-        print(f"step {step:>9,}  eval {mean:9.2f} +- {std:7.2f}  beta {beta:.3f}  "
-              f"{rate:9,.0f} steps/s  eta {eta_s:6.0f} s", flush=True)
-
-    def warn(self, msg: str) -> None:
-        """A warning: on stderr, or above the bar while it is shown."""
-        if self.bar is not None:
-            self.bar.console.print(msg, markup=False, highlight=False, soft_wrap=True)
-        else:
-            print(msg, file=sys.stderr, flush=True)
-
-    def note(self, msg: str) -> None:
-        if self.bar is not None:
-            self.bar.console.print(msg, markup=False, highlight=False, soft_wrap=True)
-        else:
-            print(msg, flush=True)
-
-    def stop(self) -> None:
-        if self.bar is not None:
-            self.bar.stop()
-            self.bar = None
+def _same(value, recorded) -> bool:
+    return (list(value) if isinstance(value, tuple) else value) == recorded
 
 
 def load_config(argv):
-    """(cfg, resume folder or None); ConfigError on bad input."""
+    """(cfg, Resume or None); ConfigError on bad input. With resume=, keys other
+    than RESUME_KEYS must keep their recorded values; total_steps may not drop
+    below the env steps already trained."""
     from jbtd3 import config, logio
 
     overrides = config.parse_overrides(argv)
     if not overrides.get("resume"):
         return config.resolve(overrides), None
     folder = Path(overrides["resume"])
-    extra = sorted(set(overrides) - set(RESUME_KEYS))
-    if extra:
-        raise config.ConfigError(f"{extra[0]}: only {', '.join(RESUME_KEYS)} go with resume=")
     if not (folder / "config.json").is_file() or not (folder / "checkpoint").is_dir():
         raise config.ConfigError(f"resume={str(folder)!r}: no run folder with a checkpoint")
     rec = logio.read_json(folder / "config.json")
-    keep = {k: v for k, v in overrides.items() if k != "resume"}
-    return config.from_record(rec, keep), folder
+    changed = sorted(k for k in set(overrides) - set(RESUME_KEYS)
+                     if not _same(overrides[k], rec.get(k)))
+    if changed:
+        raise config.ConfigError(f"{changed[0]}: only {', '.join(RESUME_KEYS)} go with resume= "
+                                 f"(the run has {changed[0]}={rec.get(changed[0])!r})")
+    old = config.from_record(rec)
+    cfg = config.from_record(rec, {k: v for k, v in overrides.items()
+                                   if k in RESUME_KEYS and k != "resume"})
+    if cfg.num_chunks != old.num_chunks:
+        try:
+            next_call = logio.read_json(folder / "checkpoint" / "progress.json")["next_call"]
+        except (OSError, ValueError, KeyError):
+            raise config.ConfigError(f"resume={str(folder)!r}: its checkpoint has no "
+                                     "readable progress.json") from None
+        trained = min(next_call, old.num_chunks) * old.env_steps_per_chunk
+        if cfg.num_chunks * cfg.env_steps_per_chunk < trained:
+            raise config.ConfigError(
+                f"total_steps={cfg.total_steps}: the run has trained {trained:,} env steps "
+                f"per seed already; extend it to at least that")
+    return cfg, Resume(folder, rec, old, cfg.num_chunks != old.num_chunks)
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if any(a in ("-h", "--help", "help") for a in argv):
-        print(USAGE)
+        from jbtd3 import cli_help
+
+        print(cli_help.help_text())
         return 0
     from jbtd3 import config, logio
 
@@ -175,7 +121,8 @@ def main(argv: list[str] | None = None) -> int:
         cfg, resume = load_config(argv)
     except config.ConfigError as e:
         return fail(str(e))
-    folder = resume or Path(cfg.out or time.strftime(f"runs/{cfg.env}-{cfg.algo}-%Y%m%d-%H%M%S"))
+    folder = resume.folder if resume else Path(
+        cfg.out or time.strftime(f"runs/{cfg.env}-{cfg.algo}-%Y%m%d-%H%M%S"))
     if resume is None and logio.folder_taken(folder):
         return fail(f"out={str(folder)!r} already exists and is not empty; choose another out")
     if cfg.wandb:
@@ -209,13 +156,20 @@ def main(argv: list[str] | None = None) -> int:
     if resume is None and main_process:
         folder.mkdir(parents=True, exist_ok=True)
         logio.write_json(folder / "config.json", logio.config_record(cfg))
+    if resume is not None and resume.extended and main_process:  # the new schedule
+        rec = logio.config_record(cfg)
+        rec["extended_from"] = [*resume.record.get("extended_from", []), resume.old.total_steps]
+        logio.write_json(folder / "config.json", rec)
 
+    steps = cfg.num_chunks * cfg.env_steps_per_chunk
+    doing = ("writing" if resume is None else
+             f"extending to {steps:,} steps" if resume.extended else "resuming")
     print(
         f"jbtd3: {cfg.algo} on {cfg.env} ({env.obs_size} obs, {env.action_size} act), "
-        f"{cfg.seeds} seeds x {cfg.num_chunks * cfg.env_steps_per_chunk:,} steps, "
+        f"{cfg.seeds} seeds x {steps:,} steps, "
         f"{cfg.num_envs} envs/seed, on {n_dev} x {jax.devices()[0].device_kind}"
         f"{f' ({layout.padded} seeds run, padded)' if layout.padded != cfg.seeds else ''}; replay "
-        f"{per_seed / 2**20:.0f} MiB/seed; {'resuming' if resume else 'writing'} {folder}",
+        f"{per_seed / 2**20:.0f} MiB/seed; {doing} {folder}",
         flush=True,
     )
     sink = None
@@ -232,7 +186,7 @@ def main(argv: list[str] | None = None) -> int:
             first = (str(e).strip().splitlines() or [type(e).__name__])[0]
             return fail(f"wandb.init failed: {first}")
     try:
-        code, summary = run_training(cfg, argv, folder, resume, env, layout, main_process, sink)
+        code, summary = run_training(cfg, argv, resume, folder, env, layout, main_process, sink)
     except BaseException:
         if sink is not None:
             sink.finish(exit_code=1)
@@ -242,21 +196,102 @@ def main(argv: list[str] | None = None) -> int:
     return code
 
 
-def run_training(cfg, argv, folder, resume, env, layout, main_process,
+class NonFinite:
+    """Seeds whose losses, Q values or parameters went non-finite, as {str(seed):
+    env step when first seen} (the dict is the checkpoint progress's "bad_seeds")."""
+
+    def __init__(self, bad: dict):
+        self.bad = bad
+
+    def record(self, finite, step: int) -> list[int]:
+        """The seeds not `finite` ([seeds] bool) that were finite before, now
+        recorded as failed by env step `step`."""
+        import numpy as np
+
+        new = [int(s) for s in np.flatnonzero(~np.asarray(finite)) if str(s) not in self.bad]
+        for s in new:
+            self.bad[str(s)] = step
+        return new
+
+    def finite(self, seeds: int) -> list[int]:
+        return [s for s in range(seeds) if str(s) not in self.bad]
+
+    def shown(self, seeds: int) -> list[int]:
+        """The seeds progress is reported over: the finite ones (all, if none is)."""
+        return self.finite(seeds) or list(range(seeds))
+
+
+def is_complete(cfg, next_call: int, evaluations_written: int) -> bool:
+    """A run is complete once it trained every chunk and its num_chunks + 1
+    evaluations are written (its checkpoint holds the state after the last
+    training call: the calls after it only finish evaluations)."""
+    return next_call >= cfg.num_chunks and evaluations_written >= cfg.num_chunks + 1
+
+
+def build_summary(cfg, steps: list[int], curves: list, bad_seeds: dict, **info) -> dict:
+    """summary.json's content: the statistics of the per-seed evaluation curves
+    ([seeds] arrays, one per step in `steps`), over the seeds that stayed finite
+    as well where some did not, then `info` (timings, device, flags)."""
+    import numpy as np
+
+    from jbtd3 import stats
+
+    curves = np.stack(curves, axis=1)  # [seeds, evals]
+    finite = NonFinite(bad_seeds).finite(cfg.seeds)
+    summary = stats.summarize(curves)
+    if bad_seeds and finite:  # the table statistic over the seeds that stayed finite
+        summary.update({f"{k}_finite_seeds": v for k, v in
+                        stats.summarize(curves[finite]).items() if "table1" in k})
+    summary.update({"env": cfg.env, "algo": cfg.algo, "seeds": cfg.seeds,
+                    "env_steps_per_seed": steps[-1] if steps else 0,
+                    "non_finite_seeds": bad_seeds,
+                    "complete": len(steps) >= cfg.num_chunks + 1, **info})
+    return summary
+
+
+def print_summary(cfg, summary: dict, folder, wall: float, compile_s: float) -> None:
+    """The per-seed table and the Table 1 line."""
+    bad = summary["non_finite_seeds"]
+    print(f"\n{'seed':>4} {'max eval':>10} {'final eval':>11} {'beta':>7}")
+    for s in range(cfg.seeds):
+        print(f"{s:>4} {summary['per_seed_max'][s]:10.2f} {summary['per_seed_final'][s]:11.2f} "
+              f"{summary['final_beta'][s]:7.3f}"
+              + (f"  non-finite by env step {bad[str(s)]}" if str(s) in bad else ""))
+    print(
+        f"\nTable 1 ({cfg.algo}, {cfg.env}, {summary['env_steps_per_seed']:,} steps, "
+        f"{cfg.seeds} seeds): max eval return {summary['table1_mean']:.1f} +- "
+        f"{summary['table1_std']:.1f}; max of mean curve {summary['max_of_mean']:.1f}; final "
+        f"{summary['final_mean']:.1f} +- {summary['final_std']:.1f}"
+    )
+    if "table1_mean_finite_seeds" in summary:
+        print(f"  over the {len(NonFinite(bad).finite(cfg.seeds))} finite seeds: max eval "
+              f"return {summary['table1_mean_finite_seeds']:.1f} +- "
+              f"{summary['table1_std_finite_seeds']:.1f}")
+    print(f"wall {wall:.1f} s (compile {compile_s:.1f} s); results in {folder}")
+
+
+def run_training(cfg, argv, resume, folder, env, layout, main_process,
                  sink) -> tuple[int, dict]:
     """Compile, loop over the chunk calls, write metrics, checkpoints and the
-    summary; (exit code, summary)."""
+    summary; (exit code, summary).
+
+    The checkpoint holds the state after call next_call - 1 and is never written
+    during the calls after the last training chunk (they only finish the
+    evaluations in flight): a finished run's checkpoint is the state right
+    after training, so it can be extended (resume= total_steps=) exactly as if
+    it had been run longer. Evaluations already in metrics.jsonl (a call
+    repeated after resuming from an earlier checkpoint) are not written again."""
     import jax
     import numpy as np
 
-    from jbtd3 import logio, parallel, stats
+    from jbtd3 import logio, parallel
+    from jbtd3.progress import Reporter
     from jbtd3.train import make_train
 
     n_dev = 1 if layout.mesh is None else layout.mesh.size
     device = jax.devices()[0]
-    trainer = make_train(cfg, env)
     t_start = time.perf_counter()
-    init, chunk = parallel.programs(trainer, layout)
+    init, chunk = parallel.programs(make_train(cfg, env), layout)
     state = init(parallel.seed_keys(cfg.seed, layout.padded))
     chunk = chunk.lower(state, np.int32(0)).compile()
     agent_finite = jax.jit(finite_per_seed)  # [seeds] bool, after every chunk
@@ -267,34 +302,46 @@ def run_training(cfg, argv, folder, resume, env, layout, main_process,
     progress = {"next_call": 0, "pending": {}, "bad_seeds": {}, "call_s": [],
                 "compile_s": [compile_s]}
     steps, curves = [], []
+    saved = {"at": None}  # next_call of the checkpoint on disk
     if resume is not None:
         state, progress = logio.load_checkpoint(folder, state)
         progress["compile_s"].append(compile_s)
         steps, curves = logio.read_curves(folder, cfg.seeds)
-        if progress["next_call"] >= cfg.num_calls:
+        saved["at"] = progress["next_call"]
+        if resume.extended and progress["next_call"] > resume.old.num_chunks:
+            # Written by an older version after the final evaluation calls: the
+            # networks, buffers and envs are those right after training, the
+            # PRNG key and evaluation slots are not.
+            progress["next_call"], saved["at"] = resume.old.num_chunks, None
+            print("jbtd3: note: this checkpoint was written after the run's final evaluation "
+                  "calls: training goes on from the same networks, buffers and envs, with a "
+                  "random stream that differs from a run made this long at once", flush=True)
+        if is_complete(cfg, progress["next_call"], len(steps)):
             print(f"jbtd3: {folder} is already complete; nothing to resume")
             return 0, {}
         print(f"jbtd3: resuming at call {progress['next_call']} of {cfg.num_calls}", flush=True)
+    written = len(steps)  # evaluations already in metrics.jsonl
 
     def checkpoint():
-        jax.block_until_ready(state)
-        logio.save_checkpoint(folder, state, progress)
+        if saved["at"] != progress["next_call"]:
+            jax.block_until_ready(state)
+            logio.save_checkpoint(folder, state, progress)
+            saved["at"] = progress["next_call"]
 
-    if resume is None:
-        checkpoint()  # the initial state: a finite checkpoint exists from the start
+    checkpoint()  # a new run's initial state: a finite checkpoint exists from the start
 
     writer = logio.MetricsWriter(folder, jax.process_index() if jax.process_count() > 1 else None,
                                  tensorboard=cfg.tensorboard)
     mine = parallel.own_seeds(layout)  # this process writes these seeds' rows
-    lag = cfg.eval_slots - 1  # calls between an evaluation's start and its result
-    pending, bad_seeds = progress["pending"], progress["bad_seeds"]
+    E = cfg.env_steps_per_chunk
+    pending, bad = progress["pending"], NonFinite(progress["bad_seeds"])
     evals_since_ckpt, t_train = 0, time.perf_counter()
     interrupted = stopped = False
     latest = {}
     first_call = progress["next_call"]
 
     def steps_trained(calls: int) -> int:
-        return min(calls, cfg.num_chunks) * cfg.env_steps_per_chunk
+        return min(calls, cfg.num_chunks) * E
 
     report = Reporter(cfg.progress, steps_trained(cfg.num_calls), steps_trained(first_call))
 
@@ -304,27 +351,27 @@ def run_training(cfg, argv, folder, resume, env, layout, main_process,
         m, ret, ok = jax.tree_util.tree_map(lambda x: np.asarray(x)[: cfg.seeds], (m, ret, ok))
         latest["beta"] = m.beta
         if c < cfg.num_chunks:  # call c trained env steps c*E .. (c+1)*E
-            rows = [train_row(m, s) for s in range(cfg.seeds)]
-            pending[str((c + 1) * cfg.env_steps_per_chunk)] = rows
+            pending[str((c + 1) * E)] = [train_row(m, s) for s in range(cfg.seeds)]
             # Losses and Q during the chunk, and the parameters it ended with.
-            for s in np.flatnonzero(~(m.finite & ok)):
-                if str(s) not in bad_seeds:
-                    bad_seeds[str(s)] = (c + 1) * cfg.env_steps_per_chunk
-                    kept = logio.keep_last_finite(folder) if main_process else None
-                    at = (steps_trained(logio.read_json(kept / "progress.json")["next_call"])
-                          if kept else None)
-                    report.warn(
-                        f"jbtd3: warning: seed {s} produced non-finite losses, Q values or "
-                        f"parameters by env step {bad_seeds[str(s)]}; the other seeds go on"
-                        + (f"; last finite checkpoint (env step {at}) kept in {kept}"
-                           if kept else ""))
+            for s in bad.record(m.finite & ok, (c + 1) * E):
+                kept = logio.keep_last_finite(folder) if main_process else None
+                at = (steps_trained(logio.read_json(kept / "progress.json")["next_call"])
+                      if kept else None)
+                report.warn(
+                    f"jbtd3: warning: seed {s} produced non-finite losses, Q values or "
+                    f"parameters by env step {(c + 1) * E}; the other seeds go on"
+                    + (f"; last finite checkpoint (env step {at}) kept in {kept}"
+                       if kept else ""))
         progress["next_call"] = c + 1
-        if c < lag:
+        e = parallel.eval_index(cfg, c)
+        if e is None:
             return None
-        step = (c - lag) * cfg.env_steps_per_chunk  # the evaluated policy's step
+        step = e * E  # the evaluated policy's step
+        trained = pending.pop(str(step), None)
+        if e < written:  # already on disk
+            return None
         steps.append(step)
         curves.append(ret.mean(axis=1))
-        trained = pending.pop(str(step), None)
         rows = [{"seed": s, "env_step": step, "eval_return": float(ret[s].mean()),
                  "eval_return_std": float(ret[s].std()), **(trained[s] if trained else {})}
                 for s in range(cfg.seeds)]
@@ -354,19 +401,18 @@ def run_training(cfg, argv, folder, resume, env, layout, main_process,
                 interrupted = True
                 report.warn(f"jbtd3: interrupted; checkpointing (resume={folder})")
                 break
-            if step is not None:
-                evals_since_ckpt += 1
-                if cfg.checkpoint_every and evals_since_ckpt >= cfg.checkpoint_every:
-                    checkpoint()
-                    evals_since_ckpt = 0
+            evals_since_ckpt += step is not None
+            if progress["next_call"] == cfg.num_chunks or (  # training done, or periodic
+                    progress["next_call"] < cfg.num_chunks and cfg.checkpoint_every
+                    and evals_since_ckpt >= cfg.checkpoint_every):
+                checkpoint()
+                evals_since_ckpt = 0
             now = time.perf_counter()
             stopped = cfg.time_limit > 0 and now - t_train > cfg.time_limit
             per_call = (now - t_train) / (c + 1 - first_call)
-            good = [s for s in range(cfg.seeds) if str(s) not in bad_seeds] or list(range(
-                cfg.seeds))  # progress shows the seeds that stayed finite
+            good = bad.shown(cfg.seeds)
             report.chunk(
-                steps_trained(c + 1), cfg.env_steps_per_chunk * cfg.seeds / per_call,
-                per_call * (cfg.num_calls - c - 1),
+                steps_trained(c + 1), E * cfg.seeds / per_call, per_call * (cfg.num_calls - c - 1),
                 None if step is None else (step, curves[-1][good].mean(), curves[-1][good].std()),
                 float(np.mean(latest["beta"][good])), last=c == cfg.num_calls - 1 or stopped)
             if stopped:
@@ -377,46 +423,22 @@ def run_training(cfg, argv, folder, resume, env, layout, main_process,
         signal.signal(signal.SIGINT, previous)
         report.stop()
     writer.close()
-    checkpoint()
+    if progress["next_call"] <= cfg.num_chunks:  # else: saved right after training
+        checkpoint()
     wall = time.perf_counter() - t_start
     train_s = sum(progress["call_s"])
-    curves = np.stack(curves, axis=1)  # [seeds, evals]
-    finite_seeds = [s for s in range(cfg.seeds) if str(s) not in bad_seeds]
-    summary = stats.summarize(curves)
-    if bad_seeds and finite_seeds:  # the table statistic over the seeds that stayed finite
-        summary.update({f"{k}_finite_seeds": v for k, v in
-                        stats.summarize(curves[finite_seeds]).items() if "table1" in k})
     steps_done = steps[-1] if steps else 0
-    summary.update({
-        "env": cfg.env, "algo": cfg.algo, "seeds": cfg.seeds, "env_steps_per_seed": steps_done,
-        "device": device.device_kind, "devices": n_dev, "seeds_run": layout.padded,
-        "jax": jax.__version__, "compile_s": progress["compile_s"], "train_s": train_s,
-        "wall_s_this_process": wall,
-        "env_steps_per_s_total": steps_done * cfg.seeds / max(train_s, 1e-9),
-        "final_beta": np.asarray(parallel.gather(state.agent.beta))[: cfg.seeds].tolist(),
-        "non_finite_seeds": bad_seeds, "call_s": progress["call_s"],
-        "complete": progress["next_call"] >= cfg.num_calls,
-        "interrupted": interrupted, "stopped_by_time_limit": stopped,
-        "command": "python -m jbtd3.run " + " ".join(argv),
-    })
+    summary = build_summary(
+        cfg, steps, curves, progress["bad_seeds"],
+        device=device.device_kind, devices=n_dev, seeds_run=layout.padded, jax=jax.__version__,
+        compile_s=progress["compile_s"], train_s=train_s, wall_s_this_process=wall,
+        env_steps_per_s_total=steps_done * cfg.seeds / max(train_s, 1e-9),
+        final_beta=np.asarray(parallel.gather(state.agent.beta))[: cfg.seeds].tolist(),
+        call_s=progress["call_s"], interrupted=interrupted, stopped_by_time_limit=stopped,
+        command="python -m jbtd3.run " + " ".join(argv))
     if main_process:
         logio.write_json(folder / "summary.json", summary)
-    print(f"\n{'seed':>4} {'max eval':>10} {'final eval':>11} {'beta':>7}")
-    for s in range(cfg.seeds):
-        print(f"{s:>4} {summary['per_seed_max'][s]:10.2f} {summary['per_seed_final'][s]:11.2f} "
-              f"{summary['final_beta'][s]:7.3f}"
-              + (f"  non-finite by env step {bad_seeds[str(s)]}" if str(s) in bad_seeds else ""))
-    print(
-        f"\nTable 1 ({cfg.algo}, {cfg.env}, {steps_done:,} steps, {cfg.seeds} seeds): "
-        f"max eval return {summary['table1_mean']:.1f} +- {summary['table1_std']:.1f}; "
-        f"max of mean curve {summary['max_of_mean']:.1f}; final "
-        f"{summary['final_mean']:.1f} +- {summary['final_std']:.1f}"
-    )
-    if bad_seeds and finite_seeds:
-        print(f"  over the {len(finite_seeds)} finite seeds: max eval return "
-              f"{summary['table1_mean_finite_seeds']:.1f} +- "
-              f"{summary['table1_std_finite_seeds']:.1f}")
-    print(f"wall {wall:.1f} s (compile {compile_s:.1f} s); results in {folder}")
+    print_summary(cfg, summary, folder, wall, compile_s)
     return (130 if interrupted else 0), summary
 
 
