@@ -24,7 +24,7 @@ def cli(*args):
 
 def final_state(folder):
     rec = logio.read_json(folder / "config.json")
-    keys = ("env", "seeds", "total_steps", "eval_every", "warmup_steps")
+    keys = ("env", "seeds", "total_steps", "eval_every", "warmup_steps", "buffer_size")
     cfg = resolve({k: rec[k] for k in keys})
     like = jax.jit(jax.vmap(make_train(cfg).init))(jax.random.split(jax.random.PRNGKey(0), 2))
     state, progress = logio.load_checkpoint(folder, like)
@@ -83,7 +83,52 @@ def test_resume_errors(tmp_path):
     r = cli(f"resume={tmp_path / 'nothing'}")
     assert r.returncode == 2 and "no run folder with a checkpoint" in r.stderr
     r = cli(f"resume={tmp_path}", "seeds=3")
-    assert r.returncode == 2 and "only resume, time_limit, checkpoint_every" in r.stderr
+    assert r.returncode == 2 and "no run folder with a checkpoint" in r.stderr
+
+
+# eval_every 30 < the 50-step episodes: 2 evaluations in flight (eval_slots 2), so
+# a finished run's last 2 calls only finish evaluations.
+EXT = ["env=point", "seeds=2", "eval_every=30", "warmup_steps=300", "buffer_size=5000",
+       "tensorboard=false", "progress=off"]
+
+
+def test_extended_run_equals_straight_run(tmp_path):
+    """600 steps, then resume= total_steps=1200: the metrics and final state of a
+    straight 1200-step run, bitwise (the checkpoint is the state right after the
+    last training chunk; the drain's evaluations already written are skipped)."""
+    assert resolve({"env": "point", "eval_every": 30}).eval_slots == 2
+    straight, ext = tmp_path / "straight", tmp_path / "ext"
+    assert cli(*EXT, "total_steps=1200", f"out={straight}").returncode == 0
+    assert cli(*EXT, "total_steps=600", f"out={ext}").returncode == 0
+    short = logio.read_metrics(ext)
+    assert max(r["env_step"] for r in short) == 600
+    r = cli(f"resume={ext}", "total_steps=1200", "progress=off")
+    assert r.returncode == 0, r.stderr
+    assert "extending to 1,200 steps" in r.stdout and "resuming at call 20 of 42" in r.stdout
+    assert logio.read_metrics(ext)[: len(short)] == short  # appended, nothing rewritten
+    same_runs(straight, ext)
+    cfg = logio.read_json(ext / "config.json")
+    assert cfg["total_steps"] == 1200 and cfg["extended_from"] == [600]
+    assert json.loads((ext / "summary.json").read_text())["complete"]
+    r = cli(f"resume={ext}")
+    assert r.returncode == 0 and "already complete" in r.stdout
+
+
+def test_extend_refusals(tmp_path):
+    run = tmp_path / "run"
+    assert cli(*EXT, "total_steps=300", f"out={run}").returncode == 0
+    for args, needle in [
+        (["total_steps=200"], "total_steps=200: the run has trained 300 env steps"),
+        (["seeds=3"], "seeds: only resume, total_steps, time_limit, checkpoint_every, "
+                      "progress go with resume= (the run has seeds=2)"),
+        (["total_steps=600", "eval_every=60"], "eval_every: only resume"),
+    ]:
+        r = cli(f"resume={run}", *args)
+        assert r.returncode == 2 and r.stderr.strip() == f"jbtd3: error: {needle}" or (
+            needle in r.stderr and len(r.stderr.strip().splitlines()) == 1), r.stderr
+    # a key at its recorded value is no change; the same total is nothing to do
+    r = cli(f"resume={run}", "seeds=2", "total_steps=300")
+    assert r.returncode == 0 and "already complete" in r.stdout
 
 
 @pytest.mark.slow

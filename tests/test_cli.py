@@ -81,3 +81,102 @@ def test_presets_and_precedence():
     assert d.n_critics == 1 and d.policy_delay == 1 and d.policy_noise == 0.0
     with pytest.raises(ConfigError):
         resolve({"beta_step": "sometimes"})
+
+
+# ------------------------------------------------------------------ --help, key typos
+def test_help_is_a_reference_of_every_field(capsys):
+    import dataclasses
+
+    from jbtd3 import config
+    from jbtd3 import run as run_mod
+
+    assert run_mod.main(["--help"]) == 0
+    text = capsys.readouterr().out
+    lines = text.splitlines()
+    for f in dataclasses.fields(config.Config):
+        head = [x for x in lines if x.startswith(f"  {f.name}: ")]
+        assert len(head) == 1, f.name
+    line = {x.split(":")[0].strip(): x for x in lines if x.startswith("  ") and ": " in x}
+    assert line["env"].startswith("  env: str = hopper  {hopper, walker2d")
+    assert "pendulum}" in line["env"]
+    assert line["seeds"] == "  seeds: int = 10  [env: humanoid 5]  {> 0}"
+    assert "[arch: paper 400,300, td3 256,256, tiny 64,64]" in line["hidden"]
+    assert "algo: btd3 0.5, td3 0.0, ddpg 1.0, sac 0.0" in line["beta"]
+    assert line["progress"].endswith("{auto, bar, lines, off}")
+    assert line["gamma"].endswith("{(0.0, 1.0]}")
+    assert "(set by algo; not a key)" in line["n_critics"]
+    # the docstring under each field, as one wrapped paragraph
+    i = lines.index(line["tau"])
+    assert lines[i + 1].strip() == "Target network Polyak rate."
+
+
+def test_help_docs_come_from_the_source():
+    from jbtd3 import cli_help, config
+
+    docs = cli_help.field_docs()
+    assert set(docs) == {f for f in config._FIELDS}
+    assert docs["gamma"] == "Discount."
+    assert docs["num_envs"].startswith("Envs per seed; each iteration collects num_envs")
+    assert cli_help.validated_choices()["physics"] == ("fast", "accurate")
+    assert cli_help.presets("warmup_steps") == (
+        "env: halfcheetah 10,000, ant 10,000, humanoid 10,000")
+    assert cli_help.allowed("tensorboard", "bool") == "{true, false}"
+
+
+@pytest.mark.parametrize("typo,key", [("total_step", "total_steps"), ("num_env", "num_envs"),
+                                      ("seed_s", "seeds"), ("batchsize", "batch_size"),
+                                      ("warmup", "warmup_steps"), ("evel_every", "eval_every")])
+def test_typo_suggests_the_closest_key(capsys, typo, key):
+    from jbtd3 import run as run_mod
+
+    assert run_mod.main([f"{typo}=3"]) == 2
+    err = capsys.readouterr().err
+    norm = typo.replace("-", "_")
+    assert err == f"jbtd3: error: unknown key {norm!r}; did you mean {key!r}?\n"
+
+
+def test_unknown_key_far_from_all_points_to_help(capsys):
+    from jbtd3 import run as run_mod
+
+    assert run_mod.main(["zzzz=1"]) == 2
+    assert capsys.readouterr().err == (
+        "jbtd3: error: unknown key 'zzzz'; python -m jbtd3.run --help lists the keys\n")
+
+
+# ------------------------------------------------------------------ host-loop units
+def test_non_finite_bookkeeping():
+    import numpy as np
+
+    from jbtd3.run import NonFinite
+
+    bad = {}
+    nf = NonFinite(bad)
+    assert nf.record(np.array([True, True, True]), 500) == []
+    assert nf.record(np.array([True, False, True]), 1000) == [1]
+    assert nf.record(np.array([False, False, True]), 1500) == [0]  # 1 is not new
+    assert bad == {"1": 1000, "0": 1500}
+    assert nf.finite(3) == [2] and nf.shown(3) == [2]
+    nf.record(np.array([True, True, False]), 2000)
+    assert nf.finite(3) == [] and nf.shown(3) == [0, 1, 2]
+
+
+def test_build_summary_and_completion():
+    import numpy as np
+
+    from jbtd3.run import build_summary, is_complete
+
+    cfg = resolve({"env": "point", "seeds": 3, "total_steps": 1000, "eval_every": 500,
+                   "warmup_steps": 300})
+    assert cfg.num_chunks == 2
+    curves = [np.array([1.0, 2.0, 3.0]), np.array([4.0, np.nan, 0.0]),
+              np.array([2.0, np.nan, 5.0])]
+    s = build_summary(cfg, [0, 500, 1000], curves, {"1": 500}, device="cpu")
+    assert s["per_seed_max"][0] == 4.0 and s["per_seed_final"][2] == 5.0
+    assert s["table1_mean_finite_seeds"] == pytest.approx(np.mean([4.0, 5.0]))
+    assert s["table1_std_finite_seeds"] == pytest.approx(np.std([4.0, 5.0]))
+    assert s["complete"] and s["env_steps_per_seed"] == 1000 and s["device"] == "cpu"
+    assert not build_summary(cfg, [0, 500], curves[:2], {})["complete"]
+    assert "table1_mean_finite_seeds" not in build_summary(cfg, [0], curves[:1], {})
+    # complete: every training call made and all num_chunks + 1 evaluations written
+    assert is_complete(cfg, 2, 3) and is_complete(cfg, 4, 3)
+    assert not is_complete(cfg, 2, 2) and not is_complete(cfg, 1, 3)

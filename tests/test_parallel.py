@@ -72,3 +72,16 @@ def test_sharded_stop_and_resume_equals_straight(tmp_path):
             for n in ("a", "b")]
     assert json.dumps(rows[0]) == json.dumps(rows[1])
     assert len(rows[0]) == 6 * 4
+
+
+@pytest.mark.parametrize("eval_every,slots", [(500, 1), (30, 2), (20, 3)])
+def test_eval_index_maps_calls_to_evaluations(eval_every, slots):
+    """Oracle: evaluation e starts at call e and is read out slots - 1 calls
+    later; every evaluation 0 .. num_chunks comes out exactly once, in order."""
+    from jbtd3 import parallel, resolve
+
+    cfg = resolve({"env": "point", "total_steps": 300, "eval_every": eval_every,
+                   "warmup_steps": 100})
+    assert cfg.eval_slots == slots
+    got = [parallel.eval_index(cfg, c) for c in range(cfg.num_calls)]
+    assert got == [None] * (slots - 1) + list(range(cfg.num_chunks + 1))
