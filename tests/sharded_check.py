@@ -23,7 +23,26 @@ def run(trainer, cfg, layout, keys):
     return np.stack(rets, 1), actor, state
 
 
+def grid_main():
+    """The figure scripts' grid: 2 settings x 3 seeds = 6 members on 4 devices (8
+    run, padded), and the same grid on one device."""
+    import dataclasses
+
+    from jbtd3 import grid
+
+    cfg = resolve({"env": "point", "seeds": 3, "total_steps": 500, "eval_every": 500,
+                   "warmup_steps": 300})
+    settings = [("fixed", 0.25, 0.0), ("learned", 0.5, 0.05)]
+    quiet = lambda *a: None  # noqa: E731
+    sharded = grid.run_grid(cfg, settings, 3, log=quiet)
+    alone = grid.run_grid(dataclasses.replace(cfg, devices="1"), settings, 3, log=quiet)
+    print(json.dumps({k: {"eval": r["eval"].tolist(), "beta": r["beta"].tolist()}
+                      for k, r in (("sharded", sharded), ("alone", alone))}))
+
+
 def main():
+    if sys.argv[1] == "grid":
+        return grid_main()
     seeds, per_device = int(sys.argv[1]), int(sys.argv[2])
     cfg = resolve({"env": "point", "seeds": seeds, "total_steps": 500, "eval_every": 500,
                    "warmup_steps": 300})

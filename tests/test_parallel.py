@@ -11,7 +11,10 @@ HERE = Path(__file__).parent
 
 
 def four_devices(*args):
-    env = {**os.environ, "JAX_PLATFORMS": "cpu",
+    # PYTHONPATH: a script's own folder comes first on sys.path, so without it
+    # sharded_check.py would import an installed jbtd3 rather than this checkout's
+    path = os.pathsep.join(p for p in (str(HERE.parent), os.environ.get("PYTHONPATH")) if p)
+    env = {**os.environ, "JAX_PLATFORMS": "cpu", "PYTHONPATH": path,
            "XLA_FLAGS": "--xla_force_host_platform_device_count=4"}
     r = subprocess.run([sys.executable, *args], capture_output=True, text=True, env=env,
                        timeout=900, cwd=HERE.parent)
@@ -37,6 +40,25 @@ def test_sharded_run_matches_unsharded(seeds, per_device):
     # mapping would differ by the size of the weights themselves (~0.1)
     assert out["actor_max_diff"] < 1e-3
     assert len({tuple(r) for r in rets.round(3)}) == rets.shape[0]  # seeds differ
+
+
+def test_grid_shards_its_members():
+    """jbtd3.grid builds its program through parallel.programs: 6 members on 4
+    devices (padded to 8) give the one-device grid's results; every setting gets
+    the same seed keys, so the untrained evaluations agree across settings."""
+    out = json.loads(four_devices(str(HERE / "sharded_check.py"), "grid")
+                     .stdout.strip().splitlines()[-1])
+    sharded, alone = (np.asarray(out[k]["eval"]) for k in ("sharded", "alone"))
+    assert sharded.shape == (2, 3, 2)  # settings, seeds, evaluations (steps 0 and 500)
+    np.testing.assert_array_equal(sharded[:, :, 0], alone[:, :, 0])
+    np.testing.assert_array_equal(sharded[0, :, 0], sharded[1, :, 0])
+    # after 200 updates: float rounding of differently batched programs (2 vs 8
+    # members per program; 3e-3 seen); a wrong member-to-shard mapping would swap
+    # whole seeds, whose returns differ by 10-50%
+    np.testing.assert_allclose(sharded, alone, rtol=1e-2)
+    assert len({round(x) for x in sharded[0, :, 1]}) == 3
+    beta = np.asarray(out["sharded"]["beta"])
+    assert np.all(beta[0] == 0.25)
 
 
 def test_cli_pads_and_drops_seeds(tmp_path):
