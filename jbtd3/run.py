@@ -156,10 +156,6 @@ def main(argv: list[str] | None = None) -> int:
     if resume is None and main_process:
         folder.mkdir(parents=True, exist_ok=True)
         logio.write_json(folder / "config.json", logio.config_record(cfg))
-    if resume is not None and resume.extended and main_process:  # the new schedule
-        rec = logio.config_record(cfg)
-        rec["extended_from"] = [*resume.record.get("extended_from", []), resume.old.total_steps]
-        logio.write_json(folder / "config.json", rec)
 
     steps = cfg.num_chunks * cfg.env_steps_per_chunk
     doing = ("writing" if resume is None else
@@ -185,6 +181,10 @@ def main(argv: list[str] | None = None) -> int:
                     folder.mkdir()
             first = (str(e).strip().splitlines() or [type(e).__name__])[0]
             return fail(f"wandb.init failed: {first}")
+    if resume is not None and resume.extended and main_process:  # the new schedule
+        rec = logio.config_record(cfg)
+        rec["extended_from"] = [*resume.record.get("extended_from", []), resume.old.total_steps]
+        logio.write_json(folder / "config.json", rec)
     try:
         code, summary = run_training(cfg, argv, resume, folder, env, layout, main_process, sink)
     except BaseException:
@@ -270,6 +270,42 @@ def print_summary(cfg, summary: dict, folder, wall: float, compile_s: float) -> 
     print(f"wall {wall:.1f} s (compile {compile_s:.1f} s); results in {folder}")
 
 
+def compile_programs(cfg, env, layout):
+    """(initial state, compiled chunk program, jitted finite_per_seed)."""
+    import jax
+    import numpy as np
+
+    from jbtd3 import parallel
+    from jbtd3.train import make_train
+
+    init, chunk = parallel.programs(make_train(cfg, env), layout)
+    state = init(parallel.seed_keys(cfg.seed, layout.padded))
+    chunk = chunk.lower(state, np.int32(0)).compile()
+    agent_finite = jax.jit(finite_per_seed)  # [seeds] bool, after every chunk
+    agent_finite(state.agent).block_until_ready()
+    return state, chunk, agent_finite
+
+
+def restore(cfg, resume, like_state):
+    """A resumed run's (state, progress, evaluation steps and curves on disk);
+    progress["saved_at"]: the call index of the checkpoint loaded (None if the
+    state is not that checkpoint's)."""
+    from jbtd3 import logio
+
+    state, progress = logio.load_checkpoint(resume.folder, like_state)
+    steps, curves = logio.read_curves(resume.folder, cfg.seeds)
+    progress["saved_at"] = progress["next_call"]
+    if resume.extended and progress["next_call"] > resume.old.num_chunks:
+        # Written by an older version after the run's final evaluation calls: the
+        # networks, buffers and envs are those right after training, the PRNG key
+        # and evaluation slots are not.
+        progress["next_call"], progress["saved_at"] = resume.old.num_chunks, None
+        print("jbtd3: note: this checkpoint was written after the run's final evaluation "
+              "calls: training goes on from the same networks, buffers and envs, with a "
+              "random stream that differs from a run made this long at once", flush=True)
+    return state, progress, steps, curves
+
+
 def run_training(cfg, argv, resume, folder, env, layout, main_process,
                  sink) -> tuple[int, dict]:
     """Compile, loop over the chunk calls, write metrics, checkpoints and the
@@ -286,16 +322,11 @@ def run_training(cfg, argv, resume, folder, env, layout, main_process,
 
     from jbtd3 import logio, parallel
     from jbtd3.progress import Reporter
-    from jbtd3.train import make_train
 
     n_dev = 1 if layout.mesh is None else layout.mesh.size
     device = jax.devices()[0]
     t_start = time.perf_counter()
-    init, chunk = parallel.programs(make_train(cfg, env), layout)
-    state = init(parallel.seed_keys(cfg.seed, layout.padded))
-    chunk = chunk.lower(state, np.int32(0)).compile()
-    agent_finite = jax.jit(finite_per_seed)  # [seeds] bool, after every chunk
-    agent_finite(state.agent).block_until_ready()
+    state, chunk, agent_finite = compile_programs(cfg, env, layout)
     compile_s = time.perf_counter() - t_start
     print(f"jbtd3: compiled in {compile_s:.1f} s", flush=True)
 
@@ -304,18 +335,9 @@ def run_training(cfg, argv, resume, folder, env, layout, main_process,
     steps, curves = [], []
     saved = {"at": None}  # next_call of the checkpoint on disk
     if resume is not None:
-        state, progress = logio.load_checkpoint(folder, state)
+        state, progress, steps, curves = restore(cfg, resume, state)
         progress["compile_s"].append(compile_s)
-        steps, curves = logio.read_curves(folder, cfg.seeds)
-        saved["at"] = progress["next_call"]
-        if resume.extended and progress["next_call"] > resume.old.num_chunks:
-            # Written by an older version after the final evaluation calls: the
-            # networks, buffers and envs are those right after training, the
-            # PRNG key and evaluation slots are not.
-            progress["next_call"], saved["at"] = resume.old.num_chunks, None
-            print("jbtd3: note: this checkpoint was written after the run's final evaluation "
-                  "calls: training goes on from the same networks, buffers and envs, with a "
-                  "random stream that differs from a run made this long at once", flush=True)
+        saved["at"] = progress.pop("saved_at")
         if is_complete(cfg, progress["next_call"], len(steps)):
             print(f"jbtd3: {folder} is already complete; nothing to resume")
             return 0, {}

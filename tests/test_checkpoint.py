@@ -144,3 +144,30 @@ def test_mjx_state_round_trip(tmp_path):
     assert progress == {"next_call": 1}
     for x, y in zip(jax.tree_util.tree_leaves(state), jax.tree_util.tree_leaves(back)):
         np.testing.assert_array_equal(x, y)
+
+
+def test_extend_a_checkpoint_written_after_the_drain(tmp_path):
+    """An older version checkpointed after the final evaluation calls: extending
+    such a run goes on from the same networks and buffers (one note, different
+    random stream); every evaluation is in metrics.jsonl exactly once."""
+    run = tmp_path / "old"
+    assert cli(*EXT, "total_steps=600", f"out={run}").returncode == 0
+    cfg = resolve({"env": "point", "seeds": 2, "eval_every": 30, "warmup_steps": 300,
+                   "buffer_size": 5000, "total_steps": 600})
+    from jbtd3 import parallel
+
+    init, chunk = parallel.programs(make_train(cfg), parallel.make_layout(2, 1))
+    state, progress = logio.load_checkpoint(run, init(parallel.seed_keys(0, 2)))
+    assert progress["next_call"] == cfg.num_chunks  # the new format: right after training
+    for c in range(cfg.num_chunks, cfg.num_calls):  # the old format: after the drain
+        state, _, _ = chunk(state, np.int32(c))
+    logio.save_checkpoint(run, state, {**progress, "next_call": cfg.num_calls})
+    before = logio.read_metrics(run)
+    r = cli(f"resume={run}", "total_steps=900", "progress=off")
+    assert r.returncode == 0, r.stderr
+    assert "random stream that differs" in r.stdout and "resuming at call 20 of 32" in r.stdout
+    rows = logio.read_metrics(run)
+    assert rows[: len(before)] == before
+    assert sorted((x["seed"], x["env_step"]) for x in rows) == [
+        (s, t) for s in (0, 1) for t in range(0, 901, 30)]
+    assert all(np.isfinite(x["critic_loss"]) for x in rows if x["env_step"] > 600)
