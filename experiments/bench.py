@@ -56,9 +56,21 @@ def bench_one(cfg, seeds: int, chunks: int) -> dict:
     }
 
 
+def seed_counts(text: str) -> list[int]:
+    """'1,10,100' -> [1, 10, 100]; argparse reports anything else in one line."""
+    try:
+        counts = [int(x) for x in text.split(",")]
+    except ValueError:
+        counts = []
+    if not counts or min(counts) <= 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected positive counts like 1,10,100")
+    return counts
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser()
-    p.add_argument("--seeds", default="1,10")
+    p.add_argument("--seeds", default="1,10", type=seed_counts,
+                   help="comma list of positive seed counts")
     p.add_argument("--chunks", type=int, default=3)
     p.add_argument("--out", default="")
     args, rest = p.parse_known_args(argv)
@@ -70,7 +82,7 @@ def main(argv=None) -> int:
         return 2
     dev = jax.devices()[0].device_kind
     rows = []
-    for s in [int(x) for x in args.seeds.split(",")]:
+    for s in args.seeds:
         r = bench_one(cfg, s, args.chunks)
         rows.append(r)
         print(f"{dev} {cfg.env} {cfg.algo} arch={cfg.arch} num_envs={cfg.num_envs} seeds={s:4d}: "

@@ -9,6 +9,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
 
+import bench  # noqa: E402
 import beta_ablation  # noqa: E402
 import beta_step  # noqa: E402
 import fig1_bias as bias_script  # noqa: E402
@@ -81,3 +82,18 @@ def test_scripts_never_write_into_a_non_empty_folder(tmp_path, capsys):
         bias_script.main(["--envs", "point", *TINY, "--out", str(out)])
     assert e.value.code == 2 and "--force" in capsys.readouterr().err
     assert (out / "results.json").read_text() == "{}"
+
+
+def test_bench_keeps_its_output_format(tmp_path):
+    """experiments/gpu/stage1.sh reads bench's JSON and Markdown."""
+    out = tmp_path / "bench.json"
+    assert bench.main(["env=point", "warmup_steps=300", "eval_every=500", "--seeds", "2",
+                       "--chunks", "2", "--out", str(out)]) == 0
+    rec = json.loads(out.read_text())
+    assert set(rec) == {"device", "jax", "command", "config", "rows"}
+    (row,) = rec["rows"]
+    assert row["seeds"] == 2 and row["finite"] and len(row["chunk_s"]) == 2
+    assert {"compile_s", "env_steps_per_s_per_seed", "env_steps_per_s_total",
+            "updates_per_s_total", "us_per_update_step", "est_1M_steps_s"} <= set(row)
+    md = (tmp_path / "bench.md").read_text().splitlines()
+    assert md[2].startswith("| seeds | compile s |") and md[4].startswith("| 2 | ")
