@@ -57,13 +57,15 @@ class Config:
     seed: int = 0
     """Base PRNG seed; seed i uses fold_in(PRNGKey(seed), i)."""
     total_steps: int | None = None
-    """Env steps per seed (paper: 1M; humanoid 2M)."""
+    """Env steps per seed (paper: 1M; humanoid 2M); training ends at the iteration
+    boundary nearest to it."""
     num_envs: int = 1
     """Envs per seed; each iteration collects num_envs transitions then does as
     many gradient steps (UTD 1)."""
     arch: str = "paper"
     """Network/optimizer preset: paper (400-300, lr 1e-3, batch 100), td3
-    (256-256, lr 3e-4, batch 256), tiny (64-64, for toy envs)."""
+    (256-256, lr 3e-4, batch 256), sac (256-256, lr 3e-4, batch 256: the default
+    of algo=sac, its authors' settings), tiny (64-64, for toy envs)."""
     hidden: tuple[int, ...] | None = None
     """Hidden layer sizes of actor and critics, e.g. hidden=256,256."""
     lr: float | None = None
@@ -94,7 +96,8 @@ class Config:
     beta_step: str = "literal"
     """literal: beta -= lr * g (the paper); normalized: g / running mean |g|."""
     beta_update_every: int | None = None
-    """Env steps between beta updates (default: the max episode length)."""
+    """Beta updates when the pairs (env steps) of episodes finished since the last
+    update reach this many (eq. 5's threshold; default: the max episode length)."""
     beta_check_every: int = 100
     """Env steps (per env) between checks whether a beta update is due."""
     alpha: float = 1.0
@@ -102,7 +105,8 @@ class Config:
     warmup_steps: int = 1_000
     """Random-action steps before learning (10k for halfcheetah, ant, humanoid)."""
     eval_every: int = 5_000
-    """Env steps per seed between deterministic evaluations."""
+    """Env steps per seed between deterministic evaluations (taken at the iteration
+    boundary nearest each multiple; labelled with their actual env step)."""
     eval_episodes: int = 10
     """Episodes per evaluation (run in parallel)."""
     episode_length: int = 1_000

@@ -100,7 +100,7 @@ def test_help_is_a_reference_of_every_field(capsys):
     assert line["env"].startswith("  env: str = hopper  {hopper, walker2d")
     assert "pendulum}" in line["env"]
     assert line["seeds"] == "  seeds: int = 10  [env: humanoid 5]  {> 0}"
-    assert "[arch: paper 400,300, td3 256,256, tiny 64,64]" in line["hidden"]
+    assert "[arch: paper 400,300, td3 256,256, tiny 64,64, sac 256,256]" in line["hidden"]
     assert "algo: btd3 0.5, td3 0.0, ddpg 1.0, sac 0.0" in line["beta"]
     assert line["progress"].endswith("{auto, bar, lines, off}")
     assert line["gamma"].endswith("{(0.0, 1.0]}")
