@@ -127,9 +127,7 @@ def help_text(width: int = 100) -> str:
         defaults = dataclasses.asdict(config.resolve({}))
     except config.ConfigError:  # never with the shipped defaults
         defaults = {f.name: f.default for f in dataclasses.fields(config.Config)}
-    from jbtd3.run import RESUME_KEYS
-
-    lines = [HEADER.format(resume_keys=", ".join(RESUME_KEYS), env=config.Config.env,
+    lines = [HEADER.format(resume_keys=", ".join(config.RESUME_KEYS), env=config.Config.env,
                            algo=config.Config.algo), ""]
     for f in dataclasses.fields(config.Config):
         kind = types.get(f.name, "")

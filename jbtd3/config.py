@@ -257,6 +257,10 @@ class Config:
         return self.iters_per_chunk * self.transitions_per_iter
 
 
+# Keys that may go with resume=<run> (total_steps extends the run); every other key
+# must keep the run's recorded value.
+RESUME_KEYS = ("resume", "total_steps", "time_limit", "checkpoint_every", "progress")
+
 ALGO_SETTINGS = {
     "btd3": dict(beta=0.5, beta_lr=0.05, n_critics=2, policy_noise=0.2,
                  policy_delay=2, actor_q="mean"),

@@ -64,9 +64,7 @@ def make_env(name: str, physics: str = "fast") -> Env:
         return TOY_ENVS[name]()
     if name in BRAX_ENVS:
         return brax_env(name, physics)
-    from jbtd3.config import ConfigError  # config imports this module's env names
-
-    raise ConfigError(f"env={name!r}: unknown")
+    raise ValueError(f"env={name!r}: unknown; allowed: {', '.join((*BRAX_ENVS, *TOY_ENVS))}")
 
 
 # --------------------------------------------------------------------- Brax / MJX

@@ -16,8 +16,6 @@ import time
 from pathlib import Path
 from typing import NamedTuple
 
-RESUME_KEYS = ("resume", "total_steps", "time_limit", "checkpoint_every", "progress")
-
 
 def fail(msg: str) -> int:
     print(f"jbtd3: error: {msg}", file=sys.stderr)
@@ -75,7 +73,7 @@ def _same(value, recorded) -> bool:
 
 def load_config(argv):
     """(cfg, Resume or None); ConfigError on bad input. With resume=, keys other
-    than RESUME_KEYS must keep their recorded values; total_steps may not drop
+    than config.RESUME_KEYS must keep their recorded values; total_steps may not drop
     below the env steps already trained."""
     from jbtd3 import config, logio
 
@@ -86,14 +84,15 @@ def load_config(argv):
     if not (folder / "config.json").is_file() or not (folder / "checkpoint").is_dir():
         raise config.ConfigError(f"resume={str(folder)!r}: no run folder with a checkpoint")
     rec = logio.read_json(folder / "config.json")
-    changed = sorted(k for k in set(overrides) - set(RESUME_KEYS)
+    changed = sorted(k for k in set(overrides) - set(config.RESUME_KEYS)
                      if not _same(overrides[k], rec.get(k)))
     if changed:
-        raise config.ConfigError(f"{changed[0]}: only {', '.join(RESUME_KEYS)} go with resume= "
+        keys = ", ".join(config.RESUME_KEYS)
+        raise config.ConfigError(f"{changed[0]}: only {keys} go with resume= "
                                  f"(the run has {changed[0]}={rec.get(changed[0])!r})")
     old = config.from_record(rec)
     cfg = config.from_record(rec, {k: v for k, v in overrides.items()
-                                   if k in RESUME_KEYS and k != "resume"})
+                                   if k in config.RESUME_KEYS and k != "resume"})
     extended = cfg.eval_steps != old.eval_steps
     if extended:
         try:
