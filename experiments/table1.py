@@ -27,16 +27,18 @@ import subprocess
 import sys
 from pathlib import Path
 
-from jbtd3 import plot
+from jbtd3 import logio, plot
 
 ENVS = ["hopper", "walker2d", "halfcheetah", "ant", "humanoid", "reacher"]
 ALGOS = ["btd3", "td3", "ddpg", "sac"]
 
 
 def run_cell(folder: Path, env: str, algo: str, extra: list[str]) -> int:
-    summary = folder / "summary.json"
-    if summary.is_file() and json.loads(summary.read_text()).get("complete"):
-        return 0
+    try:
+        if logio.read_summary(folder).get("complete"):
+            return 0
+    except logio.RunFolderError:  # not run yet, or stopped before its summary
+        pass
     if (folder / "checkpoint").is_dir():
         cmd = [sys.executable, "-m", "jbtd3.run", f"resume={folder}"]
     else:

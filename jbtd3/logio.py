@@ -76,9 +76,10 @@ def config_record(cfg) -> dict:
     return rec
 
 
-def write_config(folder: Path, cfg) -> None:
-    """<folder>/config.json: the resolved Config and its derived schedule."""
-    write_json(Path(folder) / CONFIG, config_record(cfg))
+def write_config(folder: Path, cfg, **extra) -> None:
+    """<folder>/config.json: the resolved Config and its derived schedule (and
+    `extra` keys, e.g. an extended run's `extended_from`)."""
+    write_json(Path(folder) / CONFIG, {**config_record(cfg), **extra})
 
 
 def read_config(folder) -> dict:
@@ -369,3 +370,17 @@ def _key_name(key):
         if hasattr(key, attr):
             return getattr(key, attr)
     return key
+
+
+def cli_exit(main) -> None:
+    """Exit with `main()`'s status; output piped into a reader that stops early
+    (`| head`) ends quietly with status 0 instead of a BrokenPipeError traceback."""
+    import sys
+
+    try:
+        code = main()
+        sys.stdout.flush()
+    except BrokenPipeError:
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        code = 0
+    sys.exit(code)

@@ -176,4 +176,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from jbtd3 import logio as _logio
+
+    _logio.cli_exit(main)

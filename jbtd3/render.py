@@ -551,4 +551,6 @@ def render(args) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from jbtd3 import logio as _logio
+
+    _logio.cli_exit(main)

@@ -83,7 +83,10 @@ def load_config(argv):
     folder = Path(overrides["resume"])
     if not (folder / "config.json").is_file() or not (folder / "checkpoint").is_dir():
         raise config.ConfigError(f"resume={str(folder)!r}: no run folder with a checkpoint")
-    rec = logio.read_json(folder / "config.json")
+    try:
+        rec = logio.read_config(folder)
+    except logio.RunFolderError as e:
+        raise config.ConfigError(str(e)) from None
     changed = sorted(k for k in set(overrides) - set(config.RESUME_KEYS)
                      if not _same(overrides[k], rec.get(k)))
     if changed:
@@ -165,7 +168,7 @@ def main(argv: list[str] | None = None) -> int:
     existed = folder.exists()
     if resume is None and main_process:
         folder.mkdir(parents=True, exist_ok=True)
-        logio.write_json(folder / "config.json", logio.config_record(cfg))
+        logio.write_config(folder, cfg)
 
     steps = cfg.eval_steps[-1]
     doing = ("writing" if resume is None else
@@ -192,9 +195,8 @@ def main(argv: list[str] | None = None) -> int:
             first = (str(e).strip().splitlines() or [type(e).__name__])[0]
             return fail(f"wandb.init failed: {first}")
     if resume is not None and resume.extended and main_process:  # the new schedule
-        rec = logio.config_record(cfg)
-        rec["extended_from"] = [*resume.record.get("extended_from", []), resume.old.total_steps]
-        logio.write_json(folder / "config.json", rec)
+        logio.write_config(folder, cfg, extended_from=[
+            *resume.record.get("extended_from", []), resume.old.total_steps])
     try:
         code, summary = run_training(cfg, argv, resume, folder, env, layout, main_process, sink)
     except BaseException:
@@ -469,10 +471,12 @@ def run_training(cfg, argv, resume, folder, env, layout, main_process,
         call_s=progress["call_s"], interrupted=interrupted, stopped_by_time_limit=stopped,
         command="python -m jbtd3.run " + " ".join(argv))
     if main_process:
-        logio.write_json(folder / "summary.json", summary)
+        logio.write_summary(folder, summary)
     print_summary(cfg, summary, folder, wall, compile_s)
     return (130 if interrupted else 0), summary
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from jbtd3 import logio as _logio
+
+    _logio.cli_exit(main)
