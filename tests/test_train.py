@@ -3,7 +3,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jbtd3 import ConfigError, envs, networks, replay, resolve
+from jbtd3 import ConfigError, envs, networks, parallel, replay, resolve
 from jbtd3 import beta as beta_lib
 from jbtd3.evaluate import evaluate
 from jbtd3.train import make_train
@@ -55,8 +55,9 @@ def test_overlapped_evaluation_equals_separate_evaluation():
         if c <= cfg.num_chunks:
             snapshots[c] = (state.agent.actor, jax.random.split(state.key)[1])
         state, _, ret = chunk(state, np.int32(c))
-        if c >= cfg.eval_slots - 1:
-            got[c - cfg.eval_slots + 1] = np.asarray(ret)
+        e = parallel.eval_index(cfg, c)
+        if e is not None:
+            got[e] = np.asarray(ret)
     assert sorted(got) == list(range(cfg.num_chunks + 1))
     for c, (actor, key) in snapshots.items():
         want = evaluate(env, actor, key, cfg.eval_episodes, cfg.episode_length)
