@@ -69,13 +69,15 @@ class Config:
     seed: int = 0
     """Base PRNG seed; seed i uses fold_in(PRNGKey(seed), i)."""
     total_steps: int | None = None
-    """Env steps per seed (paper: 1M; humanoid 2M)."""
+    """Env steps per seed (paper: 1M; humanoid 2M); training ends at the iteration
+    boundary nearest to it."""
     num_envs: int = 1
     """Envs per seed; each iteration collects num_envs transitions then does as
     many gradient steps (UTD 1)."""
     arch: str = "paper"
     """Network/optimizer preset: paper (400-300, lr 1e-3, batch 100), td3
-    (256-256, lr 3e-4, batch 256), tiny (64-64, for toy envs)."""
+    (256-256, lr 3e-4, batch 256), sac (256-256, lr 3e-4, batch 256: the default
+    of algo=sac, its authors' settings), tiny (64-64, for toy envs)."""
     hidden: tuple[int, ...] | None = None
     """Hidden layer sizes of actor and critics, e.g. hidden=256,256."""
     lr: float | None = None
@@ -106,7 +108,8 @@ class Config:
     beta_step: str = "literal"
     """literal: beta -= lr * g (the paper); normalized: g / running mean |g|."""
     beta_update_every: int | None = None
-    """Env steps between beta updates (default: the max episode length)."""
+    """Beta updates when the pairs (env steps) of episodes finished since the last
+    update reach this many (eq. 5's threshold; default: the max episode length)."""
     beta_check_every: int = 100
     """Env steps (per env) between checks whether a beta update is due."""
     alpha: float = 1.0
@@ -114,7 +117,8 @@ class Config:
     warmup_steps: int = 1_000
     """Random-action steps before learning (10k for halfcheetah, ant, humanoid)."""
     eval_every: int = 5_000
-    """Env steps per seed between deterministic evaluations."""
+    """Env steps per seed between deterministic evaluations (taken at the iteration
+    boundary nearest each multiple; labelled with their actual env step)."""
     eval_episodes: int = 10
     """Episodes per evaluation (run in parallel)."""
     episode_length: int = 1_000
@@ -130,8 +134,8 @@ class Config:
     """Evaluations between checkpoints of the whole train state (also written at
     the end, at time_limit and on Ctrl-C); 0: only those."""
     resume: str = ""
-    """A run folder to continue from its checkpoint (other keys: only
-    time_limit and checkpoint_every may be given with it)."""
+    """A run folder to continue from its checkpoint; with total_steps=N, to extend
+    it to N steps (other keys: only time_limit, checkpoint_every, progress)."""
     tensorboard: bool = True
     """Also write TensorBoard event files under <out>/tb (tensorboardX)."""
     progress: str = "auto"
@@ -279,6 +283,10 @@ class Config:
         return self.iters_per_chunk * self.transitions_per_iter
 
 
+# Keys that may go with resume=<run> (total_steps extends the run); every other key
+# must keep the run's recorded value.
+RESUME_KEYS = ("resume", "total_steps", "time_limit", "checkpoint_every", "progress")
+
 _DISCRETE = dict(policy_noise=0.0, policy_delay=1, actor_q="mean")
 ALGO_SETTINGS = {
     "btd3": dict(beta=0.5, beta_lr=0.05, n_critics=2, policy_noise=0.2,
@@ -331,17 +339,31 @@ def _convert(name: str, text: str):
         raise ConfigError(f"{name}={text!r}: expected {tname}") from None
 
 
+# Fields the algorithm sets (ALGO_SETTINGS), not keys of the command line.
+INTERNAL = ("n_critics", "actor_q")
+
+
+def keys() -> list[str]:
+    """The keys `key=value` may set."""
+    return [k for k in _FIELDS if k not in INTERNAL]
+
+
 def parse_overrides(args: list[str]) -> dict:
-    """`["env=hopper", "seeds=10"]` -> typed dict; ConfigError on bad input."""
+    """`["env=hopper", "seeds=10"]` -> typed dict; ConfigError on bad input (an
+    unknown key names the closest valid one)."""
+    import difflib
+
     out = {}
     for arg in args:
         key, sep, text = arg.partition("=")
         key = key.strip().lstrip("-").replace("-", "_")
         if not sep:
             raise ConfigError(f"{arg!r}: expected key=value")
-        if key not in _FIELDS or key in ("n_critics", "actor_q"):
-            allowed = ", ".join(k for k in _FIELDS if k not in ("n_critics", "actor_q"))
-            raise ConfigError(f"unknown key {key!r}; allowed: {allowed}")
+        if key not in keys():
+            close = difflib.get_close_matches(key, keys(), n=1, cutoff=0.5)
+            raise ConfigError(f"unknown key {key!r}; "
+                              + (f"did you mean {close[0]!r}?" if close else
+                                 "python -m jbtd3.run --help lists the keys"))
         out[key] = _convert(key, text)
     return out
 

@@ -69,9 +69,8 @@ def make_env(name: str, physics: str = "fast") -> Env:
         return brax_env(name, physics)
     if name in GYMNAX_ENVS:
         return gymnax_env(name)
-    from jbtd3.config import ConfigError  # config imports this module's env names
-
-    raise ConfigError(f"env={name!r}: unknown")
+    raise ValueError(f"env={name!r}: unknown; allowed: "
+                     f"{', '.join((*BRAX_ENVS, *TOY_ENVS, *GYMNAX_ENVS))}")
 
 
 # --------------------------------------------------------------------- Brax / MJX

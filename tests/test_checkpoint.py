@@ -24,7 +24,7 @@ def cli(*args):
 
 def final_state(folder):
     rec = logio.read_json(folder / "config.json")
-    keys = ("env", "seeds", "total_steps", "eval_every", "warmup_steps")
+    keys = ("env", "seeds", "total_steps", "eval_every", "warmup_steps", "buffer_size")
     cfg = resolve({k: rec[k] for k in keys})
     like = jax.jit(jax.vmap(make_train(cfg).init))(jax.random.split(jax.random.PRNGKey(0), 2))
     state, progress = logio.load_checkpoint(folder, like)
@@ -83,7 +83,52 @@ def test_resume_errors(tmp_path):
     r = cli(f"resume={tmp_path / 'nothing'}")
     assert r.returncode == 2 and "no run folder with a checkpoint" in r.stderr
     r = cli(f"resume={tmp_path}", "seeds=3")
-    assert r.returncode == 2 and "only resume, time_limit, checkpoint_every" in r.stderr
+    assert r.returncode == 2 and "no run folder with a checkpoint" in r.stderr
+
+
+# eval_every 30 < the 50-step episodes: 2 evaluations in flight (eval_slots 2), so
+# a finished run's last 2 calls only finish evaluations.
+EXT = ["env=point", "seeds=2", "eval_every=30", "warmup_steps=300", "buffer_size=5000",
+       "tensorboard=false", "progress=off"]
+
+
+def test_extended_run_equals_straight_run(tmp_path):
+    """600 steps, then resume= total_steps=1200: the metrics and final state of a
+    straight 1200-step run, bitwise (the checkpoint is the state right after the
+    last training chunk; the drain's evaluations already written are skipped)."""
+    assert resolve({"env": "point", "eval_every": 30}).eval_slots == 2
+    straight, ext = tmp_path / "straight", tmp_path / "ext"
+    assert cli(*EXT, "total_steps=1200", f"out={straight}").returncode == 0
+    assert cli(*EXT, "total_steps=600", f"out={ext}").returncode == 0
+    short = logio.read_metrics(ext)
+    assert max(r["env_step"] for r in short) == 600
+    r = cli(f"resume={ext}", "total_steps=1200", "progress=off")
+    assert r.returncode == 0, r.stderr
+    assert "extending to 1,200 steps" in r.stdout and "resuming at call 20 of 42" in r.stdout
+    assert logio.read_metrics(ext)[: len(short)] == short  # appended, nothing rewritten
+    same_runs(straight, ext)
+    cfg = logio.read_json(ext / "config.json")
+    assert cfg["total_steps"] == 1200 and cfg["extended_from"] == [600]
+    assert json.loads((ext / "summary.json").read_text())["complete"]
+    r = cli(f"resume={ext}")
+    assert r.returncode == 0 and "already complete" in r.stdout
+
+
+def test_extend_refusals(tmp_path):
+    run = tmp_path / "run"
+    assert cli(*EXT, "total_steps=300", f"out={run}").returncode == 0
+    for args, needle in [
+        (["total_steps=200"], "total_steps=200: the run has trained 300 env steps"),
+        (["seeds=3"], "seeds: only resume, total_steps, time_limit, checkpoint_every, "
+                      "progress go with resume= (the run has seeds=2)"),
+        (["total_steps=600", "eval_every=60"], "eval_every: only resume"),
+    ]:
+        r = cli(f"resume={run}", *args)
+        assert r.returncode == 2 and r.stderr.strip() == f"jbtd3: error: {needle}" or (
+            needle in r.stderr and len(r.stderr.strip().splitlines()) == 1), r.stderr
+    # a key at its recorded value is no change; the same total is nothing to do
+    r = cli(f"resume={run}", "seeds=2", "total_steps=300")
+    assert r.returncode == 0 and "already complete" in r.stdout
 
 
 @pytest.mark.slow
@@ -99,3 +144,30 @@ def test_mjx_state_round_trip(tmp_path):
     assert progress == {"next_call": 1}
     for x, y in zip(jax.tree_util.tree_leaves(state), jax.tree_util.tree_leaves(back)):
         np.testing.assert_array_equal(x, y)
+
+
+def test_extend_a_checkpoint_written_after_the_drain(tmp_path):
+    """An older version checkpointed after the final evaluation calls: extending
+    such a run goes on from the same networks and buffers (one note, different
+    random stream); every evaluation is in metrics.jsonl exactly once."""
+    run = tmp_path / "old"
+    assert cli(*EXT, "total_steps=600", f"out={run}").returncode == 0
+    cfg = resolve({"env": "point", "seeds": 2, "eval_every": 30, "warmup_steps": 300,
+                   "buffer_size": 5000, "total_steps": 600})
+    from jbtd3 import parallel
+
+    init, chunk = parallel.programs(make_train(cfg), parallel.make_layout(2, 1))
+    state, progress = logio.load_checkpoint(run, init(parallel.seed_keys(0, 2)))
+    assert progress["next_call"] == cfg.num_chunks  # the new format: right after training
+    for c in range(cfg.num_chunks, cfg.num_calls):  # the old format: after the drain
+        state, _, _ = chunk(state, np.int32(c))
+    logio.save_checkpoint(run, state, {**progress, "next_call": cfg.num_calls})
+    before = logio.read_metrics(run)
+    r = cli(f"resume={run}", "total_steps=900", "progress=off")
+    assert r.returncode == 0, r.stderr
+    assert "random stream that differs" in r.stdout and "resuming at call 20 of 32" in r.stdout
+    rows = logio.read_metrics(run)
+    assert rows[: len(before)] == before
+    assert sorted((x["seed"], x["env_step"]) for x in rows) == [
+        (s, t) for s in (0, 1) for t in range(0, 901, 30)]
+    assert all(np.isfinite(x["critic_loss"]) for x in rows if x["env_step"] > 600)
