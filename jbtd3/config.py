@@ -60,10 +60,13 @@ ENV_PRESETS = {
 @dataclass(frozen=True)
 class Config:
     env: str = "hopper"
-    """Environment: a Brax env (MJX backend) or a toy pure-JAX env."""
+    """Environment: a Brax env (MJX backend), a toy pure-JAX env, or a gymnax
+    discrete-action env (cartpole, acrobot; with the dqn family)."""
     algo: str = "btd3"
     """btd3 (learned beta), td3 (beta fixed at 0, actor on Q1), ddpg (one critic),
-    sac (tanh-Gaussian actor, learned temperature; beta fixed at 0 unless set)."""
+    sac (tanh-Gaussian actor, learned temperature; beta fixed at 0 unless set);
+    discrete actions: dqn, ddqn (double DQN), cdqn (clipped double DQN, beta 0),
+    bdqn (balanced, learned beta)."""
     seeds: int | None = None
     """Number of seeds, vmapped in one program (paper: 10; humanoid 5)."""
     seed: int = 0
