@@ -67,6 +67,7 @@ class TD3Hyper(NamedTuple):
 class SACHyper(NamedTuple):
     gamma: jax.Array  # []
     tau: jax.Array  # []
+    policy_delay: jax.Array  # [], int32: 1 (an actor step with every critic step)
     beta_lr: jax.Array  # []
     beta_normalize: jax.Array  # [], bool
     target_entropy: jax.Array  # [], the temperature's target: -|A|
@@ -205,6 +206,7 @@ def sac_init(key, obs_size: int, action_size: int, cfg) -> SACAgent:
     hyper = SACHyper(
         gamma=jnp.float32(cfg.gamma),
         tau=jnp.float32(cfg.tau),
+        policy_delay=jnp.int32(cfg.policy_delay),
         beta_lr=jnp.float32(cfg.beta_lr),
         beta_normalize=jnp.bool_(cfg.beta_step == "normalized"),
         target_entropy=jnp.float32(-action_size),
@@ -392,14 +394,11 @@ def _check_batch(batch: Transition, leading: int) -> None:
 
 def update_step(agent, batch: Transition, key) -> tuple[Any, dict]:
     """One gradient step on a batch [B]: a critic step and, every
-    `policy_delay`-th call, an actor + target step (lax.cond); SAC's steps for a
-    SAC agent (a critic and an actor step on every call)."""
+    `policy_delay`-th call, an actor + target step (lax.cond); the steps of the
+    agent's algorithm (SAC's policy_delay is 1: an actor step on every call)."""
     _check_batch(batch, 1)
     algo = algorithm_of(agent)
     agent, metrics = algo.critic_step(agent, batch, key)
-    if algo is SAC:
-        agent, actor_metrics = algo.actor_step(agent, batch.obs, key)
-        return agent, {**metrics, **actor_metrics}
     do_actor = agent.updates % agent.hyper.policy_delay == 0
 
     def with_actor(a):
