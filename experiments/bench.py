@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import re
 import sys
 import time
 
@@ -26,14 +28,52 @@ from jbtd3 import config, parallel
 from jbtd3.train import make_train
 
 
-def bench_one(cfg, seeds: int, chunks: int) -> dict:
+def hlo_stats(text: str, top: int = 6) -> dict:
+    """Launch-sized ops per computation of an optimized HLO module: fusions,
+    custom calls (cuBLAS gemms) and other non-trivial top-level instructions,
+    for the `top` computations with the most (the loop bodies). A rough count of
+    kernels per iteration, for the command-buffer prediction."""
+    trivial = ("parameter(", "get-tuple-element(", "tuple(", "constant(", "bitcast(",
+               "after-all(", "partition-id(", "replica-id(")
+    comps, name, counts = {}, None, None
+    for line in text.splitlines():
+        head = re.match(r"^(?:ENTRY )?%?([\w.\-]+) .*\{$", line)
+        if head and not line.startswith(" "):
+            name, counts = head.group(1), {"fusion": 0, "custom-call": 0, "other": 0}
+            comps[name] = counts
+            continue
+        if counts is None or " = " not in line:
+            continue
+        op = line.split(" = ", 1)[1]
+        if any(t in op for t in trivial):
+            continue
+        if " fusion(" in op:
+            counts["fusion"] += 1
+        elif " custom-call(" in op:
+            counts["custom-call"] += 1
+        else:
+            counts["other"] += 1
+    fused = {n for n in comps if "fused" in n}  # fusion bodies, not launches
+    ranked = sorted(((sum(c.values()), n, c) for n, c in comps.items() if n not in fused),
+                    reverse=True)[:top]
+    return {"computations": len(comps),
+            "top": [{"name": n, "ops": t, **c} for t, n, c in ranked]}
+
+
+def bench_one(cfg, seeds: int, chunks: int, hlo_wanted: bool = False) -> dict:
     trainer = make_train(cfg)
     layout = parallel.make_layout(seeds, parallel.resolve_devices(cfg.devices))
     t0 = time.perf_counter()
     init, chunk = parallel.programs(trainer, layout)
     state = init(parallel.seed_keys(cfg.seed, layout.padded))
-    chunk = chunk.lower(state, np.int32(0)).compile()
-    compile_s = time.perf_counter() - t0
+    jax.block_until_ready(state)
+    t1 = time.perf_counter()
+    lowered = chunk.lower(state, np.int32(0))
+    t2 = time.perf_counter()
+    chunk = lowered.compile()
+    t3 = time.perf_counter()
+    compile_s = t3 - t0
+    hlo = hlo_stats(chunk.as_text() or "") if hlo_wanted else {}
     state, _, ret = chunk(state, np.int32(0))
     jax.block_until_ready(ret)
     times = []
@@ -46,13 +86,15 @@ def bench_one(cfg, seeds: int, chunks: int) -> dict:
     dt = float(np.median(times[1:] if len(times) > 1 else times))
     steps = cfg.env_steps_per_chunk
     return {
-        "seeds": seeds, "compile_s": compile_s, "chunk_s": times,
+        "seeds": seeds, "compile_s": compile_s, "init_s": t1 - t0, "lower_s": t2 - t1,
+        "xla_compile_s": t3 - t2, "chunk_s": times,
         "env_steps_per_s_per_seed": steps / dt, "env_steps_per_s_total": steps * seeds / dt,
         "updates_per_s_total": steps * seeds / dt,  # UTD 1: one update per env step
         "us_per_update_step": dt / steps * 1e6,
         "est_1M_steps_s": 1e6 / (steps / dt),
         "finite": bool(np.all(np.asarray(parallel.gather(m.finite))[:seeds])),
         "devices": 1 if layout.mesh is None else layout.mesh.size, "seeds_run": layout.padded,
+        "hlo": hlo,
     }
 
 
@@ -73,6 +115,8 @@ def main(argv=None) -> int:
                    help="comma list of positive seed counts")
     p.add_argument("--chunks", type=int, default=3)
     p.add_argument("--out", default="")
+    p.add_argument("--hlo", action="store_true",
+                   help="count launch-sized ops per computation of the compiled chunk")
     args, rest = p.parse_known_args(argv)
     try:
         cfg = config.resolve(config.parse_overrides(rest))
@@ -83,14 +127,16 @@ def main(argv=None) -> int:
     dev = jax.devices()[0].device_kind
     rows = []
     for s in args.seeds:
-        r = bench_one(cfg, s, args.chunks)
+        r = bench_one(cfg, s, args.chunks, args.hlo)
         rows.append(r)
         print(f"{dev} {cfg.env} {cfg.algo} arch={cfg.arch} num_envs={cfg.num_envs} seeds={s:4d}: "
               f"compile {r['compile_s']:5.1f} s, {r['env_steps_per_s_per_seed']:9,.0f} steps/s "
               f"per seed, {r['env_steps_per_s_total']:10,.0f} total, "
-              f"{r['us_per_update_step']:6.1f} us/step, 1M steps in {r['est_1M_steps_s']:5.0f} s",
+              f"{r['us_per_update_step']:6.1f} us/step, 1M steps in {r['est_1M_steps_s']:5.0f} s "
+              f"(trace {r['lower_s']:.1f} s, XLA {r['xla_compile_s']:.1f} s)",
               flush=True)
     result = {"device": dev, "jax": jax.__version__, "command": " ".join(sys.argv),
+              "xla_flags": os.environ.get("XLA_FLAGS", ""),
               "config": {k: v for k, v in vars(cfg).items()}, "rows": rows}
     if args.out:
         with open(args.out, "w") as f:
