@@ -15,7 +15,7 @@ import math
 import typing
 from dataclasses import dataclass, field
 
-from jbtd3.envs import BRAX_ENVS, DISCRETE_ENVS, TOY_ENVS
+from jbtd3.envs import BRAX_ENVS, DISCRETE_ENVS, GRID_ENVS, TOY_ENVS
 
 
 class ConfigError(ValueError):
@@ -40,7 +40,18 @@ ARCHS = {
     # CleanRL's dqn_jax.py CartPole-v1 defaults (120-84 MLP, Adam 2.5e-4, batch
     # 128); the discrete envs' preset arch.
     "dqn": dict(hidden=(120, 84), lr=2.5e-4, batch_size=128),
+    # MinAtar's DQN (Young & Tian 2019, examples/dqn.py): one 3x3 conv of 16
+    # filters, a 128-unit layer, centered RMSProp 2.5e-4, batch 32.
+    "minatar": dict(hidden=(128,), conv=16, lr=2.5e-4, batch_size=32, optimizer="rmsprop"),
 }
+# MinAtar's DQN protocol (Young & Tian 2019): 5M frames, buffer 100k, 5k random
+# frames, epsilon 1 -> 0.1 over the next 100k, hard target copy every 1000
+# updates, Huber loss, one update per frame. Episodes end at game over; the
+# time limit is only a cap (freeway's own clock is 2500 frames), and truncation
+# bootstraps.
+_MINATAR = dict(arch="minatar", total_steps=5_000_000, eval_every=100_000,
+                episode_length=10_000, buffer_size=100_000, warmup_steps=5_000, eps_end=0.1,
+                eps_decay_steps=105_000, target_every=1_000, loss="huber")
 # Paper protocol per env (docs/algorithm.md 2).
 ENV_PRESETS = {
     "halfcheetah": dict(warmup_steps=10_000),
@@ -54,6 +65,10 @@ ENV_PRESETS = {
                      buffer_size=10_000, warmup_steps=10_000),
     "acrobot": dict(arch="dqn", total_steps=500_000, eval_every=10_000, episode_length=500,
                     buffer_size=10_000, warmup_steps=10_000),
+    "breakout_minatar": _MINATAR,
+    "asterix_minatar": _MINATAR,
+    "space_invaders_minatar": _MINATAR,
+    "freeway_minatar": {**_MINATAR, "episode_length": 2_500},
 }
 
 
@@ -61,7 +76,8 @@ ENV_PRESETS = {
 class Config:
     env: str = "hopper"
     """Environment: a Brax env (MJX backend), a toy pure-JAX env, or a gymnax
-    discrete-action env (cartpole, acrobot; with the dqn family)."""
+    discrete-action env (cartpole, acrobot, and MinAtar's breakout_minatar,
+    asterix_minatar, space_invaders_minatar, freeway_minatar; with the dqn family)."""
     algo: str = "btd3"
     """btd3 (learned beta), td3 (beta fixed at 0, actor on Q1), ddpg (one critic),
     sac (tanh-Gaussian actor, learned temperature; beta fixed at 0 unless set);
@@ -80,11 +96,18 @@ class Config:
     arch: str = "paper"
     """Network/optimizer preset: paper (400-300, lr 1e-3, batch 100), td3
     (256-256, lr 3e-4, batch 256), sac (256-256, lr 3e-4, batch 256: the default
-    of algo=sac, its authors' settings), tiny (64-64, for toy envs)."""
+    of algo=sac, its authors' settings), tiny (64-64, for toy envs), dqn (120-84,
+    CleanRL's CartPole DQN), minatar (conv 16 + 128, RMSProp, batch 32: MinAtar's DQN)."""
     hidden: tuple[int, ...] | None = None
     """Hidden layer sizes of actor and critics, e.g. hidden=256,256."""
+    conv: int | None = None
+    """Discrete algos on grid observations (MinAtar): filters of a 3x3 stride-1
+    convolution in front of the Q nets' hidden layers (arch minatar: 16); 0: none."""
     lr: float | None = None
-    """Adam learning rate of actor and critics."""
+    """Learning rate of actor and critics."""
+    optimizer: str | None = None
+    """adam, or rmsprop (centered, momentum 0.95, decay 0.95, eps 0.01: DQN's and
+    MinAtar's; arch minatar)."""
     batch_size: int | None = None
     """Minibatch size of each gradient step."""
     buffer_size: int = 1_000_000
@@ -315,7 +338,7 @@ _POSITIVE = ("seeds", "total_steps", "num_envs", "batch_size", "buffer_size",
              "policy_delay", "beta_update_every", "beta_check_every", "eval_every",
              "eval_episodes", "episode_length", "alpha", "target_every")
 _NONNEG = ("checkpoint_every", "time_limit", "warmup_steps", "lr", "beta_lr", "tau",
-           "expl_noise", "policy_noise", "noise_clip")
+           "expl_noise", "policy_noise", "noise_clip", "conv")
 
 
 def _convert(name: str, text: str):
@@ -394,6 +417,8 @@ def resolve(overrides: dict | None = None) -> Config:
         raise ConfigError(f"arch={arch!r}: unknown; allowed: {', '.join(ARCHS)}")
     merged = {**ARCHS[arch], **values, **ALGO_SETTINGS[algo], **overrides, "arch": arch}
     merged.setdefault("seeds", 10)
+    merged.setdefault("conv", 0)
+    merged.setdefault("optimizer", "adam")
     merged.setdefault("total_steps", 1_000_000)
     merged.setdefault("beta_update_every", merged.get("episode_length", 1_000))
     if algo in DISCRETE_ALGOS:
@@ -407,6 +432,8 @@ def from_record(rec: dict, overrides: dict | None = None) -> Config:
     """The Config of a run folder's config.json, with resume-time overrides."""
     values = {k: v for k, v in rec.items() if k in _FIELDS}
     values["hidden"] = tuple(values["hidden"])
+    values.setdefault("conv", 0)  # runs written before these keys existed
+    values.setdefault("optimizer", "adam")
     values["time_limit"] = 0.0  # a limit applies to the session that set it
     cfg = Config(**{**values, **(overrides or {})})
     validate(cfg)
@@ -430,6 +457,11 @@ def validate(cfg: Config) -> None:
     if cfg.actor_q not in allowed_q:
         raise ConfigError(f"actor_q={cfg.actor_q!r} with algo={cfg.algo}: allowed: "
                           f"{', '.join(allowed_q)}")
+    if cfg.optimizer not in ("adam", "rmsprop"):
+        raise ConfigError(f"optimizer={cfg.optimizer!r}: allowed: adam, rmsprop")
+    if cfg.conv and cfg.env not in GRID_ENVS:
+        raise ConfigError(f"conv={cfg.conv} needs grid observations; env={cfg.env!r} has "
+                          f"none (grid envs: {', '.join(GRID_ENVS)})")
     if cfg.target_update not in ("hard", "polyak"):
         raise ConfigError(f"target_update={cfg.target_update!r}: allowed: hard, polyak")
     if cfg.loss not in ("mse", "huber"):

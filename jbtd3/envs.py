@@ -16,6 +16,7 @@ from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jbtd3.types import Transition
 
@@ -60,6 +61,8 @@ class Env(NamedTuple):
     # Discrete envs take a vector of `action_size` scores and play its argmax
     # (gymnax_env); action_size is then the number of actions.
     discrete: bool = False
+    # (H, W, C) where the flat obs [H*W*C] is an image (MinAtar), for a conv torso.
+    grid: tuple[int, int, int] | None = None
 
 
 def make_env(name: str, physics: str = "fast") -> Env:
@@ -133,40 +136,53 @@ def _brax_obs(env, pipeline_state):
 
 
 # --------------------------------------------------------------------- gymnax (discrete)
-GYMNAX_ENVS = {"cartpole": "CartPole-v1", "acrobot": "Acrobot-v1"}
+GYMNAX_ENVS = {"cartpole": "CartPole-v1", "acrobot": "Acrobot-v1",
+               "breakout_minatar": "Breakout-MinAtar", "asterix_minatar": "Asterix-MinAtar",
+               "space_invaders_minatar": "SpaceInvaders-MinAtar",
+               "freeway_minatar": "Freeway-MinAtar"}
 DISCRETE_ENVS = tuple(GYMNAX_ENVS)
+# Envs whose observations are 10x10xC grids (flattened; Env.grid gives the shape).
+GRID_ENVS = tuple(n for n in GYMNAX_ENVS if n.endswith("_minatar"))
 
 
 def gymnax_env(name: str) -> Env:
-    """A gymnax classic-control env through its `step_env` (no auto-reset) with
+    """A gymnax classic-control or MinAtar env through its `step_env` (no auto-reset) with
     the time limit taken out of gymnax's hands (max_steps_in_episode set out of
     reach), so that `terminated` is the true termination only
     (`is_terminated`) and `auto_reset` truncates at cfg.episode_length
     (bootstrapping) while keeping the true final observation.
 
     The state is (gymnax state, key): step_env takes a key (used by acrobot's
-    torque noise when set), split at every step. Actions are score vectors of
-    length n_actions; the env plays their argmax."""
+    torque noise when set, and MinAtar's randomness), split at every step.
+    Actions are score vectors of length n_actions; the env plays their argmax.
+    MinAtar's [10, 10, C] observations are flattened to [100 C] float32 (Env.grid
+    keeps the shape for a conv torso). Freeway never terminates: its 2500-frame
+    clock is a time limit here (cfg.episode_length), so it bootstraps."""
     import gymnax
 
     genv, params = gymnax.make(GYMNAX_ENVS[name])
     params = params.replace(max_steps_in_episode=2**30)
     n_actions = genv.num_actions
 
+    def flat(obs):
+        return obs.reshape(-1).astype(jnp.float32)
+
     def reset(key):
         k_reset, k_next = jax.random.split(key)
         obs, s = genv.reset_env(k_reset, params)
-        return (s, k_next), obs.astype(jnp.float32)
+        return (s, k_next), flat(obs)
 
     def step(state, action):
         s, key = state
         key, k_step = jax.random.split(key)
         obs, s, reward, _, _ = genv.step_env(k_step, s, jnp.argmax(action, axis=-1), params)
         terminated = genv.is_terminated(s, params).astype(jnp.float32)
-        return (s, key), obs.astype(jnp.float32), jnp.asarray(reward, jnp.float32), terminated
+        return (s, key), flat(obs), jnp.asarray(reward, jnp.float32), terminated
 
-    obs_size = jax.eval_shape(reset, jax.random.PRNGKey(0))[1].shape[-1]
-    return Env(name, obs_size, n_actions, reset, step, discrete=True)
+    shape = genv.observation_space(params).shape
+    grid = tuple(int(d) for d in shape) if len(shape) == 3 else None
+    obs_size = int(np.prod(shape))
+    return Env(name, obs_size, n_actions, reset, step, discrete=True, grid=grid)
 
 
 # --------------------------------------------------------------------- toy envs

@@ -18,6 +18,7 @@ update.py.)
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import jax
@@ -125,15 +126,51 @@ class QPolicy(NamedTuple):
     layers: Params
 
 
-def q_init(key, obs_size: int, n_actions: int, hidden: tuple[int, ...], k: int) -> QEnsemble:
-    """K Q networks obs [O] -> Q [A], stacked on a leading axis."""
-    sizes = (obs_size, *hidden, n_actions)
-    return QEnsemble(jax.vmap(lambda kk: mlp_init(kk, sizes))(jax.random.split(key, k)))
+def q_init(key, obs_size: int, n_actions: int, hidden: tuple[int, ...], k: int,
+           grid: tuple[int, int, int] | None = None, conv: int = 0) -> QEnsemble:
+    """K Q networks obs [O] -> Q [A], stacked on a leading axis. With `conv`
+    filters and a `grid` (H, W, C) observation, each net starts with a 3x3
+    stride-1 valid convolution and a ReLU (MinAtar's DQN torso), whose
+    (H-2)(W-2)conv outputs feed the hidden layers."""
+
+    def one(kk):
+        if not conv:
+            return mlp_init(kk, (obs_size, *hidden, n_actions))
+        h, w, c = grid
+        k_conv, k_mlp = jax.random.split(kk)
+        kw, kb = jax.random.split(k_conv)
+        bound = 1.0 / jnp.sqrt(9 * c)  # PyTorch's Conv2d default, fan_in = 3 * 3 * C
+        torso = {"conv_w": jax.random.uniform(kw, (3, 3, c, conv), minval=-bound, maxval=bound),
+                 "conv_b": jax.random.uniform(kb, (conv,), minval=-bound, maxval=bound)}
+        return [torso, *mlp_init(k_mlp, ((h - 2) * (w - 2) * conv, *hidden, n_actions))]
+
+    return QEnsemble(jax.vmap(one)(jax.random.split(key, k)))
+
+
+def conv_torso(torso: dict, obs: jax.Array) -> jax.Array:
+    """ReLU(3x3 valid conv) of square grid observations, flattened:
+    obs [..., H*W*C] (H = W, C = conv_w's input channels) -> [..., (H-2)(W-2)F]."""
+    c = torso["conv_w"].shape[2]
+    side = math.isqrt(obs.shape[-1] // c)
+    assert side * side * c == obs.shape[-1], "conv_torso: obs is not a square H x H x C grid"
+    lead = obs.shape[:-1]
+    x = obs.reshape((-1, side, side, c))
+    y = jax.lax.conv_general_dilated(x, torso["conv_w"], (1, 1), "VALID",
+                                     dimension_numbers=("NHWC", "HWIO", "NHWC"))
+    y = jax.nn.relu(y + torso["conv_b"])
+    return y.reshape(lead + (-1,))
+
+
+def _q_apply(layers: Params, obs: jax.Array) -> jax.Array:
+    """One Q net, with its conv torso where its first layer is one (static test)."""
+    if "conv_w" in layers[0]:
+        return mlp_apply(layers[1:], conv_torso(layers[0], obs))
+    return mlp_apply(layers, obs)
 
 
 def q_values(params: QEnsemble | QPolicy, obs: jax.Array) -> jax.Array:
     """All K nets' Q of every action: obs [..., O] -> [K, ..., A]."""
-    return jax.vmap(lambda p: mlp_apply(p, obs))(params.layers)
+    return jax.vmap(lambda p: _q_apply(p, obs))(params.layers)
 
 
 def greedy_action(params: QEnsemble | QPolicy, obs: jax.Array) -> jax.Array:

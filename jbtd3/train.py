@@ -82,7 +82,7 @@ def make_train(cfg, env: envs_lib.Env | None = None) -> Trainer:
 
     def init(key) -> TrainState:
         k_agent, k_env, k_eval, k_key = jax.random.split(key, 4)
-        agent = algo.init(k_agent, env.obs_size, env.action_size, cfg)
+        agent = algo.init(k_agent, env.obs_size, env.action_size, cfg, env.grid)
         env_carry = envs_lib.vector_reset(env, k_env, n_env)
         zeros = jnp.zeros((n_env,), jnp.float32)
         sim = jax.vmap(env.sim_state)(env_carry.state) if cfg.store_sim_state else None

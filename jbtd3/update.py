@@ -36,17 +36,46 @@ def _adam(lr):
     return optax.inject_hyperparams(optax.adam)(learning_rate=lr)
 
 
+def _rmsprop(lr):
+    """Centered RMSProp with momentum as DQN (Mnih et al. 2015) and MinAtar's DQN
+    (Young & Tian 2019) use it, PyTorch's form: eps added outside the square root."""
+    return optax.inject_hyperparams(optax.rmsprop)(
+        learning_rate=lr, decay=0.95, eps=0.01, centered=True, momentum=0.95,
+        eps_in_sqrt=False)
+
+
+class RMSPropState(NamedTuple):
+    """An optimizer state of `_rmsprop`; its type (static pytree structure) tells
+    `opt_step` which transform to apply, as GaussianActor tells the policy."""
+
+    inner: Any
+
+
 # The update reads the learning rate from the optimizer state, so one transform
-# object serves every lr.
+# object per optimizer serves every lr.
 _OPT = _adam(0.0)
+_RMS = _rmsprop(0.0)
+OPTIMIZERS = ("adam", "rmsprop")
 
 
-def adam_step(loss_fn: Callable, params, opt_state, *args):
-    """One Adam step on `loss_fn(params, *args) -> (loss, aux)`.
+def opt_init(cfg, params):
+    """The state of cfg.optimizer (Adam, or `_rmsprop` wrapped in RMSPropState) at cfg.lr."""
+    if cfg.optimizer == "rmsprop":
+        return RMSPropState(_rmsprop(cfg.lr).init(params))
+    return _adam(cfg.lr).init(params)
+
+
+def opt_step(loss_fn: Callable, params, opt_state, *args):
+    """One optimizer step (Adam, or RMSProp for an RMSPropState) on
+    `loss_fn(params, *args) -> (loss, aux)`.
 
     Returns (params, opt_state, loss, aux)."""
     (loss, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, *args)
-    upd, opt_state = _OPT.update(grads, opt_state, params)
+    if isinstance(opt_state, RMSPropState):
+        upd, inner = _RMS.update(grads, opt_state.inner, params)
+        opt_state = RMSPropState(inner)
+    else:
+        upd, opt_state = _OPT.update(grads, opt_state, params)
     return optax.apply_updates(params, upd), opt_state, loss, aux
 
 
@@ -119,8 +148,8 @@ def _beta_init(cfg) -> beta_lib.BetaState:
 
 
 # ------------------------------------------------------------------ TD3 family
-def td3_init(key, obs_size: int, action_size: int, cfg) -> TD3Agent:
-    """Fresh networks (targets = copies), Adam states at cfg.lr and beta."""
+def td3_init(key, obs_size: int, action_size: int, cfg, grid=None) -> TD3Agent:
+    """Fresh networks (targets = copies), optimizer states (cfg.optimizer) at cfg.lr and beta."""
     ka, kc = jax.random.split(key)
     actor = networks.actor_init(ka, obs_size, action_size, cfg.hidden)
     critic = networks.critic_init(kc, obs_size, action_size, cfg.hidden, cfg.n_critics)
@@ -141,8 +170,8 @@ def td3_init(key, obs_size: int, action_size: int, cfg) -> TD3Agent:
         critic=critic,
         actor_target=actor,
         critic_target=critic,
-        actor_opt=_adam(cfg.lr).init(actor),
-        critic_opt=_adam(cfg.lr).init(critic),
+        actor_opt=opt_init(cfg, actor),
+        critic_opt=opt_init(cfg, critic),
         beta=_beta_init(cfg),
         updates=jnp.int32(0),
         hyper=hyper,
@@ -157,8 +186,8 @@ def td3_explore(agent: TD3Agent, obs, key, noise_std):
 
 
 def _fit_critic(agent, batch: Transition, target):
-    """One Adam step of the critics towards target [K, B]."""
-    critic, opt, loss, q = adam_step(losses.critic_loss, agent.critic, agent.critic_opt,
+    """One optimizer step of the critics towards target [K, B]."""
+    critic, opt, loss, q = opt_step(losses.critic_loss, agent.critic, agent.critic_opt,
                                      target, batch)
     agent = agent._replace(critic=critic, critic_opt=opt, updates=agent.updates + 1)
     return agent, {"critic_loss": loss, "q_mean": jnp.mean(q)}
@@ -180,7 +209,7 @@ def actor_step(agent: TD3Agent, obs, key=None) -> tuple[TD3Agent, dict]:
     """One actor step on the critics' weighted mean, then Polyak target updates
     (`key` unused: the TD3 actor step is deterministic)."""
     h = agent.hyper
-    actor, opt, loss, _ = adam_step(losses.actor_loss, agent.actor, agent.actor_opt,
+    actor, opt, loss, _ = opt_step(losses.actor_loss, agent.actor, agent.actor_opt,
                                     agent.critic, obs, h.actor_weights)
     agent = agent._replace(
         actor=actor,
@@ -196,7 +225,7 @@ TD3_FAMILY = Algorithm(td3_init, td3_explore, critic_step, actor_step,
 
 
 # ------------------------------------------------------------------ SAC
-def sac_init(key, obs_size: int, action_size: int, cfg) -> SACAgent:
+def sac_init(key, obs_size: int, action_size: int, cfg, grid=None) -> SACAgent:
     """Fresh networks, Adam states at cfg.lr (actor, critics and temperature),
     log_alpha = log(cfg.alpha), target entropy -|A|, beta."""
     ka, kc = jax.random.split(key)
@@ -215,10 +244,10 @@ def sac_init(key, obs_size: int, action_size: int, cfg) -> SACAgent:
         actor=actor,
         critic=critic,
         critic_target=critic,
-        actor_opt=_adam(cfg.lr).init(actor),
-        critic_opt=_adam(cfg.lr).init(critic),
+        actor_opt=opt_init(cfg, actor),
+        critic_opt=opt_init(cfg, critic),
         log_alpha=log_alpha,
-        alpha_opt=_adam(cfg.lr).init(log_alpha),
+        alpha_opt=opt_init(cfg, log_alpha),
         beta=_beta_init(cfg),
         updates=jnp.int32(0),
         hyper=hyper,
@@ -251,9 +280,9 @@ def sac_actor_step(agent: SACAgent, obs, key) -> tuple[SACAgent, dict]:
     log pi, then Polyak target critics."""
     h = agent.hyper
     _, k_actor = jax.random.split(key)
-    actor, opt, loss, log_prob = adam_step(sac.sac_actor_loss, agent.actor, agent.actor_opt,
+    actor, opt, loss, log_prob = opt_step(sac.sac_actor_loss, agent.actor, agent.actor_opt,
                                            agent.critic, obs, jnp.exp(agent.log_alpha), k_actor)
-    log_alpha, alpha_opt, _, _ = adam_step(
+    log_alpha, alpha_opt, _, _ = opt_step(
         lambda la: (sac.temperature_loss(la, log_prob, h.target_entropy), None),
         agent.log_alpha, agent.alpha_opt)
     agent = agent._replace(
@@ -304,9 +333,11 @@ class DQNAgent(NamedTuple):
         return networks.QPolicy(self.critic.layers)
 
 
-def dqn_init(key, obs_size: int, n_actions: int, cfg) -> DQNAgent:
-    """K fresh Q nets (targets = copies), Adam at cfg.lr, beta."""
-    q = networks.q_init(key, obs_size, n_actions, cfg.hidden, cfg.n_critics)
+def dqn_init(key, obs_size: int, n_actions: int, cfg, grid=None) -> DQNAgent:
+    """K fresh Q nets (targets = copies), cfg.optimizer at cfg.lr, beta; with
+    cfg.conv, a conv torso over the env's `grid` (H, W, C) observations."""
+    q = networks.q_init(key, obs_size, n_actions, cfg.hidden, cfg.n_critics,
+                        grid=grid, conv=cfg.conv)
     hyper = DQNHyper(
         gamma=jnp.float32(cfg.gamma),
         tau=jnp.float32(cfg.tau),
@@ -322,7 +353,7 @@ def dqn_init(key, obs_size: int, n_actions: int, cfg) -> DQNAgent:
         eps_decay=jnp.float32(cfg.eps_decay_steps),
         step0=jnp.int32(cfg.warmup_iters * cfg.transitions_per_iter),
     )
-    return DQNAgent(q, q, _adam(cfg.lr).init(q), _beta_init(cfg), jnp.int32(0), hyper)
+    return DQNAgent(q, q, opt_init(cfg, q), _beta_init(cfg), jnp.int32(0), hyper)
 
 
 def dqn_explore(agent: DQNAgent, obs, key, noise_std=None):
@@ -334,7 +365,7 @@ def dqn_explore(agent: DQNAgent, obs, key, noise_std=None):
 
 
 def dqn_critic_step(agent: DQNAgent, batch: Transition, key=None) -> tuple[DQNAgent, dict]:
-    """One Adam step of the Q nets towards dqn.discrete_target (target nets at
+    """One optimizer step of the Q nets towards dqn.discrete_target (target nets at
     s', a* by the algo's rule, BCDQ mix with agent.beta)."""
     h = agent.hyper
     next_online = networks.q_values(agent.critic, batch.next_obs)
@@ -342,7 +373,7 @@ def dqn_critic_step(agent: DQNAgent, batch: Transition, key=None) -> tuple[DQNAg
     discount = h.gamma * (1.0 - batch.terminal)
     target = dqn.discrete_target(batch.reward, discount, next_online, next_target,
                                  agent.beta.value, h.double)
-    critic, opt, loss, q = adam_step(dqn.q_loss, agent.critic, agent.critic_opt, target,
+    critic, opt, loss, q = opt_step(dqn.q_loss, agent.critic, agent.critic_opt, target,
                                      batch.obs, batch.action, h.huber)
     agent = agent._replace(critic=critic, critic_opt=opt, updates=agent.updates + 1)
     return agent, {"critic_loss": loss, "q_mean": jnp.mean(q)}
@@ -380,9 +411,10 @@ def algorithm_of(agent) -> Algorithm:
     return SAC if isinstance(agent, SACAgent) else TD3_FAMILY
 
 
-def init_agent(key, obs_size: int, action_size: int, cfg):
-    """A fresh agent of cfg's algorithm for one seed."""
-    return algorithm(cfg).init(key, obs_size, action_size, cfg)
+def init_agent(key, obs_size: int, action_size: int, cfg, grid=None):
+    """A fresh agent of cfg's algorithm for one seed (`grid`: the env's (H, W, C)
+    observation shape, for cfg.conv)."""
+    return algorithm(cfg).init(key, obs_size, action_size, cfg, grid)
 
 
 def _check_batch(batch: Transition, leading: int) -> None:
