@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
 # Issue 12, stage 2 on one GPU, one device call: where an iteration's time goes
 # and the first levers, all on hopper, 10 seeds, the paper's 400-300 nets.
-#   bash experiments/gpu/stage2.sh split    base / command buffers / env only / 32 envs / 1 eval episode
+#   bash experiments/gpu/stage2.sh split     base / command buffers / env only / 32 envs / 1 eval episode
+#   bash experiments/gpu/stage2.sh withpeer  rejax's TD3 at 10 seeds first (stage 1's peer row),
+#       then ours at num_envs=1 and the split rows, for a session with one call
 # Each bench row is one compile (~1 min on an H100) and 4 timed chunks. Packs
 # /tmp/res into $OUT/results.tgz after every row, so a time-out keeps what finished.
 set -u
@@ -21,6 +23,15 @@ row() {  # name, then bench args
   pack
 }
 mode=${1:-split}
+if [ "$mode" = withpeer ]; then
+  python3 experiments/peers/rejax_td3.py --seeds 10 --steps 32768 --out $R/rejax10.json 2>&1 | quiet | tail -3 | tee $R/rejax10.log
+  pack
+  row e16_base num_envs=16 --hlo
+  row e1_base num_envs=1 eval_every=2000 --chunks 2
+  XLA_FLAGS="$CB" row e16_cmdbuf num_envs=16
+  row e16_envonly num_envs=16 warmup_steps=20000 total_steps=20000
+  row e32_base num_envs=32
+fi
 if [ "$mode" = split ]; then
   row e16_base num_envs=16 --hlo
   XLA_FLAGS="$CB" row e16_cmdbuf num_envs=16
