@@ -11,7 +11,8 @@ pair's stored simulator state (jbtd3/bias.py).
 Writes <out>/<env>/results.json, <out>/summary.md and <out>/fig1.png, rebuilt
 after each env. A probe also runs after the last training chunk, so the last
 column of the summary is the end of training. algo is BTD3's code path (the
-settings give beta); SAC's soft Q would not compare with these returns.
+settings give beta); SAC's soft Q would not compare with these returns. On a
+discrete env (cartpole, acrobot, *_minatar) it is bdqn's: beta=1, 0 and learned.
 """
 
 from __future__ import annotations
@@ -21,10 +22,15 @@ from pathlib import Path
 
 import numpy as np
 
-from jbtd3 import grid
+from jbtd3 import config, grid
 
 SETTINGS = [("DDPG-style (beta=1)", 1.0, 0.0), ("TD3 (beta=0)", 0.0, 0.0),
             ("BTD3 (learned beta)", 0.5, 0.05)]
+# Discrete envs (cartpole, acrobot, MinAtar) run bdqn's code path: two Q nets, a*
+# from their online mean; beta=1 is each net on its own target (double DQN with
+# two nets), beta=0 clipped double DQN.
+DISCRETE_SETTINGS = [("own target (beta=1)", 1.0, 0.0), ("CDQN (beta=0)", 0.0, 0.0),
+                     ("BDQN (learned beta)", 0.5, 0.05)]
 
 
 def main(argv=None) -> int:
@@ -43,9 +49,10 @@ def main(argv=None) -> int:
     lines = ["| env | setting | final estimate (mean of critics) | min of critics | true return "
              "| bias (mean - true) |", "|---" * 6 + "|"]
     for env, cfg in cfgs.items():
-        res = grid.run_grid(cfg, SETTINGS, cfg.seeds, args.probe_every, args.pairs, args.horizon)
+        settings = DISCRETE_SETTINGS if cfg.algo in config.DISCRETE_ALGOS else SETTINGS
+        res = grid.run_grid(cfg, settings, cfg.seeds, args.probe_every, args.pairs, args.horizon)
         rec = grid.record(env, cfg, res, command, pairs=args.pairs, horizon=args.horizon)
-        for i, (name, _, _) in enumerate(SETTINGS):
+        for i, (name, _, _) in enumerate(settings):
             s = {k: res[k][i].tolist() for k in ("q_mean", "q_min", "true_return")}
             s["eval"] = res["eval"][i].tolist()
             rec["settings"][name] = s

@@ -157,7 +157,10 @@ def gymnax_env(name: str) -> Env:
     Actions are score vectors of length n_actions; the env plays their argmax.
     MinAtar's [10, 10, C] observations are flattened to [100 C] float32 (Env.grid
     keeps the shape for a conv torso). Freeway never terminates: its 2500-frame
-    clock is a time limit here (cfg.episode_length), so it bootstraps."""
+    clock is a time limit here (cfg.episode_length), so it bootstraps.
+
+    sim_state / restore (the Fig. 1 bias probe) write and rebuild the whole
+    state, key included, so a restored state steps exactly as the original."""
     import gymnax
 
     genv, params = gymnax.make(GYMNAX_ENVS[name])
@@ -179,10 +182,42 @@ def gymnax_env(name: str) -> Env:
         terminated = genv.is_terminated(s, params).astype(jnp.float32)
         return (s, key), flat(obs), jnp.asarray(reward, jnp.float32), terminated
 
+    template = jax.eval_shape(reset, jax.random.PRNGKey(0))[0]
+    leaves, treedef = jax.tree_util.tree_flatten(template)
+
+    def sim_state(state):
+        """Every leaf of (gymnax state, key) as exact float32 values, concatenated:
+        ints and bools by value (game states are small integers), the key's
+        uint32 words as 16-bit halves."""
+        parts = []
+        for x in jax.tree_util.tree_leaves(state):
+            x = jnp.ravel(x)
+            if x.dtype == jnp.uint32:
+                x = jnp.concatenate([x >> 16, x & 0xFFFF])
+            parts.append(x.astype(jnp.float32))
+        return jnp.concatenate(parts)
+
+    def restore(sim):
+        out, i = [], 0
+        for leaf in leaves:
+            n = int(np.prod(leaf.shape))
+            if leaf.dtype == jnp.uint32:
+                hi, lo = sim[i:i + n], sim[i + n:i + 2 * n]
+                x = (hi.astype(jnp.uint32) << 16) | lo.astype(jnp.uint32)
+                i += 2 * n
+            else:
+                x = sim[i:i + n]
+                x = (x > 0.5) if leaf.dtype == jnp.bool_ else x.astype(leaf.dtype)
+                i += n
+            out.append(x.reshape(leaf.shape))
+        state = jax.tree_util.tree_unflatten(treedef, out)
+        return state, flat(genv.get_obs(state[0], params))
+
     shape = genv.observation_space(params).shape
     grid = tuple(int(d) for d in shape) if len(shape) == 3 else None
     obs_size = int(np.prod(shape))
-    return Env(name, obs_size, n_actions, reset, step, discrete=True, grid=grid)
+    return Env(name, obs_size, n_actions, reset, step, sim_state, restore, discrete=True,
+               grid=grid)
 
 
 # --------------------------------------------------------------------- toy envs

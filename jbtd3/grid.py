@@ -29,7 +29,8 @@ FIXED_KEYS = ("algo", "beta", "beta_lr", "beta_step")  # the settings set these
 def parse(argv, description: str, default_out: str, **extra):
     """--out, --envs, --force and the script's own options, then key=value
     overrides. Returns (args, {env: Config}). Bad input exits 2 with one line:
-    a bad override, a key the settings fix (algo is BTD3's code path; beta,
+    a bad override, a key the settings fix (algo is BTD3's code path, bdqn's on a
+    discrete env; beta,
     beta_lr and beta_step come from the settings), or a non-empty --out
     without --force (results already written are never mixed with new ones)."""
     p = argparse.ArgumentParser(description=description)
@@ -50,13 +51,19 @@ def parse(argv, description: str, default_out: str, **extra):
         if fixed:
             fail(f"{', '.join(fixed)}: set by this script's settings, not on the command line")
         names = args.envs.split(",") if args.envs else [over.get("env", "hopper")]
-        cfgs = {e: config.resolve({**over, "env": e, **extra_overrides(args)}) for e in names}
+        cfgs = {e: config.resolve({**over, "env": e, **family(e), **extra_overrides(args)})
+                for e in names}
     except config.ConfigError as e:
         fail(str(e))
     out = Path(args.out)
     if out.exists() and (not out.is_dir() or any(out.iterdir())) and not args.force:
         fail(f"{out} exists and is not empty (use --force to write into it)")
     return args, cfgs
+
+
+def family(env: str) -> dict:
+    """The code path of the settings: btd3 (the default), bdqn on discrete envs."""
+    return {"algo": "bdqn"} if env in envs.DISCRETE_ENVS else {}
 
 
 def extra_overrides(args) -> dict:

@@ -99,9 +99,9 @@ def test_help_is_a_reference_of_every_field(capsys):
         assert len(head) == 1, f.name
     line = {x.split(":")[0].strip(): x for x in lines if x.startswith("  ") and ": " in x}
     assert line["env"].startswith("  env: str = hopper  {hopper, walker2d")
-    assert "pendulum, cartpole, acrobot}" in line["env"]
+    assert "pendulum, cartpole, acrobot, breakout_minatar, asterix_minatar, " in line["env"]
     assert line["seeds"] == "  seeds: int = 10  [env: humanoid 5]  {> 0}"
-    assert ("[arch: paper 400,300, td3 256,256, tiny 64,64, sac 256,256, dqn 120,84]"
+    assert ("[arch: paper 400,300, td3 256,256, tiny 64,64, sac 256,256, dqn 120,84, minatar 128]"
             in line["hidden"])
     assert "algo: btd3 0.5, td3 0.0, ddpg 1.0, sac 0.0" in line["beta"]
     assert line["progress"].endswith("{auto, bar, lines, off}")

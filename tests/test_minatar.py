@@ -162,3 +162,29 @@ def test_jit_vmap_train_minatar_two_seeds():
 
     assert isinstance(state.agent.critic_opt, RMSPropState)  # the minatar arch's optimizer
     assert int(state.agent.updates[0]) == 400
+
+
+@pytest.mark.parametrize("name", ["cartpole", "acrobot", "breakout_minatar", "asterix_minatar",
+                                  "space_invaders_minatar", "freeway_minatar"])
+def test_gymnax_restore_steps_exactly_as_the_original(name):
+    """sim_state -> restore rebuilds the state, key included: the obs, and 20 steps
+    from it, equal those of the original (the bias probe's premise)."""
+    from jbtd3 import envs
+
+    env = envs.make_env(name)
+    state, obs = env.reset(jax.random.PRNGKey(3))
+    step = jax.jit(env.step)
+    rng = np.random.default_rng(0)
+    for _ in range(15):  # somewhere into an episode
+        state, obs, _, _ = step(state, jax.nn.one_hot(rng.integers(env.action_size),
+                                                      env.action_size))
+    sim = jax.jit(env.sim_state)(state)
+    assert sim.dtype == jnp.float32 and sim.ndim == 1
+    twin, twin_obs = jax.jit(env.restore)(sim)
+    np.testing.assert_array_equal(twin_obs, obs)
+    for t in range(20):
+        a = jax.nn.one_hot(rng.integers(env.action_size), env.action_size)
+        state, obs, r, term = step(state, a)
+        twin, twin_obs, r2, term2 = step(twin, a)
+        np.testing.assert_array_equal(twin_obs, obs)
+        assert float(r) == float(r2) and float(term) == float(term2)
