@@ -12,7 +12,9 @@ pairs of the episodes finished since the last update,
     g = mean_t (Q(s_t, a_t) - R_t),      beta <- clip(beta - lr * g, 0, 1),
 
 with Q the mean of the online critics and R_t the observed discounted return to
-the episode's end (no bootstrap). Over-estimation (g > 0) lowers beta, moving
+the episode's end (no bootstrap; `beta_returns=bootstrap` adds, where a time
+limit cut the episode, the discounted critics' value of its final state:
+`truncation_values`). Over-estimation (g > 0) lowers beta, moving
 the targets towards the min. The paper updates "every time the sum over all
 time steps in the episodes since the last update exceeds a fixed threshold"
 (the max episode length): here an update fires when the pairs of episodes
@@ -117,15 +119,19 @@ def maybe_update(agent, buffer: replay.ReplayState, cfg) -> tuple[BetaState, jax
     """
     b, h = agent.beta, agent.hyper
     window, rows = replay.recent(buffer, cfg.beta_window_rows)  # leaves [W, E, ...]
-    if window.bonus is None:
-        r_t = returns.discounted_returns(window.reward, window.done, h.gamma)
-    else:
-        r_t = soft_returns(window.reward, window.bonus, window.done, h.gamma)
-    mask = pair_mask(window.done, rows, b.last_row)
     w, e = window.reward.shape
 
     def flat(x):
         return x.reshape((w * e,) + x.shape[2:])
+
+    reward = window.reward
+    if cfg.beta_returns == "bootstrap":
+        reward = reward + h.gamma * truncation_values(agent, window, flat)
+    if window.bonus is None:
+        r_t = returns.discounted_returns(reward, window.done, h.gamma)
+    else:
+        r_t = soft_returns(reward, window.bonus, window.done, h.gamma)
+    mask = pair_mask(window.done, rows, b.last_row)
 
     q = networks.critic_apply(agent.critic, flat(window.obs), flat(window.action))
     g, n = beta_gradient(jnp.mean(q, axis=0), flat(r_t), flat(mask))
@@ -138,3 +144,17 @@ def maybe_update(agent, buffer: replay.ReplayState, cfg) -> tuple[BetaState, jax
         updates=b.updates + apply.astype(jnp.int32),
     )
     return new, jnp.where(apply, g, jnp.nan)
+
+
+def truncation_values(agent, window, flat):
+    """[W, E]: where an episode was cut by the time limit (done, not terminal),
+    the critics' mean value of its final state, V(s') = mean_k Q_k(s', pi(s'))
+    (pi: the deterministic policy; the greedy one for Q nets); 0 elsewhere.
+    With it R_t bootstraps at time limits as the critic targets do
+    (cfg.beta_returns = bootstrap), instead of being cut there."""
+    w, e = window.reward.shape
+    nxt = flat(window.next_obs)
+    v = jnp.mean(networks.critic_apply(agent.critic, nxt, networks.actor_apply(agent.actor, nxt)),
+                 axis=0).reshape(w, e)
+    cut = (window.done > 0) & (window.terminal <= 0)
+    return jnp.where(cut, v, 0.0)

@@ -136,6 +136,11 @@ class Config:
     beta_update_every: int | None = None
     """Beta updates when the pairs (env steps) of episodes finished since the last
     update reach this many (eq. 5's threshold; default: the max episode length)."""
+    beta_returns: str = "observed"
+    """R_t of eq. 5: observed (the paper: discounted rewards to the episode's end,
+    cut at a time limit, so R_t undershoots the critics' untruncated value near
+    it) or bootstrap (at a time limit, plus the discounted mean critic value of
+    the final state, as the critic targets bootstrap; not for sac)."""
     beta_check_every: int = 100
     """Env steps (per env) between checks whether a beta update is due."""
     alpha: float = 1.0
@@ -468,6 +473,11 @@ def validate(cfg: Config) -> None:
         raise ConfigError(f"loss={cfg.loss!r}: allowed: mse, huber")
     if not (0.0 <= cfg.eps_end <= 1.0 and 0.0 <= cfg.eps_start <= 1.0):
         raise ConfigError(f"eps_start={cfg.eps_start}, eps_end={cfg.eps_end}: must be in [0, 1]")
+    if cfg.beta_returns not in ("observed", "bootstrap"):
+        raise ConfigError(f"beta_returns={cfg.beta_returns!r}: allowed: observed, bootstrap")
+    if cfg.beta_returns == "bootstrap" and cfg.algo == "sac":
+        raise ConfigError("beta_returns=bootstrap with algo=sac: the soft value of the final "
+                          "state is not defined here; use observed")
     if cfg.beta_step not in ("literal", "normalized"):
         raise ConfigError(f"beta_step={cfg.beta_step!r}: allowed: literal, normalized")
     if cfg.devices != "auto" and not (cfg.devices.isdigit() and int(cfg.devices) > 0):

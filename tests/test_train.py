@@ -159,6 +159,50 @@ def test_beta_updates_fire_on_finished_pairs_oracle(soft):
                                atol=1e-5)
 
 
+def test_bootstrap_returns_add_the_final_state_value_at_time_limits():
+    """beta_returns=bootstrap: where a time limit cut an episode (done, not
+    terminal), R_t gains gamma^(T-t) V(s'_T), V the critics' mean at the
+    policy's action; terminations and `observed` returns stay cut. Plain loops."""
+    n_rows, gamma = 30, 0.99
+    d = episode_rows([[4, 7, 3], [6, 5]], n_rows, seed=2)
+    rng = np.random.default_rng(5)
+    terminal = d["done"] * (rng.random(d["done"].shape) < 0.5)  # half the ends are terminations
+    next_obs = rng.normal(size=d["obs"].shape).astype(np.float32)
+    for mode in ("observed", "bootstrap"):
+        cfg = resolve({**POINT, "num_envs": 2, "episode_length": 9, "beta_update_every": 30,
+                       "beta_check_every": 1, "warmup_steps": 64, "beta_returns": mode})
+        state = make_train(cfg).init(jax.random.PRNGKey(0))
+        agent = state.agent._replace(beta=beta_lib.init(0.5, 0))
+        buf = state.buffer
+        for t in range(n_rows):
+            buf = replay.add(buf, Transition(d["obs"][t], d["action"][t], d["reward"][t],
+                                             next_obs[t], terminal[t], d["done"][t]))
+        _, g = jax.jit(lambda a, b, cfg=cfg: beta_lib.maybe_update(a, b, cfg))(agent, buf)
+
+        def value(o):
+            a = networks.actor_apply(agent.actor, o[None])
+            return float(jnp.mean(networks.critic_apply(agent.critic, o[None], a)))
+
+        diffs = []
+        for e in range(2):
+            start = 0
+            for t in range(n_rows):
+                if not d["done"][t, e]:
+                    continue
+                for s_ in range(start, t + 1):
+                    ret = sum(gamma**k * d["reward"][s_ + k, e] for k in range(t - s_ + 1))
+                    if mode == "bootstrap" and terminal[t, e] == 0:
+                        ret += gamma ** (t - s_ + 1) * value(next_obs[t, e])
+                    q = networks.critic_apply(agent.critic, d["obs"][s_, e][None],
+                                              d["action"][s_, e][None])
+                    diffs.append(float(jnp.mean(q)) - ret)
+                start = t + 1
+        assert 0 < terminal.sum() < d["done"].sum() and cfg.beta_window_rows >= n_rows
+        assert float(g) == pytest.approx(np.mean(diffs), rel=1e-4, abs=1e-5), mode
+    with pytest.raises(ConfigError, match="beta_returns=bootstrap with algo=sac"):
+        resolve({**POINT, "algo": "sac", "beta_returns": "bootstrap"})
+
+
 def test_fixed_beta_never_moves_even_on_a_nan_gradient():
     """beta_lr = 0 (traced, as in a vmapped grid of beta settings): a NaN g
     (diverged critics) leaves beta, its scale and the update count as they were."""
