@@ -367,7 +367,6 @@ def run_training(cfg, argv, resume, folder, env, layout, main_process,
     writer = logio.MetricsWriter(folder, jax.process_index() if jax.process_count() > 1 else None,
                                  tensorboard=cfg.tensorboard)
     mine = parallel.own_seeds(layout)  # this process writes these seeds' rows
-    E = cfg.env_steps_per_chunk
     pending, bad = progress["pending"], NonFinite(progress["bad_seeds"])
     evals_since_ckpt, t_train = 0, time.perf_counter()
     interrupted = stopped = False
@@ -443,10 +442,19 @@ def run_training(cfg, argv, resume, folder, env, layout, main_process,
                 evals_since_ckpt = 0
             now = time.perf_counter()
             stopped = cfg.time_limit > 0 and now - t_train > cfg.time_limit
-            per_call = (now - t_train) / (c + 1 - first_call)
+            # the rate: env steps these calls trained (Config.eval_steps) over their
+            # time; the ETA: training steps left at that rate, plus each
+            # evaluation-only call left at the mean call time (an upper bound)
+            elapsed = now - t_train
+            done = steps_trained(c + 1) - steps_trained(first_call)
+            rate = done * cfg.seeds / max(elapsed, 1e-9)
+            per_call = elapsed / (c + 1 - first_call)
+            left_steps = steps_trained(cfg.num_calls) - steps_trained(c + 1)
+            left_drain = cfg.num_calls - max(c + 1, cfg.num_chunks)
+            eta = (left_steps * cfg.seeds / rate if rate > 0 else 0.0) + per_call * left_drain
             good = bad.shown(cfg.seeds)
             report.chunk(
-                steps_trained(c + 1), E * cfg.seeds / per_call, per_call * (cfg.num_calls - c - 1),
+                steps_trained(c + 1), rate, eta,
                 None if step is None else (step, curves[-1][good].mean(), curves[-1][good].std()),
                 float(np.mean(latest["beta"][good])), last=c == cfg.num_calls - 1 or stopped)
             if stopped:
