@@ -4,6 +4,9 @@ compiled program of (6 settings x seeds) members (jbtd3/grid.py).
     python experiments/beta_ablation.py --envs hopper,walker2d,halfcheetah,ant \
         seeds=10 num_envs=16 --out experiments/results/fig4
 
+On a discrete env (cartpole, acrobot, *_minatar) the members run bdqn's code
+path, beta=0 being clipped double DQN.
+
 Writes per env <out>/<env>/results.json (eval and beta curves per setting and
 seed, Table 1 statistics, compile and wall time, card), and <out>/fig4.png (one
 panel per env) with <out>/summary.md, both rebuilt after each env finishes.
@@ -16,10 +19,12 @@ from pathlib import Path
 
 import numpy as np
 
-from jbtd3 import grid, stats
+from jbtd3 import config, grid, stats
 
 SETTINGS = [("beta=0 (TD3 target)", 0.0, 0.0), ("beta=0.25", 0.25, 0.0), ("beta=0.5", 0.5, 0.0),
             ("beta=0.75", 0.75, 0.0), ("beta=1", 1.0, 0.0), ("learned", 0.5, 0.05)]
+# A discrete env runs bdqn's code path (grid.family): beta=0 is clipped double DQN.
+DISCRETE_SETTINGS = [("beta=0 (CDQN target)", 0.0, 0.0)] + SETTINGS[1:]
 
 
 def summarize(env, cfg, res, settings, command) -> tuple[dict, list[str]]:
@@ -43,8 +48,9 @@ def main(argv=None) -> int:
     table = ["| env | setting | max eval (mean +- std) | max of mean | final | final beta |",
              "|---" * 6 + "|"]
     for env, cfg in cfgs.items():
-        res = grid.run_grid(cfg, SETTINGS, cfg.seeds)
-        record, lines = summarize(env, cfg, res, SETTINGS, command)
+        settings = DISCRETE_SETTINGS if cfg.algo in config.DISCRETE_ALGOS else SETTINGS
+        res = grid.run_grid(cfg, settings, cfg.seeds)
+        record, lines = summarize(env, cfg, res, settings, command)
         records[env] = record
         table += lines
         text = grid.save(out, env, records, "Fig. 4 ablation", command, table, draw,

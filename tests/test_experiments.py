@@ -46,6 +46,28 @@ def test_beta_ablation_two_envs_one_table(tmp_path):
     assert (out / "fig4.png").is_file()
 
 
+def test_figure_scripts_run_bdqn_settings_on_a_discrete_env(tmp_path):
+    """Fig. 1 and Fig. 4 on cartpole: the members run bdqn's path (two Q nets),
+    named by the discrete settings; the bias probe restores gymnax states."""
+    small = ["total_steps=1500", "eval_every=750", "warmup_steps=300", "seeds=2",
+             "eval_episodes=2", "buffer_size=2000", "hidden=16,16"]
+    out = tmp_path / "fig1"
+    assert bias_script.main(["--envs", "cartpole", *small, "--probe-every", "1", "--pairs", "32",
+                             "--horizon", "50", "--out", str(out)]) == 0
+    rec = json.loads((out / "cartpole" / "results.json").read_text())
+    assert list(rec["settings"]) == [n for n, _, _ in bias_script.DISCRETE_SETTINGS]
+    assert rec["probe_steps"] == [750, 1500]
+    for s in rec["settings"].values():
+        true = np.array(s["true_return"])
+        # cartpole pays 1 per step: a discounted return of 1 to 50 steps
+        assert np.all((true >= 1.0) & (true <= (1 - 0.99**50) / 0.01 + 1e-4))
+    out4 = tmp_path / "fig4"
+    assert beta_ablation.main(["--envs", "cartpole", *small, "--out", str(out4)]) == 0
+    rec = json.loads((out4 / "cartpole" / "results.json").read_text())
+    assert list(rec["settings"])[0] == "beta=0 (CDQN target)"
+    assert np.array(rec["settings"]["beta=0.25"]["beta"]).max() == 0.25
+
+
 def test_beta_step_script(tmp_path):
     out = tmp_path / "bs"
     assert beta_step.main(["--envs", "point", *TINY, "--out", str(out)]) == 0
