@@ -122,7 +122,8 @@ def test_help_docs_come_from_the_source():
     assert cli_help.validated_choices()["physics"] == ("fast", "accurate")
     assert cli_help.presets("warmup_steps") == (
         "env: halfcheetah 10,000, ant 10,000, humanoid 10,000, cartpole 10,000, "
-        "acrobot 10,000")
+        "acrobot 10,000, breakout_minatar 5000, asterix_minatar 5000, "
+        "space_invaders_minatar 5000, freeway_minatar 5000")
     assert cli_help.allowed("tensorboard", "bool") == "{true, false}"
 
 
