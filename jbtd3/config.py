@@ -154,6 +154,11 @@ class Config:
     """Episodes per evaluation (run in parallel)."""
     episode_length: int = 1_000
     """Time limit of an episode (truncation: bootstraps, but ends the return)."""
+    reset_pool: int = 0
+    """0: a finished training episode restarts from a fresh env.reset (new noise
+    every time). N > 0: from one of N reset states drawn once per seed at the
+    start (uniformly at random), so the step program holds no reset: a speed
+    lever that limits the initial states to N samples."""
     physics: str = "fast"
     """MJX solver preset: fast (per-env validated settings) or accurate (Brax's)."""
     out: str = ""
@@ -343,7 +348,7 @@ _POSITIVE = ("seeds", "total_steps", "num_envs", "batch_size", "buffer_size",
              "policy_delay", "beta_update_every", "beta_check_every", "eval_every",
              "eval_episodes", "episode_length", "alpha", "target_every")
 _NONNEG = ("checkpoint_every", "time_limit", "warmup_steps", "lr", "beta_lr", "tau",
-           "expl_noise", "policy_noise", "noise_clip", "conv")
+           "expl_noise", "policy_noise", "noise_clip", "conv", "reset_pool")
 
 
 def _convert(name: str, text: str):

@@ -48,6 +48,9 @@ class EnvCarry(NamedTuple):
     obs: jax.Array  # [E, O]
     t: jax.Array  # [E], int32: steps into the current episode
     ep_return: jax.Array  # [E], undiscounted return so far
+    # (state, obs) with leaves [P, ...]: reset states drawn once (cfg.reset_pool),
+    # from which finished episodes restart; None: a fresh env.reset each time.
+    pool: Any = None
 
 
 class Env(NamedTuple):
@@ -289,16 +292,23 @@ def _select(mask, a, b):
     )
 
 
-def vector_reset(env: Env, key: jax.Array, num_envs: int) -> EnvCarry:
+def vector_reset(env: Env, key: jax.Array, num_envs: int, pool_size: int = 0) -> EnvCarry:
+    """num_envs fresh envs; with pool_size P > 0 also P reset states (fresh noise
+    each) that `auto_reset` then restarts finished episodes from."""
+    pool = None
+    if pool_size:
+        key, k_pool = jax.random.split(key)
+        pool = jax.vmap(env.reset)(jax.random.split(k_pool, pool_size))
     state, obs = jax.vmap(env.reset)(jax.random.split(key, num_envs))
     zeros = jnp.zeros((num_envs,), jnp.float32)
-    return EnvCarry(state, obs, jnp.zeros((num_envs,), jnp.int32), zeros)
+    return EnvCarry(state, obs, jnp.zeros((num_envs,), jnp.int32), zeros, pool)
 
 
 def auto_reset(env: Env, episode_length: int, carry: EnvCarry, action, stepped, key,
                store_sim: bool = False):
     """Turn E raw env steps `stepped` = (state, obs, reward, terminated) into
-    transitions, resetting finished envs with fresh noise. With `store_sim` the
+    transitions, resetting finished envs with fresh noise (or from the carry's
+    pool of reset states, `vector_reset(pool_size=)`). With `store_sim` the
     transitions carry the simulator state behind their obs (Transition.sim).
 
     Returns the new carry, the E transitions (with the true s' and separate
@@ -310,13 +320,19 @@ def auto_reset(env: Env, episode_length: int, carry: EnvCarry, action, stepped, 
     terminated = terminated.astype(jnp.float32)
     done = jnp.maximum(terminated, (t >= episode_length).astype(jnp.float32))
     ep_return = carry.ep_return + reward
-    fresh_state, fresh_obs = jax.vmap(env.reset)(jax.random.split(key, action.shape[0]))
+    if carry.pool is None:
+        fresh_state, fresh_obs = jax.vmap(env.reset)(jax.random.split(key, action.shape[0]))
+    else:  # uniform draws from the pool: no env.reset in the step
+        size = jax.tree_util.tree_leaves(carry.pool)[0].shape[0]
+        idx = jax.random.randint(key, (action.shape[0],), 0, size)
+        fresh_state, fresh_obs = jax.tree_util.tree_map(lambda x: x[idx], carry.pool)
     is_done = done > 0
     new = EnvCarry(
         state=_select(is_done, fresh_state, state),
         obs=jnp.where(is_done[:, None], fresh_obs, next_obs),
         t=jnp.where(is_done, 0, t),
         ep_return=jnp.where(is_done, 0.0, ep_return),
+        pool=carry.pool,
     )
     sim = jax.vmap(env.sim_state)(carry.state) if store_sim else None
     tr = Transition(carry.obs, action, reward, next_obs, terminated, done, sim)

@@ -83,7 +83,7 @@ def make_train(cfg, env: envs_lib.Env | None = None) -> Trainer:
     def init(key) -> TrainState:
         k_agent, k_env, k_eval, k_key = jax.random.split(key, 4)
         agent = algo.init(k_agent, env.obs_size, env.action_size, cfg, env.grid)
-        env_carry = envs_lib.vector_reset(env, k_env, n_env)
+        env_carry = envs_lib.vector_reset(env, k_env, n_env, cfg.reset_pool)
         zeros = jnp.zeros((n_env,), jnp.float32)
         sim = jax.vmap(env.sim_state)(env_carry.state) if cfg.store_sim_state else None
         row = Transition(env_carry.obs, jnp.zeros((n_env, env.action_size)), zeros,
@@ -123,9 +123,13 @@ def make_train(cfg, env: envs_lib.Env | None = None) -> Trainer:
                 cfg.store_sim_state,
             )
             buffer = replay.add(state.buffer, tr._replace(bonus=bonus), skip=drain)
+            # (the reset pool never changes: kept out of the select, which would
+            # copy it at every step)
+            kept = jax.tree_util.tree_map(lambda o, n: jnp.where(drain, o, n),
+                                          state.env._replace(pool=None),
+                                          env_carry._replace(pool=None))
             state = state._replace(
-                env=jax.tree_util.tree_map(lambda o, n: jnp.where(drain, o, n), state.env,
-                                           env_carry),
+                env=kept._replace(pool=state.env.pool),
                 buffer=buffer,
                 eval=ev.slots_absorb(state.eval, eval_out, cfg.episode_length),
             )

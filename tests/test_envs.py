@@ -101,3 +101,46 @@ def test_brax_hopper_adapter_true_terminal_obs():
             return
         carry = new
     pytest.fail("hopper never terminated under random actions")
+
+
+def test_reset_pool_restarts_from_its_states_only():
+    """reset_pool=P: finished envs restart from one of the P states drawn at the
+    start (uniform draws), the pool itself never changes, and the default
+    (no pool) draws fresh resets."""
+    env = envs.make_env("point")
+    carry = envs.vector_reset(env, jax.random.PRNGKey(0), 8, pool_size=3)
+    pool_obs = np.asarray(carry.pool[1])
+    assert pool_obs.shape == (3, 4)
+    seen = set()
+    for t in range(30):
+        action = jnp.zeros((8, 2))
+        stepped = jax.vmap(env.step)(carry.state, action)
+        before = carry.pool
+        carry, tr, _ = envs.auto_reset(env, 3, carry, action, stepped, jax.random.PRNGKey(t))
+        assert carry.pool is before
+        if t % 3 == 2:  # every env hit the 3-step limit: all restarted from the pool
+            for o in np.asarray(carry.obs):
+                hits = np.where(np.all(np.isclose(pool_obs, o), axis=1))[0]
+                assert len(hits) == 1
+                seen.add(int(hits[0]))
+    assert seen == {0, 1, 2}
+    fresh = envs.vector_reset(env, jax.random.PRNGKey(0), 8)
+    assert fresh.pool is None
+
+
+def test_reset_pool_trains_and_changes_the_restarts():
+    from jbtd3 import resolve
+    from jbtd3.train import make_train
+
+    base = {"env": "pendulum", "total_steps": 600, "eval_every": 300, "warmup_steps": 200,
+            "eval_episodes": 2, "episode_length": 50}
+    out = {}
+    for pool in (0, 16):
+        cfg = resolve({**base, "reset_pool": pool})
+        state, res = jax.jit(make_train(cfg).train)(jax.random.PRNGKey(0))
+        assert np.all(np.isfinite(res["eval_returns"]))
+        out[pool] = (state, res)
+    assert out[0][0].env.pool is None
+    assert out[16][0].env.pool[1].shape == (16, 3)
+    # the pool changes where episodes restart, so training differs
+    assert not np.allclose(out[0][1]["eval_returns"], out[16][1]["eval_returns"])

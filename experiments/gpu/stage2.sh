@@ -4,7 +4,7 @@
 #   bash experiments/gpu/stage2.sh split     base / command buffers / env only / 32 envs / 1 eval episode
 #   bash experiments/gpu/stage2.sh withpeer  rejax's TD3 at 10 seeds first (stage 1's peer row),
 #       then ours at num_envs=1 and the split rows, for a session with one call
-#   bash experiments/gpu/stage2.sh second    rejax and ours at 1 seed, 1 eval episode, 64 envs
+#   bash experiments/gpu/stage2.sh second    rejax and ours at 1 seed, reset pool, 1 eval episode, 64 envs
 # Each bench row is one compile (~1 min on an H100) and 4 timed chunks. Packs
 # /tmp/res into $OUT/results.tgz after every row, so a time-out keeps what finished.
 set -u
@@ -38,6 +38,8 @@ if [ "$mode" = second ]; then  # the rest of stage 1's peer rows, then more of t
   pack
   python3 experiments/bench.py env=hopper --seeds 1 --chunks 2 num_envs=1 eval_every=2000 --out $R/e1_seed1.json 2>&1 | quiet | tail -3 | tee $R/e1_seed1.log
   pack
+  row e1_pool num_envs=1 eval_every=2000 reset_pool=1000 --chunks 2
+  row e16_pool num_envs=16 reset_pool=1000
   row e16_ev1 num_envs=16 eval_episodes=1
   row e64_base num_envs=64
 fi
