@@ -138,8 +138,8 @@ class Config:
     update reach this many (eq. 5's threshold; default: the max episode length)."""
     beta_returns: str = "observed"
     """R_t of eq. 5: observed (the paper: discounted rewards to the episode's end,
-    cut at a time limit, so R_t undershoots the critics' untruncated value near
-    it) or bootstrap (at a time limit, plus the discounted mean critic value of
+    cut at a time limit, so near it R_t lacks the tail the critics' untruncated
+    value includes) or bootstrap (at a time limit, plus the discounted mean critic value of
     the final state, as the critic targets bootstrap; not for sac)."""
     beta_check_every: int = 100
     """Env steps (per env) between checks whether a beta update is due."""
