@@ -48,10 +48,12 @@ ARCHS = {
 # frames, epsilon 1 -> 0.1 over the next 100k, hard target copy every 1000
 # updates, Huber loss, one update per frame. Episodes end at game over; the
 # time limit is only a cap (freeway's own clock is 2500 frames), and truncation
-# bootstraps.
+# bootstraps. bdqn checks for a beta update every 1,000 steps, not 100: each check
+# runs the conv nets over a window of about two episode caps.
 _MINATAR = dict(arch="minatar", total_steps=5_000_000, eval_every=100_000,
                 episode_length=10_000, buffer_size=100_000, warmup_steps=5_000, eps_end=0.1,
-                eps_decay_steps=105_000, target_every=1_000, loss="huber")
+                eps_decay_steps=105_000, target_every=1_000, loss="huber",
+                beta_check_every=1_000)
 # Paper protocol per env (docs/algorithm.md 2).
 ENV_PRESETS = {
     "halfcheetah": dict(warmup_steps=10_000),
@@ -158,7 +160,8 @@ class Config:
     """0: a finished training episode restarts from a fresh env.reset (new noise
     every time). N > 0: from one of N reset states drawn once per seed at the
     start (uniformly at random), so the step program holds no reset: a speed
-    lever that limits the initial states to N samples."""
+    lever that limits the initial states to N samples; Brax and toy envs only (a
+    gymnax state carries its PRNG key, which a pool would replay)."""
     physics: str = "fast"
     """MJX solver preset: fast (per-env validated settings) or accurate (Brax's)."""
     out: str = ""
@@ -478,6 +481,10 @@ def validate(cfg: Config) -> None:
         raise ConfigError(f"loss={cfg.loss!r}: allowed: mse, huber")
     if not (0.0 <= cfg.eps_end <= 1.0 and 0.0 <= cfg.eps_start <= 1.0):
         raise ConfigError(f"eps_start={cfg.eps_start}, eps_end={cfg.eps_end}: must be in [0, 1]")
+    if cfg.reset_pool and cfg.env in DISCRETE_ENVS:
+        raise ConfigError(f"reset_pool={cfg.reset_pool} with env={cfg.env!r}: a gymnax state "
+                          "carries its PRNG key, so pooled restarts would replay the same "
+                          "random stream; reset_pool is for Brax and the toy envs")
     if cfg.beta_returns not in ("observed", "bootstrap"):
         raise ConfigError(f"beta_returns={cfg.beta_returns!r}: allowed: observed, bootstrap")
     if cfg.beta_returns == "bootstrap" and cfg.algo == "sac":

@@ -10,6 +10,8 @@ run from its checkpoint; `resume=<folder> total_steps=N` extends it to N steps.
 
 from __future__ import annotations
 
+import dataclasses
+
 import signal
 import sys
 import time
@@ -68,7 +70,10 @@ class Resume(NamedTuple):
 
 
 def _same(value, recorded) -> bool:
-    return (list(value) if isinstance(value, tuple) else value) == recorded
+    def norm(x):
+        return list(x) if isinstance(x, (tuple, list)) else x
+
+    return norm(value) == norm(recorded)
 
 
 def load_config(argv):
@@ -87,13 +92,16 @@ def load_config(argv):
         rec = logio.read_config(folder)
     except logio.RunFolderError as e:
         raise config.ConfigError(str(e)) from None
+    old = config.from_record(rec)
+    # compared with the run's resolved config, so a key newer than the run folder
+    # counts at the value the run used (its default)
+    recorded = dataclasses.asdict(old)
     changed = sorted(k for k in set(overrides) - set(config.RESUME_KEYS)
-                     if not _same(overrides[k], rec.get(k)))
+                     if not _same(overrides[k], recorded.get(k)))
     if changed:
         keys = ", ".join(config.RESUME_KEYS)
         raise config.ConfigError(f"{changed[0]}: only {keys} go with resume= "
-                                 f"(the run has {changed[0]}={rec.get(changed[0])!r})")
-    old = config.from_record(rec)
+                                 f"(the run has {changed[0]}={recorded.get(changed[0])!r})")
     cfg = config.from_record(rec, {k: v for k, v in overrides.items()
                                    if k in config.RESUME_KEYS and k != "resume"})
     extended = cfg.eval_steps != old.eval_steps

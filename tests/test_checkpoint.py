@@ -171,3 +171,20 @@ def test_extend_a_checkpoint_written_after_the_drain(tmp_path):
     assert sorted((x["seed"], x["env_step"]) for x in rows) == [
         (s, t) for s in (0, 1) for t in range(0, 901, 30)]
     assert all(np.isfinite(x["critic_loss"]) for x in rows if x["env_step"] > 600)
+
+
+def test_resume_of_a_run_older_than_a_key(tmp_path):
+    """A config.json written before a key existed: passing that key at its default
+    with resume= is accepted (the run used the default), another value is refused."""
+    run = tmp_path / "run"
+    assert cli(*EXT, "total_steps=300", f"out={run}").returncode == 0
+    rec = json.loads((run / "config.json").read_text())
+    for key in ("reset_pool", "beta_returns", "conv", "optimizer"):
+        rec.pop(key)
+    (run / "config.json").write_text(json.dumps(rec))
+    r = cli(f"resume={run}", "reset_pool=3")
+    assert r.returncode == 2 and "(the run has reset_pool=0)" in r.stderr
+    r = cli(f"resume={run}", "total_steps=360", "reset_pool=0", "beta_returns=observed",
+            "optimizer=adam", "progress=off")
+    assert r.returncode == 0, r.stderr
+    assert max(x["env_step"] for x in logio.read_metrics(run)) == 360

@@ -115,9 +115,8 @@ def test_reset_pool_restarts_from_its_states_only():
     for t in range(30):
         action = jnp.zeros((8, 2))
         stepped = jax.vmap(env.step)(carry.state, action)
-        before = carry.pool
         carry, tr, _ = envs.auto_reset(env, 3, carry, action, stepped, jax.random.PRNGKey(t))
-        assert carry.pool is before
+        np.testing.assert_array_equal(carry.pool[1], pool_obs)  # the pool never changes
         if t % 3 == 2:  # every env hit the 3-step limit: all restarted from the pool
             for o in np.asarray(carry.obs):
                 hits = np.where(np.all(np.isclose(pool_obs, o), axis=1))[0]

@@ -110,12 +110,18 @@ def test_bench_keeps_its_output_format(tmp_path):
     """experiments/gpu/stage1.sh reads bench's JSON and Markdown."""
     out = tmp_path / "bench.json"
     assert bench.main(["env=point", "warmup_steps=300", "eval_every=500", "--seeds", "2",
-                       "--chunks", "2", "--out", str(out)]) == 0
+                       "--chunks", "2", "--hlo", "--out", str(out)]) == 0
     rec = json.loads(out.read_text())
-    assert set(rec) == {"device", "jax", "command", "config", "rows"}
+    assert set(rec) == {"device", "jax", "command", "xla_flags", "config", "rows"}
     (row,) = rec["rows"]
     assert row["seeds"] == 2 and row["finite"] and len(row["chunk_s"]) == 2
-    assert {"compile_s", "env_steps_per_s_per_seed", "env_steps_per_s_total",
-            "updates_per_s_total", "us_per_update_step", "est_1M_steps_s"} <= set(row)
+    assert {"compile_s", "lower_s", "xla_compile_s", "env_steps_per_s_per_seed",
+            "env_steps_per_s_total", "updates_per_s_total", "us_per_update_step",
+            "est_1M_steps_s"} <= set(row)
+    assert row["lower_s"] + row["xla_compile_s"] <= row["compile_s"]
+    # --hlo: the loop bodies are the computations with the most launch-sized ops
+    top = row["hlo"]["top"]
+    assert top and top[0]["ops"] >= top[-1]["ops"] > 0
+    assert top[0]["ops"] == top[0]["fusion"] + top[0]["custom-call"] + top[0]["other"]
     md = (tmp_path / "bench.md").read_text().splitlines()
     assert md[2].startswith("| seeds | compile s |") and md[4].startswith("| 2 | ")

@@ -134,10 +134,13 @@ def test_minatar_preset_and_errors():
     assert (cfg.buffer_size, cfg.warmup_steps, cfg.eps_end, cfg.eps_decay_steps) == (
         100_000, 5_000, 0.1, 105_000)
     assert (cfg.target_every, cfg.loss, cfg.total_steps) == (1_000, "huber", 5_000_000)
+    assert cfg.beta_check_every == 1_000
     assert resolve({"env": "freeway_minatar", "algo": "dqn"}).episode_length == 2_500
     assert resolve({"env": "cartpole", "algo": "dqn"}).optimizer == "adam"
     with pytest.raises(ConfigError, match="needs grid observations"):
         resolve({"env": "cartpole", "algo": "dqn", "conv": 8})
+    with pytest.raises(ConfigError, match="replay the same random stream"):
+        resolve({"env": "asterix_minatar", "algo": "dqn", "reset_pool": 100})
     with pytest.raises(ConfigError, match="optimizer='sgd'"):
         resolve({"env": "cartpole", "algo": "dqn", "optimizer": "sgd"})
     # an MLP on the flat grid is allowed (conv=0)
@@ -151,7 +154,8 @@ def test_jit_vmap_train_minatar_two_seeds():
     cfg = resolve({"env": "breakout_minatar", "algo": "bdqn", "total_steps": 600,
                    "eval_every": 300, "warmup_steps": 200, "buffer_size": 1_000,
                    "eval_episodes": 2, "episode_length": 100, "hidden": (16,), "conv": 4,
-                   "target_every": 50, "beta_update_every": 50})
+                   "target_every": 50, "beta_update_every": 50,
+                   "beta_check_every": 50})
     state, out = jax.jit(jax.vmap(make_train(cfg).train))(
         jax.random.split(jax.random.PRNGKey(0), 2))
     assert out["eval_returns"].shape == (2, cfg.num_chunks + 1, 2)
