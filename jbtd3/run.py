@@ -11,7 +11,6 @@ run from its checkpoint; `resume=<folder> total_steps=N` extends it to N steps.
 from __future__ import annotations
 
 import dataclasses
-
 import signal
 import sys
 import time

@@ -55,7 +55,6 @@ class RMSPropState(NamedTuple):
 # object per optimizer serves every lr.
 _OPT = _adam(0.0)
 _RMS = _rmsprop(0.0)
-OPTIMIZERS = ("adam", "rmsprop")
 
 
 def opt_init(cfg, params):

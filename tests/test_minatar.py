@@ -186,7 +186,7 @@ def test_gymnax_restore_steps_exactly_as_the_original(name):
     assert sim.dtype == jnp.float32 and sim.ndim == 1
     twin, twin_obs = jax.jit(env.restore)(sim)
     np.testing.assert_array_equal(twin_obs, obs)
-    for t in range(20):
+    for _ in range(20):
         a = jax.nn.one_hot(rng.integers(env.action_size), env.action_size)
         state, obs, r, term = step(state, a)
         twin, twin_obs, r2, term2 = step(twin, a)
