@@ -12,7 +12,9 @@ Writes <out>/<env>/results.json, <out>/summary.md and <out>/fig1.png, rebuilt
 after each env. A probe also runs after the last training chunk, so the last
 column of the summary is the end of training. algo is BTD3's code path (the
 settings give beta); SAC's soft Q would not compare with these returns. On a
-discrete env (cartpole, acrobot, *_minatar) it is bdqn's: beta=1, 0 and learned.
+discrete env (cartpole, acrobot, *_minatar) it is bdqn's: beta=1, 0 and learned,
+and two more programs run the one-net baselines dqn (max target) and ddqn (online
+argmax), the over-estimating end the question "does bdqn sit between?" needs.
 """
 
 from __future__ import annotations
@@ -31,6 +33,17 @@ SETTINGS = [("DDPG-style (beta=1)", 1.0, 0.0), ("TD3 (beta=0)", 0.0, 0.0),
 # two nets), beta=0 clipped double DQN.
 DISCRETE_SETTINGS = [("own target (beta=1)", 1.0, 0.0), ("CDQN (beta=0)", 0.0, 0.0),
                      ("BDQN (learned beta)", 0.5, 0.05)]
+# ... and the one-net baselines, each its own program (beta plays no role there).
+DISCRETE_BASELINES = [("dqn", [("DQN (one net, max)", 1.0, 0.0)]),
+                      ("ddqn", [("DDQN (one net, online argmax)", 1.0, 0.0)])]
+
+
+def groups(args, env, cfg):
+    """[(Config, settings)]: one compiled program each. Raises config.ConfigError."""
+    if cfg.algo not in config.DISCRETE_ALGOS:
+        return [(cfg, SETTINGS)]
+    return [(grid.config_for(args, env, algo), settings)
+            for algo, settings in DISCRETE_BASELINES] + [(cfg, DISCRETE_SETTINGS)]
 
 
 def main(argv=None) -> int:
@@ -43,21 +56,35 @@ def main(argv=None) -> int:
         print("fig1_bias: error: --probe-every, --pairs and --horizon must be positive",
               file=sys.stderr)
         return 2
+    try:
+        plan = {env: groups(args, env, cfg) for env, cfg in cfgs.items()}
+    except config.ConfigError as e:
+        print(f"fig1_bias: error: {e}", file=sys.stderr)
+        return 2
     out = Path(args.out)
     command = grid.command("fig1_bias.py", argv)
     records = {}
     lines = ["| env | setting | final estimate (mean of critics) | min of critics | true return "
              "| bias (mean - true) |", "|---" * 6 + "|"]
-    for env, cfg in cfgs.items():
-        settings = DISCRETE_SETTINGS if cfg.algo in config.DISCRETE_ALGOS else SETTINGS
-        res = grid.run_grid(cfg, settings, cfg.seeds, args.probe_every, args.pairs, args.horizon)
-        rec = grid.record(env, cfg, res, command, pairs=args.pairs, horizon=args.horizon)
-        for i, (name, _, _) in enumerate(settings):
-            s = {k: res[k][i].tolist() for k in ("q_mean", "q_min", "true_return")}
-            s["eval"] = res["eval"][i].tolist()
-            rec["settings"][name] = s
-            qm, qn, tr = (res[k][i][:, -1].mean() for k in ("q_mean", "q_min", "true_return"))
-            lines.append(f"| {env} | {name} | {qm:.1f} | {qn:.1f} | {tr:.1f} | {qm - tr:+.1f} |")
+    for env, progs in plan.items():
+        rec = None
+        for cfg, settings in progs:
+            res = grid.run_grid(cfg, settings, cfg.seeds, args.probe_every, args.pairs,
+                                args.horizon)
+            if rec is None:
+                rec = grid.record(env, cfg, res, command, pairs=args.pairs, horizon=args.horizon)
+                rec.update(programs=0, members=0, compile_s=0.0, wall_s=0.0)
+            rec["programs"] += 1
+            for k in ("members", "compile_s", "wall_s"):
+                rec[k] += res[k]
+            for i, (name, _, _) in enumerate(settings):
+                s = {k: res[k][i].tolist() for k in ("q_mean", "q_min", "true_return")}
+                s["eval"] = res["eval"][i].tolist()
+                s["algo"] = cfg.algo
+                rec["settings"][name] = s
+                qm, qn, tr = (res[k][i][:, -1].mean() for k in ("q_mean", "q_min", "true_return"))
+                lines.append(f"| {env} | {name} | {qm:.1f} | {qn:.1f} | {tr:.1f} "
+                             f"| {qm - tr:+.1f} |")
         records[env] = rec
         text = grid.save(out, env, records, "Fig. 1 bias probe", command, lines, draw,
                          "fig1.png")

@@ -58,7 +58,15 @@ def parse(argv, description: str, default_out: str, **extra):
     out = Path(args.out)
     if out.exists() and (not out.is_dir() or any(out.iterdir())) and not args.force:
         fail(f"{out} exists and is not empty (use --force to write into it)")
+    args.overrides = over
     return args, cfgs
+
+
+def config_for(args, env: str, algo: str):
+    """The Config of `env` with the command line's overrides and another code path
+    `algo` (a figure script that compares algorithms, not only beta settings).
+    Raises config.ConfigError."""
+    return config.resolve({**args.overrides, "env": env, "algo": algo, **extra_overrides(args)})
 
 
 def family(env: str) -> dict:

@@ -55,7 +55,12 @@ def test_figure_scripts_run_bdqn_settings_on_a_discrete_env(tmp_path):
     assert bias_script.main(["--envs", "cartpole", *small, "--probe-every", "1", "--pairs", "32",
                              "--horizon", "50", "--out", str(out)]) == 0
     rec = json.loads((out / "cartpole" / "results.json").read_text())
-    assert list(rec["settings"]) == [n for n, _, _ in bias_script.DISCRETE_SETTINGS]
+    baselines = [n for _, group in bias_script.DISCRETE_BASELINES for n, _, _ in group]
+    assert list(rec["settings"]) == baselines + [n for n, _, _ in bias_script.DISCRETE_SETTINGS]
+    assert [s["algo"] for s in rec["settings"].values()] == ["dqn", "ddqn"] + ["bdqn"] * 3
+    assert rec["programs"] == 3 and rec["members"] == 10
+    one_net = rec["settings"][baselines[0]]
+    assert one_net["q_mean"] == one_net["q_min"]  # one net: its mean is its min
     assert rec["probe_steps"] == [750, 1500]
     for s in rec["settings"].values():
         true = np.array(s["true_return"])
