@@ -9,12 +9,16 @@ Any key=value is a Config override. Each seed count compiles its own program,
 built as `jbtd3.run` builds it (`parallel.programs`, seeds sharded over
 `devices=`, keys from `parallel.seed_keys`, so seed i is the CLI's seed i); the
 first chunk call is excluded from the timing, then `--chunks` training chunks are
-timed. Writes JSON and a Markdown table.
+timed. Writes JSON and a Markdown table. `--dump DIR` also writes, per seed count,
+the compiled chunk's optimized HLO (`chunk_s{N}.hlo.txt.gz`) and a profile of one
+more chunk call (`profile_s{N}/`, with a Perfetto `*.trace.json.gz`), untimed;
+`experiments/kernels.py DIR` splits that chunk's device time by source op.
 """
 
 from __future__ import annotations
 
 import argparse
+import gzip
 import json
 import os
 import re
@@ -60,7 +64,7 @@ def hlo_stats(text: str, top: int = 6) -> dict:
             "top": [{"name": n, "ops": t, **c} for t, n, c in ranked]}
 
 
-def bench_one(cfg, seeds: int, chunks: int, hlo_wanted: bool = False) -> dict:
+def bench_one(cfg, seeds: int, chunks: int, hlo_wanted: bool = False, dump: str = "") -> dict:
     trainer = make_train(cfg)
     layout = parallel.make_layout(seeds, parallel.resolve_devices(cfg.devices))
     t0 = time.perf_counter()
@@ -73,7 +77,12 @@ def bench_one(cfg, seeds: int, chunks: int, hlo_wanted: bool = False) -> dict:
     chunk = lowered.compile()
     t3 = time.perf_counter()
     compile_s = t3 - t0
-    hlo = hlo_stats(chunk.as_text() or "") if hlo_wanted else {}
+    text = (chunk.as_text() or "") if hlo_wanted or dump else ""
+    hlo = hlo_stats(text) if hlo_wanted else {}
+    if dump:
+        os.makedirs(dump, exist_ok=True)
+        with gzip.open(os.path.join(dump, f"chunk_s{seeds}.hlo.txt.gz"), "wt") as f:
+            f.write(text)
     state, _, ret = chunk(state, np.int32(0))
     jax.block_until_ready(ret)
     times = []
@@ -82,6 +91,11 @@ def bench_one(cfg, seeds: int, chunks: int, hlo_wanted: bool = False) -> dict:
         state, m, ret = chunk(state, np.int32(c))
         jax.block_until_ready(ret)
         times.append(time.perf_counter() - t)
+    if dump:  # one more learning chunk, profiled (not timed: tracing slows it)
+        with jax.profiler.trace(os.path.join(dump, f"profile_s{seeds}"),
+                                create_perfetto_trace=True):
+            state, m, ret = chunk(state, np.int32(chunks + 1))
+            jax.block_until_ready(ret)
     # chunk 1 contains the warm-up: report the median of the learning chunks
     dt = float(np.median(times[1:] if len(times) > 1 else times))
     steps = cfg.env_steps_per_chunk
@@ -117,6 +131,8 @@ def main(argv=None) -> int:
     p.add_argument("--out", default="")
     p.add_argument("--hlo", action="store_true",
                    help="count launch-sized ops per computation of the compiled chunk")
+    p.add_argument("--dump", default="",
+                   help="folder for the optimized HLO and a profile of one chunk call")
     args, rest = p.parse_known_args(argv)
     try:
         cfg = config.resolve(config.parse_overrides(rest))
@@ -127,7 +143,7 @@ def main(argv=None) -> int:
     dev = jax.devices()[0].device_kind
     rows = []
     for s in args.seeds:
-        r = bench_one(cfg, s, args.chunks, args.hlo)
+        r = bench_one(cfg, s, args.chunks, args.hlo, args.dump)
         rows.append(r)
         print(f"{dev} {cfg.env} {cfg.algo} arch={cfg.arch} num_envs={cfg.num_envs} seeds={s:4d}: "
               f"compile {r['compile_s']:5.1f} s, {r['env_steps_per_s_per_seed']:9,.0f} steps/s "

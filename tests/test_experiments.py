@@ -130,3 +130,61 @@ def test_bench_keeps_its_output_format(tmp_path):
     assert top[0]["ops"] == top[0]["fusion"] + top[0]["custom-call"] + top[0]["other"]
     md = (tmp_path / "bench.md").read_text().splitlines()
     assert md[2].startswith("| seeds | compile s |") and md[4].startswith("| 2 | ")
+
+
+HLO = """HloModule m
+
+%body.1 (p: f32[2]) -> f32[2] {
+  %p = f32[2] parameter(0)
+  %loop_add_fusion.3 = f32[2] fusion(%p), kind=kLoop, calls=%f, metadata={op_name="jit(chunk)/adam/add"}
+  %custom-call.7 = f32[2] custom-call(%p), custom_call_target="__cublas$gemm", metadata={op_name="jit(chunk)/transpose(jvp(critic))/dot_general"}
+  ROOT %t = f32[2] tuple(%loop_add_fusion.3)
+}
+
+ENTRY %main.9 (a: f32[2]) -> f32[2] {
+  %a = f32[2] parameter(0)
+  %while.2 = f32[2] while(%a), condition=%c, body=%body.1
+  ROOT %gather_fusion.5 = f32[2] fusion(%while.2), kind=kLoop, metadata={op_name="jit(chunk)/sample/gather"}
+}
+"""
+
+
+def test_kernels_split_joins_gpu_events_to_hlo_instructions():
+    """A hand-made HLO module and GPU-style trace: kernels named with '_' for the
+    instruction's last '.', or by args.hlo_op; host events and the while's own
+    event are not counted."""
+    import kernels
+
+    table = kernels.parse_hlo(HLO)
+    assert table["loop_add_fusion.3"][:2] == ("body.1", "fusion")
+    assert table["gather_fusion.5"][0] == "main.9"
+    trace = {"traceEvents": [
+        {"ph": "M", "name": "process_name", "pid": 1, "args": {"name": "/host:CPU"}},
+        {"ph": "M", "name": "process_name", "pid": 2, "args": {"name": "/device:GPU:0"}},
+        {"ph": "X", "pid": 1, "name": "loop_add_fusion_3", "dur": 100.0},  # host: ignored
+        {"ph": "X", "pid": 2, "name": "loop_add_fusion_3", "dur": 2.0},
+        {"ph": "X", "pid": 2, "name": "loop_add_fusion_3", "dur": 3.0},
+        {"ph": "X", "pid": 2, "name": "sm90_xmma_gemm", "dur": 7.0, "args": {"hlo_op": "custom-call.7"}},
+        {"ph": "X", "pid": 2, "name": "gather_fusion_5", "dur": 11.0},
+        {"ph": "X", "pid": 2, "name": "while_2", "dur": 50.0},  # container: not counted
+    ]}
+    res = kernels.split(kernels.device_events(trace), table)
+    assert res["computations"] == {"body.1": [12.0, 3], "main.9": [11.0, 1]}
+    assert res["buckets"] == {"optimizer + Polyak (add/mul/div/sqrt)": [5.0, 2],
+                              "matmul": [7.0, 1], "replay gather": [11.0, 1]}
+
+
+def test_bench_dump_feeds_the_kernel_split(tmp_path):
+    import kernels
+
+    d = tmp_path / "dump"
+    assert bench.main(["env=point", "warmup_steps=300", "eval_every=500", "--seeds", "1",
+                       "--chunks", "1", "--dump", str(d)]) == 0
+    assert (d / "chunk_s1.hlo.txt.gz").is_file()
+    out = tmp_path / "k.md"
+    assert kernels.main([str(d), "--out", str(out)]) == 0
+    res = json.loads(out.with_suffix(".json").read_text())
+    assert res["events"] > 0
+    total = sum(v[0] for v in res["computations"].values())
+    assert total > 0 and abs(sum(v[0] for v in res["buckets"].values()) - total) < 1e-6 * total
+    assert kernels.main([str(tmp_path)]) == 2  # no dump there: one-line error

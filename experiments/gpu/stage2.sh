@@ -5,6 +5,8 @@
 #   bash experiments/gpu/stage2.sh withpeer  rejax's TD3 at 10 seeds first (stage 1's peer row),
 #       then ours at num_envs=1 and the split rows, for a session with one call
 #   bash experiments/gpu/stage2.sh second    rejax and ours at 1 seed, reset pool, 1 eval episode, 64 envs
+#   bash experiments/gpu/stage2.sh profile   device time per loop body and source op (bench --dump,
+#       then experiments/kernels.py on the device: the raw profile stays there), num_envs 16 and 1
 # Each bench row is one compile (~1 min on an H100) and 4 timed chunks. Packs
 # /tmp/res into $OUT/results.tgz after every row, so a time-out keeps what finished.
 source "$(dirname "$0")/common.sh"
@@ -35,6 +37,14 @@ if [ "$mode" = second ]; then  # the rest of stage 1's peer rows, then more of t
   row e16_pool num_envs=16 reset_pool=1000
   row e16_ev1 num_envs=16 eval_episodes=1
   row e64_base num_envs=64
+fi
+if [ "$mode" = profile ]; then  # short chunks (eval_every 800): a profile of ~50 iterations
+  for e in 16 1; do
+    $B num_envs=$e eval_every=800 --chunks 2 --dump $R/dump_e$e --out $R/prof_e$e.json 2>&1 | quiet | tail -2
+    python3 experiments/kernels.py $R/dump_e$e --out $R/kernels_e$e.md 2>&1 | tail -40 | tee $R/kernels_e$e.log
+    rm -rf $R/dump_e$e/profile_s*
+    pack
+  done
 fi
 if [ "$mode" = split ]; then
   row e16_base num_envs=16 --hlo
