@@ -149,6 +149,10 @@ class Config:
     """Initial SAC temperature (learned, log_alpha = log(alpha); sac only)."""
     warmup_steps: int = 1_000
     """Random-action steps before learning (10k for halfcheetah, ant, humanoid)."""
+    train_frequency: int = 1
+    """Iterations per round of gradient steps: an iteration's gradient steps (one per
+    transition) run on every train_frequency-th iteration only, so the update-to-data
+    ratio is 1 / train_frequency (CleanRL's DQN: 10). 1 is the paper's protocol."""
     eval_every: int = 5_000
     """Env steps per seed between deterministic evaluations (taken at the iteration
     boundary nearest each multiple; labelled with their actual env step)."""
@@ -347,7 +351,7 @@ ALGO_SETTINGS = {
 }
 _FIELDS = {f.name: f for f in dataclasses.fields(Config)}
 _HINTS = typing.get_type_hints(Config)
-_POSITIVE = ("seeds", "total_steps", "num_envs", "batch_size", "buffer_size",
+_POSITIVE = ("seeds", "total_steps", "num_envs", "batch_size", "buffer_size", "train_frequency",
              "policy_delay", "beta_update_every", "beta_check_every", "eval_every",
              "eval_episodes", "episode_length", "alpha", "target_every")
 _NONNEG = ("checkpoint_every", "time_limit", "warmup_steps", "lr", "beta_lr", "tau",

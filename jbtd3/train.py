@@ -5,7 +5,8 @@ One iteration (static shapes, no per-seed conds):
      the warm-up phase, pi(s) + N(0, expl_noise) after; SAC samples its policy),
      stored in the ring buffer;
   2. as many gradient steps as transitions collected (UTD 1), as blocks of
-     `policy_delay` critic steps + 1 actor/target step;
+     `policy_delay` critic steps + 1 actor/target step (with `train_frequency`
+     f > 1 only on every f-th iteration after the warm-up: UTD 1 / f);
   3. every `beta_check_iters` iterations, the beta update of eq. 5 if due
      (beta.py; left out of the program when cfg.beta_lr is 0).
 The phase predicates depend on the iteration number only, which is the same for
@@ -158,13 +159,16 @@ def make_train(cfg, env: envs_lib.Env | None = None) -> Trainer:
         key, k_collect, k_learn = jax.random.split(state.key, 3)
         state = state._replace(key=key)
         drain = it >= cfg.total_iters
-        learning = (it >= cfg.warmup_iters) & ~drain
+        trained = (it >= cfg.warmup_iters) & ~drain  # past the warm-up: beta checks run
+        # gradient steps on every train_frequency-th iteration only (UTD 1 / f)
+        learning = trained if cfg.train_frequency == 1 else (
+            trained & ((it - cfg.warmup_iters) % cfg.train_frequency == 0))
         state, episodes, ret_sum = collect(state, k_collect, it < cfg.warmup_iters, drain)
         agent, m = jax.lax.cond(learning, learn, no_learn, state.agent, state.buffer, k_learn)
         state = state._replace(agent=agent)
         g = jnp.float32(jnp.nan)
         if learn_beta:
-            check = learning & (it % cfg.beta_check_iters == 0)
+            check = trained & (it % cfg.beta_check_iters == 0)
             # The cond returns only the BetaState, keeping the buffer out of its
             # outputs (the buffer must never be copied per step; see NOTES.md 2).
             beta, g = jax.lax.cond(

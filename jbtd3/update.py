@@ -313,6 +313,7 @@ class DQNHyper(NamedTuple):
     eps_end: jax.Array  # []
     eps_decay: jax.Array  # [], env steps of the linear decay
     step0: jax.Array  # [], int32: env steps per seed before learning starts
+    train_frequency: jax.Array  # [], int32: env steps per gradient step after step0
 
 
 class DQNAgent(NamedTuple):
@@ -351,15 +352,18 @@ def dqn_init(key, obs_size: int, n_actions: int, cfg, grid=None) -> DQNAgent:
         eps_end=jnp.float32(cfg.eps_end),
         eps_decay=jnp.float32(cfg.eps_decay_steps),
         step0=jnp.int32(cfg.warmup_iters * cfg.transitions_per_iter),
+        train_frequency=jnp.int32(cfg.train_frequency),
     )
     return DQNAgent(q, q, opt_init(cfg, q), _beta_init(cfg), jnp.int32(0), hyper)
 
 
 def dqn_explore(agent: DQNAgent, obs, key, noise_std=None):
     """Epsilon-greedy one-hot actions [E, A]; epsilon decays linearly with the
-    env step, which is step0 + updates (one gradient step per env step)."""
+    env step, which is step0 + updates * train_frequency (one gradient step per
+    train_frequency env steps; exact at each round of gradient steps)."""
     h = agent.hyper
-    eps = dqn.epsilon(h.step0 + agent.updates, h.eps_start, h.eps_end, h.eps_decay)
+    eps = dqn.epsilon(h.step0 + agent.updates * h.train_frequency, h.eps_start, h.eps_end,
+                      h.eps_decay)
     return dqn.epsilon_greedy(agent.critic, obs, key, eps), None
 
 

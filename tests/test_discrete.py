@@ -257,3 +257,28 @@ def test_bdqn_learns_cartpole():
         jax.random.split(jax.random.PRNGKey(0), 2))
     best = np.asarray(out["eval_returns"]).mean(-1).max(-1)
     assert np.all(best >= LEARN_TARGET), best
+
+
+def test_train_frequency_runs_one_round_of_updates_every_f_iterations():
+    """UTD 1/f (CleanRL's DQN: f = 10): after the warm-up (500 of 2,000 steps, one
+    env per seed) gradient steps run on iterations 500, 504, ...: 375 of them; the
+    epsilon schedule still counts env steps."""
+    from jbtd3 import resolve
+    from jbtd3.config import ConfigError
+    from jbtd3.train import make_train
+    from jbtd3 import networks, update
+
+    cfg = resolve({**SMALL, "algo": "dqn", "train_frequency": 4, "eps_decay_steps": 1000,
+                   "eps_end": 0.0})
+    state, out = jax.jit(jax.vmap(make_train(cfg).train))(
+        jax.random.split(jax.random.PRNGKey(0), 2))
+    assert np.all(np.asarray(state.agent.updates) == len(range(500, 2000, 4)))
+    assert np.all(out["chunks"].finite)
+    # env step 500 + 375 * 4 = 2000 > eps_decay_steps: epsilon is 0, every action
+    # greedy (counting updates as env steps would give 875, epsilon 0.125)
+    agent = jax.tree_util.tree_map(lambda x: x[0], state.agent)
+    obs = jax.random.normal(jax.random.PRNGKey(1), (256, 4))
+    acts = update.dqn_explore(agent, obs, jax.random.PRNGKey(2))[0]
+    assert np.array_equal(np.asarray(acts), np.asarray(networks.greedy_action(agent.critic, obs)))
+    with pytest.raises(ConfigError, match="train_frequency=0: must be positive"):
+        resolve({**SMALL, "algo": "dqn", "train_frequency": 0})
