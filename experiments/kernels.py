@@ -57,6 +57,21 @@ def parse_hlo(text: str) -> dict:
     return table
 
 
+def labels(table: dict) -> dict:
+    """computation -> a hint of what it is, from its instructions' source ops
+    (XLA's region names say nothing): gradients, buffer writes, rng."""
+    seen = {}
+    for comp, _, op_name in table.values():
+        s = seen.setdefault(comp, set())
+        if "transpose(jvp" in op_name:
+            s.add("gradients")
+        if re.search(r"scatter|dynamic_update_slice", op_name):
+            s.add("buffer/stack writes")
+        if re.search(r"threefry|_uniform|_normal|_randint", op_name):
+            s.add("rng")
+    return {c: ", ".join(sorted(v)) for c, v in seen.items()}
+
+
 def bucket(opcode: str, op_name: str) -> str:
     if opcode == "custom-call":
         return "matmul"
@@ -103,18 +118,22 @@ def split(events: list[dict], table: dict) -> dict:
             "events": matched, "unmatched_us": unmatched}
 
 
-def table_md(title: str, rows: dict, total: float) -> list[str]:
-    out = [f"| {title} | device time ms | share | launches | mean us |", "|---|---|---|---|---|"]
+def table_md(title: str, rows: dict, total: float, hints: dict | None = None) -> list[str]:
+    extra = " contains |" if hints is not None else ""
+    out = [f"| {title} | device time ms | share | launches | mean us |{extra}",
+           "|---|---|---|---|---|" + ("---|" if hints is not None else "")]
     for k, (dur, n) in sorted(rows.items(), key=lambda kv: -kv[1][0]):
+        hint = f" {hints.get(k, '')} |" if hints is not None else ""
         out.append(f"| {k} | {dur / 1e3:.2f} | {dur / max(total, 1e-9):.1%} | {n:,} "
-                   f"| {dur / max(n, 1):.2f} |")
+                   f"| {dur / max(n, 1):.2f} |{hint}")
     return out
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("dir")
-    p.add_argument("--seeds", type=int, default=0, help="seed count of the dump (default: the only one)")
+    p.add_argument("--seeds", type=int, default=0,
+                   help="seed count of the dump (default: the only one)")
     p.add_argument("--out", default="")
     a = p.parse_args(argv)
     d = Path(a.dir)
@@ -135,7 +154,7 @@ def main(argv=None) -> int:
     lines = [f"Device time of one profiled chunk call ({seeds} seeds; {res['events']:,} events "
              f"matched to HLO instructions, {total / 1e3:.1f} ms in all; "
              f"{res['unmatched_us'] / 1e3:.1f} ms in events naming no instruction of the dump)", ""]
-    lines += table_md("computation (loop body)", res["computations"], total) + [""]
+    lines += table_md("computation (loop body)", res["computations"], total, labels(table)) + [""]
     lines += table_md("source bucket", res["buckets"], total)
     text = "\n".join(lines) + "\n"
     print(text)

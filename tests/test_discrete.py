@@ -263,10 +263,9 @@ def test_train_frequency_runs_one_round_of_updates_every_f_iterations():
     """UTD 1/f (CleanRL's DQN: f = 10): after the warm-up (500 of 2,000 steps, one
     env per seed) gradient steps run on iterations 500, 504, ...: 375 of them; the
     epsilon schedule still counts env steps."""
-    from jbtd3 import resolve
+    from jbtd3 import networks, resolve, update
     from jbtd3.config import ConfigError
     from jbtd3.train import make_train
-    from jbtd3 import networks, update
 
     cfg = resolve({**SMALL, "algo": "dqn", "train_frequency": 4, "eps_decay_steps": 1000,
                    "eps_end": 0.0})

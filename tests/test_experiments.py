@@ -132,21 +132,25 @@ def test_bench_keeps_its_output_format(tmp_path):
     assert md[2].startswith("| seeds | compile s |") and md[4].startswith("| 2 | ")
 
 
-HLO = """HloModule m
-
-%body.1 (p: f32[2]) -> f32[2] {
-  %p = f32[2] parameter(0)
-  %loop_add_fusion.3 = f32[2] fusion(%p), kind=kLoop, calls=%f, metadata={op_name="jit(chunk)/adam/add"}
-  %custom-call.7 = f32[2] custom-call(%p), custom_call_target="__cublas$gemm", metadata={op_name="jit(chunk)/transpose(jvp(critic))/dot_general"}
-  ROOT %t = f32[2] tuple(%loop_add_fusion.3)
-}
-
-ENTRY %main.9 (a: f32[2]) -> f32[2] {
-  %a = f32[2] parameter(0)
-  %while.2 = f32[2] while(%a), condition=%c, body=%body.1
-  ROOT %gather_fusion.5 = f32[2] fusion(%while.2), kind=kLoop, metadata={op_name="jit(chunk)/sample/gather"}
-}
-"""
+HLO = "\n".join([
+    "HloModule m",
+    "",
+    "%body.1 (p: f32[2]) -> f32[2] {",
+    "  %p = f32[2] parameter(0)",
+    '  %loop_add_fusion.3 = f32[2] fusion(%p), kind=kLoop, calls=%f, '
+    'metadata={op_name="jit(chunk)/adam/add"}',
+    '  %custom-call.7 = f32[2] custom-call(%p), custom_call_target="__cublas$gemm", '
+    'metadata={op_name="jit(chunk)/transpose(jvp(critic))/dot_general"}',
+    "  ROOT %t = f32[2] tuple(%loop_add_fusion.3)",
+    "}",
+    "",
+    "ENTRY %main.9 (a: f32[2]) -> f32[2] {",
+    "  %a = f32[2] parameter(0)",
+    "  %while.2 = f32[2] while(%a), condition=%c, body=%body.1",
+    '  ROOT %gather_fusion.5 = f32[2] fusion(%while.2), kind=kLoop, '
+    'metadata={op_name="jit(chunk)/sample/gather"}',
+    "}",
+])
 
 
 def test_kernels_split_joins_gpu_events_to_hlo_instructions():
@@ -164,7 +168,8 @@ def test_kernels_split_joins_gpu_events_to_hlo_instructions():
         {"ph": "X", "pid": 1, "name": "loop_add_fusion_3", "dur": 100.0},  # host: ignored
         {"ph": "X", "pid": 2, "name": "loop_add_fusion_3", "dur": 2.0},
         {"ph": "X", "pid": 2, "name": "loop_add_fusion_3", "dur": 3.0},
-        {"ph": "X", "pid": 2, "name": "sm90_xmma_gemm", "dur": 7.0, "args": {"hlo_op": "custom-call.7"}},
+        {"ph": "X", "pid": 2, "name": "sm90_xmma_gemm", "dur": 7.0,
+         "args": {"hlo_op": "custom-call.7"}},
         {"ph": "X", "pid": 2, "name": "gather_fusion_5", "dur": 11.0},
         {"ph": "X", "pid": 2, "name": "while_2", "dur": 50.0},  # container: not counted
     ]}

@@ -4,10 +4,12 @@
 #   bash experiments/gpu/minatar.sh run GAME STEPS       bdqn, cdqn, ddqn, dqn at 10 seeds for STEPS
 #                                                        (size STEPS by the measured rate: one call
 #                                                        must finish within ~9 min)
-# The GPU machine has no gymnax: its wheel (gymnax 1.1.0, pure Python) must be in .whl
-# (`pip download --no-deps gymnax==1.1.0 -d .whl`, beside rejax's gymnax 0.0.9: remove that
-# one for this call). Packs /tmp/res into $OUT/results.tgz after every step.
+# The GPU machine has no gymnax: gymnax 1.1.0's wheel goes in .whl/alt (`pip download --no-deps
+# gymnax==1.1.0 -d .whl/alt`), installed here over rejax's gymnax 0.0.9 from .whl; gymnax imports
+# seaborn (and so pandas, pytz, tzdata), whose wheels must be in .whl (session 5 put them there).
+# Packs /tmp/res into $OUT/results.tgz after every step.
 source "$(dirname "$0")/common.sh"
+python3 -m pip install -q --no-index --no-deps --upgrade --target /tmp/site .whl/alt/gymnax-1.1.0-py3-none-any.whl || exit 1
 versions gymnax
 mode=${1:-rate}
 if [ "$mode" = rate ]; then

@@ -45,6 +45,13 @@ if [ "$mode" = profile ]; then  # short chunks (eval_every 800): a profile of ~5
     rm -rf $R/dump_e$e/profile_s*
     pack
   done
+  # MinAtar (issue 13): gymnax 1.1.0 replaces rejax's 0.0.9 (.whl/alt; seaborn and pandas in .whl)
+  python3 -m pip install -q --no-index --no-deps --upgrade --target /tmp/site .whl/alt/gymnax-1.1.0-py3-none-any.whl
+  python3 experiments/bench.py env=breakout_minatar algo=bdqn eval_every=2000 --seeds 10 --chunks 2 \
+    --dump $R/dump_minatar --out $R/prof_minatar.json 2>&1 | quiet | tail -2
+  python3 experiments/kernels.py $R/dump_minatar --out $R/kernels_minatar.md 2>&1 | tail -40 | tee $R/kernels_minatar.log
+  rm -rf $R/dump_minatar/profile_s*
+  pack
 fi
 if [ "$mode" = split ]; then
   row e16_base num_envs=16 --hlo
