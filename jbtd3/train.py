@@ -140,15 +140,19 @@ def make_train(cfg, env: envs_lib.Env | None = None) -> Trainer:
         return state, episodes, ret_sum
 
     def learn(agent, buffer, key):
-        def block(agent, k):
-            k_sample, k_update = jax.random.split(k)
-            batch = replay.sample(buffer, k_sample, d * cfg.batch_size)
-            batches = jax.tree_util.tree_map(
-                lambda x: x.reshape((d, cfg.batch_size) + x.shape[1:]), batch
-            )
-            return update.update_block(agent, batches, k_update, algo)
+        # The buffer does not change while the iteration learns, so all its
+        # blocks' minibatches are drawn at once (one index draw and one gather
+        # per field, not one per block: fewer small kernels; NOTES.md 7).
+        k_sample, k_update = jax.random.split(key)
+        batch = replay.sample(buffer, k_sample, n_blocks * d * cfg.batch_size)
+        batches = jax.tree_util.tree_map(
+            lambda x: x.reshape((n_blocks, d, cfg.batch_size) + x.shape[1:]), batch)
 
-        agent, m = jax.lax.scan(block, agent, jax.random.split(key, n_blocks))
+        def block(agent, xs):
+            b, k = xs
+            return update.update_block(agent, b, k, algo)
+
+        agent, m = jax.lax.scan(block, agent, (batches, jax.random.split(k_update, n_blocks)))
         return agent, jax.tree_util.tree_map(jnp.mean, m)
 
     def no_learn(agent, buffer, key):

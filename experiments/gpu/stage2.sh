@@ -39,6 +39,12 @@ if [ "$mode" = second ]; then  # the rest of stage 1's peer rows, then more of t
   row e64_base num_envs=64
 fi
 if [ "$mode" = profile ]; then  # short chunks (eval_every 800): a profile of ~50 iterations
+  # the baseline in the same call: the package of an older commit in .base/jbtd3
+  # (`bash experiments/gpu/make_base.sh COMMIT`, carried as ".base"), same bench script
+  if [ -d .base/jbtd3 ]; then
+    PYTHONPATH=/tmp/site:$PWD/.base $B num_envs=16 eval_every=800 --chunks 2 --out $R/base_e16.json 2>&1 | quiet | tail -2 | tee $R/base_e16.log
+    cp .base/COMMIT $R/base_commit.txt; pack
+  fi
   for e in 16 1; do
     $B num_envs=$e eval_every=800 --chunks 2 --dump $R/dump_e$e --out $R/prof_e$e.json 2>&1 | quiet | tail -2
     python3 experiments/kernels.py $R/dump_e$e --out $R/kernels_e$e.md 2>&1 | tail -40 | tee $R/kernels_e$e.log
