@@ -6,7 +6,8 @@
 #       then ours at num_envs=1 and the split rows, for a session with one call
 #   bash experiments/gpu/stage2.sh second    rejax and ours at 1 seed, reset pool, 1 eval episode, 64 envs
 #   bash experiments/gpu/stage2.sh profile   device time per loop body and source op (bench --dump,
-#       then experiments/kernels.py on the device: the raw profile stays there), num_envs 16 and 1
+#       then experiments/kernels.py on the device: the raw profile stays there) at num_envs 16,
+#       the baseline package .base (make_base.sh) and unsafe_rbg keys beside it, MinAtar, num_envs 1
 # Each bench row is one compile (~1 min on an H100) and 4 timed chunks. Packs
 # /tmp/res into $OUT/results.tgz after every row, so a time-out keeps what finished.
 source "$(dirname "$0")/common.sh"
@@ -39,25 +40,30 @@ if [ "$mode" = second ]; then  # the rest of stage 1's peer rows, then more of t
   row e64_base num_envs=64
 fi
 if [ "$mode" = profile ]; then  # short chunks (eval_every 800): a profile of ~50 iterations
+  P="num_envs=16 eval_every=800 --chunks 2"
+  prof() {  # name, then bench args: timing, HLO and a profile, split on the device
+    local name=$1; shift
+    $B "$@" --dump $R/dump_$name --out $R/prof_$name.json 2>&1 | quiet | tail -2 | tee $R/prof_$name.log
+    python3 experiments/kernels.py $R/dump_$name --out $R/kernels_$name.md 2>&1 | tail -40 | tee $R/kernels_$name.log
+    rm -rf $R/dump_$name/profile_s*
+    pack
+  }
+  prof e16 $P
   # the baseline in the same call: the package of an older commit in .base/jbtd3
   # (`bash experiments/gpu/make_base.sh COMMIT`, carried as ".base"), same bench script
   if [ -d .base/jbtd3 ]; then
-    PYTHONPATH=/tmp/site:$PWD/.base $B num_envs=16 eval_every=800 --chunks 2 --out $R/base_e16.json 2>&1 | quiet | tail -2 | tee $R/base_e16.log
+    PYTHONPATH=/tmp/site:$PWD/.base $B $P --out $R/base_e16.json 2>&1 | quiet | tail -2 | tee $R/base_e16.log
     cp .base/COMMIT $R/base_commit.txt; pack
   fi
-  for e in 16 1; do
-    $B num_envs=$e eval_every=800 --chunks 2 --dump $R/dump_e$e --out $R/prof_e$e.json 2>&1 | quiet | tail -2
-    python3 experiments/kernels.py $R/dump_e$e --out $R/kernels_e$e.md 2>&1 | tail -40 | tee $R/kernels_e$e.log
-    rm -rf $R/dump_e$e/profile_s*
-    pack
-  done
+  # a lever with no code change: XLA's RngBitGenerator keys instead of threefry
+  JAX_DEFAULT_PRNG_IMPL=unsafe_rbg $B $P --out $R/rbg_e16.json 2>&1 | quiet | tail -2 | tee $R/rbg_e16.log
+  pack
   # MinAtar (issue 13): gymnax 1.1.0 replaces rejax's 0.0.9 (.whl/alt; seaborn and pandas in .whl)
   python3 -m pip install -q --no-index --no-deps --upgrade --target /tmp/site .whl/alt/gymnax-1.1.0-py3-none-any.whl
-  python3 experiments/bench.py env=breakout_minatar algo=bdqn eval_every=2000 --seeds 10 --chunks 2 \
-    --dump $R/dump_minatar --out $R/prof_minatar.json 2>&1 | quiet | tail -2
-  python3 experiments/kernels.py $R/dump_minatar --out $R/kernels_minatar.md 2>&1 | tail -40 | tee $R/kernels_minatar.log
-  rm -rf $R/dump_minatar/profile_s*
-  pack
+  B="python3 experiments/bench.py env=breakout_minatar algo=bdqn --seeds 10 --chunks 2"
+  prof minatar eval_every=2000
+  B="python3 experiments/bench.py env=hopper --seeds 10 --chunks 2"
+  prof e1 num_envs=1 eval_every=800
 fi
 if [ "$mode" = split ]; then
   row e16_base num_envs=16 --hlo
