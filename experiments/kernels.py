@@ -98,13 +98,16 @@ def split(events: list[dict], table: dict) -> dict:
     events that name an HLO instruction of the dump."""
     per_comp = collections.defaultdict(lambda: [0.0, 0])
     per_bucket = collections.defaultdict(lambda: [0.0, 0])
-    matched, unmatched = 0, 0.0
+    unmatched = collections.defaultdict(lambda: [0.0, 0])
+    matched = 0
     for e in events:
         op = (e.get("args") or {}).get("hlo_op") or e.get("name", "")
         if op not in table:  # GPU kernel names write the instruction's last "." as "_"
             op = re.sub(r"_(\d+)$", r".\1", op)
         if op not in table:
-            unmatched += float(e.get("dur", 0.0)) if e.get("args", {}).get("hlo_op") else 0.0
+            u = unmatched[e.get("name", "?")[:60]]
+            u[0] += float(e.get("dur", 0.0))
+            u[1] += 1
             continue
         comp, opcode, op_name = table[op]
         if opcode in TRIVIAL:
@@ -114,8 +117,9 @@ def split(events: list[dict], table: dict) -> dict:
         for acc, k in ((per_comp, comp), (per_bucket, bucket(opcode, op_name))):
             acc[k][0] += dur
             acc[k][1] += 1
-    return {"computations": dict(per_comp), "buckets": dict(per_bucket),
-            "events": matched, "unmatched_us": unmatched}
+    top = dict(sorted(unmatched.items(), key=lambda kv: -kv[1][0])[:15])
+    return {"computations": dict(per_comp), "buckets": dict(per_bucket), "events": matched,
+            "unmatched_us": sum(v[0] for v in unmatched.values()), "unmatched_top": top}
 
 
 def table_md(title: str, rows: dict, total: float, hints: dict | None = None) -> list[str]:
@@ -153,9 +157,11 @@ def main(argv=None) -> int:
     total = sum(v[0] for v in res["computations"].values())
     lines = [f"Device time of one profiled chunk call ({seeds} seeds; {res['events']:,} events "
              f"matched to HLO instructions, {total / 1e3:.1f} ms in all; "
-             f"{res['unmatched_us'] / 1e3:.1f} ms in events naming no instruction of the dump)", ""]
+             f"{res['unmatched_us'] / 1e3:.1f} ms in events naming no instruction of the dump: "
+             "host events, or kernels run inside command buffers without their HLO name)", ""]
     lines += table_md("computation (loop body)", res["computations"], total, labels(table)) + [""]
-    lines += table_md("source bucket", res["buckets"], total)
+    lines += table_md("source bucket", res["buckets"], total) + [""]
+    lines += table_md("unmatched event", res["unmatched_top"], res["unmatched_us"])
     text = "\n".join(lines) + "\n"
     print(text)
     if a.out:

@@ -139,6 +139,10 @@ class Algorithm(NamedTuple):
     critic_step: Callable  # (agent, batch [B], key) -> (agent, metrics)
     actor_step: Callable  # (agent, obs [B, O], key) -> (agent, metrics); targets too
     alpha: Callable  # agent -> [] temperature (NaN for the TD3 family)
+    # (agent, batches [d, B], keys [d]) -> targets [d, K, B] of a block's d critic steps
+    # in one pass, where they depend only on what the block's critic steps leave
+    # unchanged (target nets, beta); None: each critic step makes its own
+    block_targets: Callable | None = None
 
 
 def _beta_init(cfg) -> beta_lib.BetaState:
@@ -204,6 +208,26 @@ def critic_step(agent: TD3Agent, batch: Transition, key) -> tuple[TD3Agent, dict
     return _fit_critic(agent, batch, target)
 
 
+def td3_block_targets(agent: TD3Agent, batches: Transition, keys) -> jax.Array:
+    """The eq. 4 targets [d, K, B] of a block's d critic steps in one pass: they read
+    only the target nets and beta, which the critic steps do not change (the
+    actor/target step closes the block). Equal to critic_step's target of step i
+    with key keys[i] (the same noise draws); one batched forward of d x B rows
+    instead of d forwards of B (fewer, larger kernels; NOTES.md 8)."""
+    h = agent.hyper
+    d, b = batches.reward.shape
+    next_obs = batches.next_obs.reshape((d * b,) + batches.next_obs.shape[2:])
+    a = networks.actor_apply(agent.actor_target, next_obs).reshape(d, b, -1)
+    noise = jax.vmap(lambda k: jax.random.normal(k, a.shape[1:]))(keys)
+    eps = jnp.clip(h.policy_noise * noise, -h.noise_clip, h.noise_clip)
+    next_a = jnp.clip(a + eps, -1.0, 1.0).reshape(d * b, -1)
+    next_q = networks.critic_apply(agent.critic_target, next_obs, next_a)  # [K, d B]
+    next_q = jnp.swapaxes(next_q.reshape(-1, d, b), 0, 1)  # [d, K, B]
+    discount = h.gamma * (1.0 - batches.terminal)
+    return jax.vmap(losses.bcdq_target, in_axes=(0, 0, 0, None))(
+        batches.reward, discount, next_q, agent.beta.value)
+
+
 def actor_step(agent: TD3Agent, obs, key=None) -> tuple[TD3Agent, dict]:
     """One actor step on the critics' weighted mean, then Polyak target updates
     (`key` unused: the TD3 actor step is deterministic)."""
@@ -220,7 +244,7 @@ def actor_step(agent: TD3Agent, obs, key=None) -> tuple[TD3Agent, dict]:
 
 
 TD3_FAMILY = Algorithm(td3_init, td3_explore, critic_step, actor_step,
-                       lambda agent: jnp.float32(jnp.nan))
+                       lambda agent: jnp.float32(jnp.nan), td3_block_targets)
 
 
 # ------------------------------------------------------------------ SAC
@@ -454,11 +478,16 @@ def update_block(agent, batches: Transition, key, algo: Algorithm | None = None)
     _check_batch(batches, 2)
     algo = algo or algorithm_of(agent)
     d = batches.reward.shape[0]
+    keys = [jax.random.fold_in(key, i) for i in range(d)]
+    targets = (algo.block_targets(agent, batches, jnp.stack(keys))
+               if algo.block_targets is not None and d > 1 else None)
     metrics = []
-    for i in range(d):
+    for i, k in enumerate(keys):
         batch = jax.tree_util.tree_map(lambda x: x[i], batches)
-        k = jax.random.fold_in(key, i)
-        agent, m = algo.critic_step(agent, batch, k)
+        if targets is None:
+            agent, m = algo.critic_step(agent, batch, k)
+        else:
+            agent, m = _fit_critic(agent, batch, targets[i])
         metrics.append(m)
     agent, am = algo.actor_step(agent, batch.obs, k)
     mean = jax.tree_util.tree_map(lambda *x: jnp.mean(jnp.stack(x)), *metrics)

@@ -173,10 +173,14 @@ def test_kernels_split_joins_gpu_events_to_hlo_instructions():
         {"ph": "X", "pid": 2, "name": "gather_fusion_5", "dur": 11.0},
         {"ph": "X", "pid": 2, "name": "while_2", "dur": 50.0},  # container: not counted
     ]}
+    unknown = {"ph": "X", "pid": 2, "name": "cutlass_kernel", "dur": 4.0}
+    assert kernels.split(kernels.device_events({"traceEvents": trace["traceEvents"] + [unknown]}),
+                         table)["unmatched_top"] == {"cutlass_kernel": [4.0, 1]}
     res = kernels.split(kernels.device_events(trace), table)
     assert res["computations"] == {"body.1": [12.0, 3], "main.9": [11.0, 1]}
     assert res["buckets"] == {"optimizer + Polyak (add/mul/div/sqrt)": [5.0, 2],
                               "matmul": [7.0, 1], "replay gather": [11.0, 1]}
+    assert res["unmatched_us"] == 0.0
 
 
 def test_bench_dump_feeds_the_kernel_split(tmp_path):

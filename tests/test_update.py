@@ -87,3 +87,22 @@ def test_td3_family_agent_has_no_sac_leaves():
     assert isinstance(sac_agent, update.SACAgent) and not hasattr(sac_agent, "actor_target")
     assert update.algorithm_of(td3) is update.TD3_FAMILY
     assert update.algorithm_of(sac_agent) is update.SAC
+
+
+def test_block_targets_equal_each_critic_steps_own_target():
+    """td3_block_targets: one batched pass gives step i's eq. 4 target with key i
+    (same noise draws), as the oracle of critic_step's loss builds it."""
+    cfg, agent, batch = setup()
+    batches = jax.tree_util.tree_map(lambda x: jnp.stack([x, x[::-1]]), batch)
+    keys = jnp.stack([jax.random.PRNGKey(5), jax.random.PRNGKey(6)])
+    got = jax.jit(update.td3_block_targets)(agent, batches, keys)
+    assert got.shape == (2, 2, batch.reward.shape[0])
+    for i in range(2):
+        b = jax.tree_util.tree_map(lambda x: x[i], batches)
+        a = networks.actor_apply(agent.actor_target, b.next_obs)
+        eps = jnp.clip(0.2 * jax.random.normal(keys[i], a.shape), -0.5, 0.5)
+        q1, q2 = networks.critic_apply(agent.critic_target, b.next_obs, jnp.clip(a + eps, -1, 1))
+        qmin = np.minimum(q1, q2)
+        disc = 0.99 * (1 - b.terminal)
+        want = np.stack([b.reward + disc * (0.5 * q + 0.5 * qmin) for q in (q1, q2)])
+        np.testing.assert_allclose(got[i], want, rtol=1e-5, atol=1e-5)

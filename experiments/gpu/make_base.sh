@@ -1,11 +1,12 @@
 #!/usr/bin/env bash
-# The baseline package for a device call that measures a change against the code
-# before it in the same call: writes .base/jbtd3 (ignored) from COMMIT and
-# .base/COMMIT; pass carry [".whl", ".base"]. stage2.sh profile runs it first.
-#   bash experiments/gpu/make_base.sh b1031c4
+# Baseline packages for a device call that measures changes against the code before
+# them in the same call: writes .base/NAME/jbtd3 (ignored) from COMMIT, and
+# .base/NAME/COMMIT; pass carry [".whl", ".base"]. stage2.sh profile times each.
+#   bash experiments/gpu/make_base.sh b1031c4 s5start     (rm -rf .base to start over)
 set -eu
-commit=$(git rev-parse "${1:?usage: make_base.sh COMMIT}")
-rm -rf .base && mkdir -p .base
-git archive "$commit" jbtd3 | tar -x -C .base
-echo "$commit" > .base/COMMIT
-echo "make_base: .base/jbtd3 from $commit"
+commit=$(git rev-parse "${1:?usage: make_base.sh COMMIT NAME}")
+name=${2:?usage: make_base.sh COMMIT NAME}
+rm -rf ".base/$name" && mkdir -p ".base/$name"
+git archive "$commit" jbtd3 | tar -x -C ".base/$name"
+echo "$commit" > ".base/$name/COMMIT"
+echo "make_base: .base/$name/jbtd3 from $commit"

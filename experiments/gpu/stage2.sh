@@ -7,7 +7,7 @@
 #   bash experiments/gpu/stage2.sh second    rejax and ours at 1 seed, reset pool, 1 eval episode, 64 envs
 #   bash experiments/gpu/stage2.sh profile   device time per loop body and source op (bench --dump,
 #       then experiments/kernels.py on the device: the raw profile stays there) at num_envs 16,
-#       the baseline package .base (make_base.sh) and unsafe_rbg keys beside it, MinAtar, num_envs 1
+#       the baseline packages in .base (make_base.sh) and unsafe_rbg keys beside it, MinAtar, num_envs 1
 # Each bench row is one compile (~1 min on an H100) and 4 timed chunks. Packs
 # /tmp/res into $OUT/results.tgz after every row, so a time-out keeps what finished.
 source "$(dirname "$0")/common.sh"
@@ -41,21 +41,26 @@ if [ "$mode" = second ]; then  # the rest of stage 1's peer rows, then more of t
 fi
 if [ "$mode" = profile ]; then  # short chunks (eval_every 800): a profile of ~50 iterations
   P="num_envs=16 eval_every=800 --chunks 2"
-  prof() {  # name, then bench args: timing, HLO and a profile, split on the device
+  prof() {  # name, then bench args: timing, HLO and a profile, split on the device. Command
+    # buffers off: inside one, kernels lose their HLO names (openxla/xprof#3070); they moved
+    # the step time by 2% (e16_cmdbuf)
     local name=$1; shift
-    $B "$@" --dump $R/dump_$name --out $R/prof_$name.json 2>&1 | quiet | tail -2 | tee $R/prof_$name.log
-    python3 experiments/kernels.py $R/dump_$name --out $R/kernels_$name.md 2>&1 | tail -40 | tee $R/kernels_$name.log
+    XLA_FLAGS=--xla_gpu_enable_command_buffer= $B "$@" --dump $R/dump_$name --out $R/prof_$name.json 2>&1 | quiet | tail -2 | tee $R/prof_$name.log
+    python3 experiments/kernels.py $R/dump_$name --out $R/kernels_$name.md 2>&1 | tail -60 | tee $R/kernels_$name.log
     rm -rf $R/dump_$name/profile_s*
     pack
   }
   prof e16 $P
-  # the baseline in the same call: the package of an older commit in .base/jbtd3
-  # (`bash experiments/gpu/make_base.sh COMMIT`, carried as ".base"), same bench script
-  if [ -d .base/jbtd3 ]; then
-    PYTHONPATH=/tmp/site:$PWD/.base $B $P --out $R/base_e16.json 2>&1 | quiet | tail -2 | tee $R/base_e16.log
-    cp .base/COMMIT $R/base_commit.txt; pack
-  fi
-  # a lever with no code change: XLA's RngBitGenerator keys instead of threefry
+  # timing rows, default flags, in the same call: this code, the packages of older commits
+  # (.base/NAME/jbtd3: `bash experiments/gpu/make_base.sh COMMIT NAME`, carried as ".base"), and
+  # XLA's RngBitGenerator keys instead of threefry (no code change)
+  $B $P --out $R/new_e16.json 2>&1 | quiet | tail -2 | tee $R/new_e16.log; pack
+  for d in .base/*/; do
+    [ -d "$d/jbtd3" ] || continue
+    n=$(basename "$d")
+    PYTHONPATH=/tmp/site:$PWD/$d $B $P --out $R/base_$n.json 2>&1 | quiet | tail -2 | tee $R/base_$n.log
+    cp "$d/COMMIT" $R/base_$n.commit; pack
+  done
   JAX_DEFAULT_PRNG_IMPL=unsafe_rbg $B $P --out $R/rbg_e16.json 2>&1 | quiet | tail -2 | tee $R/rbg_e16.log
   pack
   # MinAtar (issue 13): gymnax 1.1.0 replaces rejax's 0.0.9 (.whl/alt; seaborn and pandas in .whl)
