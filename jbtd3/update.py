@@ -196,36 +196,30 @@ def _fit_critic(agent, batch: Transition, target):
     return agent, {"critic_loss": loss, "q_mean": jnp.mean(q)}
 
 
-def critic_step(agent: TD3Agent, batch: Transition, key) -> tuple[TD3Agent, dict]:
-    """One BCDQ critic gradient step (eq. 4 targets from the target networks)."""
+def td3_target(agent: TD3Agent, batch: Transition, key) -> jax.Array:
+    """The eq. 4 targets [K, B] of one critic step, from the target networks and
+    the smoothed target action (noise drawn with `key`)."""
     h = agent.hyper
     next_a = losses.smoothed_target_action(
         agent.actor_target, batch.next_obs, key, h.policy_noise, h.noise_clip
     )
     next_q = networks.critic_apply(agent.critic_target, batch.next_obs, next_a)
     discount = h.gamma * (1.0 - batch.terminal)
-    target = losses.bcdq_target(batch.reward, discount, next_q, agent.beta.value)
-    return _fit_critic(agent, batch, target)
+    return losses.bcdq_target(batch.reward, discount, next_q, agent.beta.value)
+
+
+def critic_step(agent: TD3Agent, batch: Transition, key) -> tuple[TD3Agent, dict]:
+    """One BCDQ critic gradient step (eq. 4 targets from the target networks)."""
+    return _fit_critic(agent, batch, td3_target(agent, batch, key))
 
 
 def td3_block_targets(agent: TD3Agent, batches: Transition, keys) -> jax.Array:
     """The eq. 4 targets [d, K, B] of a block's d critic steps in one pass: they read
     only the target nets and beta, which the critic steps do not change (the
-    actor/target step closes the block). Equal to critic_step's target of step i
-    with key keys[i] (the same noise draws); one batched forward of d x B rows
-    instead of d forwards of B (fewer, larger kernels; NOTES.md 8)."""
-    h = agent.hyper
-    d, b = batches.reward.shape
-    next_obs = batches.next_obs.reshape((d * b,) + batches.next_obs.shape[2:])
-    a = networks.actor_apply(agent.actor_target, next_obs).reshape(d, b, -1)
-    noise = jax.vmap(lambda k: jax.random.normal(k, a.shape[1:]))(keys)
-    eps = jnp.clip(h.policy_noise * noise, -h.noise_clip, h.noise_clip)
-    next_a = jnp.clip(a + eps, -1.0, 1.0).reshape(d * b, -1)
-    next_q = networks.critic_apply(agent.critic_target, next_obs, next_a)  # [K, d B]
-    next_q = jnp.swapaxes(next_q.reshape(-1, d, b), 0, 1)  # [d, K, B]
-    discount = h.gamma * (1.0 - batches.terminal)
-    return jax.vmap(losses.bcdq_target, in_axes=(0, 0, 0, None))(
-        batches.reward, discount, next_q, agent.beta.value)
+    actor/target step closes the block). `td3_target` vmapped over the steps (so
+    step i's target with key keys[i], the same noise draws): one batched forward of
+    d x B rows instead of d forwards of B (fewer, larger kernels; NOTES.md 8)."""
+    return jax.vmap(td3_target, in_axes=(None, 0, 0))(agent, batches, keys)
 
 
 def actor_step(agent: TD3Agent, obs, key=None) -> tuple[TD3Agent, dict]:
