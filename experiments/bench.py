@@ -21,11 +21,11 @@ import argparse
 import gzip
 import json
 import os
-import re
 import sys
 import time
 
 import jax
+import kernels
 import numpy as np
 
 from jbtd3 import config, parallel
@@ -36,27 +36,15 @@ def hlo_stats(text: str, top: int = 6) -> dict:
     """Launch-sized ops per computation of an optimized HLO module: fusions,
     custom calls (cuBLAS gemms) and other non-trivial top-level instructions,
     for the `top` computations with the most (the loop bodies). A rough count of
-    kernels per iteration, for the command-buffer prediction."""
-    trivial = ("parameter(", "get-tuple-element(", "tuple(", "constant(", "bitcast(",
-               "after-all(", "partition-id(", "replica-id(")
-    comps, name, counts = {}, None, None
-    for line in text.splitlines():
-        head = re.match(r"^(?:ENTRY )?%?([\w.\-]+) .*\{$", line)
-        if head and not line.startswith(" "):
-            name, counts = head.group(1), {"fusion": 0, "custom-call": 0, "other": 0}
-            comps[name] = counts
-            continue
-        if counts is None or " = " not in line:
-            continue
-        op = line.split(" = ", 1)[1]
-        if any(t in op for t in trivial):
-            continue
-        if " fusion(" in op:
-            counts["fusion"] += 1
-        elif " custom-call(" in op:
-            counts["custom-call"] += 1
-        else:
-            counts["other"] += 1
+    kernels per iteration, for the command-buffer prediction. (The HLO text is
+    parsed by kernels.parse_hlo.)"""
+    trivial = {"parameter", "get-tuple-element", "tuple", "constant", "bitcast",
+               "after-all", "partition-id", "replica-id"}
+    table = kernels.parse_hlo(text)
+    comps = {comp: {"fusion": 0, "custom-call": 0, "other": 0} for comp, _, _ in table.values()}
+    for comp, opcode, _ in table.values():
+        if opcode not in trivial:
+            comps[comp][opcode if opcode in ("fusion", "custom-call") else "other"] += 1
     fused = {n for n in comps if "fused" in n}  # fusion bodies, not launches
     ranked = sorted(((sum(c.values()), n, c) for n, c in comps.items() if n not in fused),
                     reverse=True)[:top]
