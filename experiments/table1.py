@@ -5,8 +5,11 @@
     python experiments/table1.py --aggregate-only      # just rebuild the table
 
 Each (env, algo) is one `python -m jbtd3.run` (all seeds vmapped in one program)
-writing to <out>/<env>-<algo>; a finished folder is skipped, a stopped one is
-resumed. The table (table1.md, table1.json) reports per cell the paper's
+writing to <out>/<env>-<algo>, except the algorithms of --together (default
+btd3,td3: one code path): per env they are ONE program, `jbtd3.run
+algo=btd3,td3`, writing <out>/<env>-btd3+td3/<algo> (the same numbers as separate
+runs, for about the device time of one; --together "" runs every cell alone). A
+finished folder is skipped, a stopped one is resumed. The table (table1.md, table1.json) reports per cell the paper's
 statistic (mean +- std over seeds of each seed's max evaluation), the TD3
 paper's (max over time of the seed-mean curve) and the final evaluation; the
 best mean per env is bold. Beside them (Agarwal et al. 2021, jbtd3.stats): the
@@ -33,9 +36,25 @@ ENVS = ["hopper", "walker2d", "halfcheetah", "ant", "humanoid", "reacher"]
 ALGOS = ["btd3", "td3", "ddpg", "sac"]
 
 
+def cell_folder(out: Path, env: str, algo: str) -> Path:
+    """Where cell (env, algo) lives: <out>/<env>-<algo>, or <algo> inside a group
+    folder <out>/<env>-<a>+<b>... that ran it together with others."""
+    alone = out / f"{env}-{algo}"
+    if alone.exists():
+        return alone
+    for group in sorted(out.glob(f"{env}-*+*")):
+        if algo in group.name[len(env) + 1:].split("+"):
+            return group / algo
+    return alone
+
+
 def run_cell(folder: Path, env: str, algo: str, extra: list[str]) -> int:
+    """One `jbtd3.run` into folder (algo may be a comma list: one program, one
+    subfolder per algorithm); skipped when finished, resumed when stopped."""
+    names = algo.split(",")
+    done = [folder] if len(names) == 1 else [folder / a for a in names]
     try:
-        if logio.read_summary(folder).get("complete"):
+        if all(logio.read_summary(f).get("complete") for f in done):
             return 0
     except logio.RunFolderError:  # not run yet, or stopped before its summary
         pass
@@ -59,7 +78,7 @@ def table(out: Path, envs, algos, reps: int = 10_000, seed: int = 0) -> tuple[st
     cells = {}
     for env in envs:
         for algo in algos:
-            folder = out / f"{env}-{algo}"
+            folder = cell_folder(out, env, algo)
             if (folder / logio.SUMMARY).is_file():
                 cells[(env, algo)] = dict(logio.read_summary(folder))
     for c in cells.values():
@@ -147,8 +166,8 @@ def figures(out: Path, envs, algos, width: int = 15) -> list[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    runs = {(e, a): plot.load_run(out / f"{e}-{a}") for e in envs for a in algos
-            if (out / f"{e}-{a}" / "metrics.jsonl").is_file()}
+    runs = {(e, a): plot.load_run(cell_folder(out, e, a)) for e in envs for a in algos
+            if (cell_folder(out, e, a) / "metrics.jsonl").is_file()}
     envs = [e for e in envs if any((e, a) in runs for a in algos)]
     if not envs:
         return []
@@ -189,15 +208,23 @@ def main(argv=None) -> int:
     p.add_argument("--envs", default=",".join(ENVS))
     p.add_argument("--algos", default=",".join(ALGOS))
     p.add_argument("--out", default="experiments/results/table1")
+    p.add_argument("--together", default="btd3,td3",
+                   help="algorithms run as one program per env ('' for none)")
     p.add_argument("--aggregate-only", action="store_true")
     args, extra = p.parse_known_args(argv)
     envs, algos, out = args.envs.split(","), args.algos.split(","), Path(args.out)
+    together = [a for a in args.together.split(",") if a in algos]
     failed = []
     if not args.aggregate_only:
         for env in envs:
-            for algo in algos:
-                if run_cell(out / f"{env}-{algo}", env, algo, extra) != 0:
-                    failed.append(f"{env}-{algo}")
+            # a group, unless one of its cells was started alone (then all alone)
+            group = together if len(together) > 1 and not any(
+                (out / f"{env}-{a}").exists() for a in together) else []
+            cells = ([(f"{env}-{'+'.join(group)}", ",".join(group))] if group else []) + [
+                (f"{env}-{a}", a) for a in algos if a not in group]
+            for name, algo in cells:
+                if run_cell(out / name, env, algo, extra) != 0:
+                    failed.append(name)
     md, data = table(out, envs, algos)
     out.mkdir(parents=True, exist_ok=True)
     (out / "table1.md").write_text(md)

@@ -445,6 +445,45 @@ def resolve(overrides: dict | None = None) -> Config:
     return cfg
 
 
+# What the algorithms of one program may differ in: beta, its step size and the
+# actor's critic weights are array leaves of the agent state, so btd3 and td3 (and
+# fixed-beta variants) are one compiled program with different data.
+GROUP_FREE = ("algo", "beta", "beta_lr", "actor_q")
+
+
+def resolve_group(overrides: dict | None = None) -> list[Config]:
+    """`algo=btd3,td3`: one Config per algorithm, in order, for one program whose
+    members are algorithms x seeds. A single algo gives a list of one. Raises
+    ConfigError for a repeated or unknown algo, or for algorithms whose resolved
+    configs differ in anything but GROUP_FREE (a different code path: own program)."""
+    overrides = dict(overrides or {})
+    names = str(overrides.get("algo", Config.algo)).split(",")
+    if len(names) == 1:
+        return [resolve(overrides)]
+    if "" in names or len(set(names)) != len(names):
+        raise ConfigError(f"algo={overrides['algo']!r}: expected distinct algorithms, "
+                          "comma-separated (e.g. algo=btd3,td3)")
+    cfgs = [resolve({**overrides, "algo": a}) for a in names]
+    first = dataclasses.asdict(cfgs[0])
+    for cfg in cfgs[1:]:
+        other = dataclasses.asdict(cfg)
+        diff = [k for k in first if k not in GROUP_FREE and first[k] != other[k]]
+        if diff:
+            shown = ", ".join(f"{k} ({first[k]!r} vs {other[k]!r})" for k in diff[:3])
+            raise ConfigError(
+                f"algo={overrides['algo']}: {cfgs[0].algo} and {cfg.algo} cannot share one "
+                f"program: they differ in {shown}; only algorithms of one code path "
+                "(e.g. btd3,td3) run together")
+    return cfgs
+
+
+def program_config(cfgs: list[Config]) -> Config:
+    """The Config a group's program is built from: the first algorithm that learns
+    beta (so the beta update is in the program; the others' beta_lr of 0 keeps
+    their beta fixed), else the first."""
+    return next((c for c in cfgs if c.beta_lr > 0), cfgs[0])
+
+
 def from_record(rec: dict, overrides: dict | None = None) -> Config:
     """The Config of a run folder's config.json, with resume-time overrides."""
     values = {k: v for k, v in rec.items() if k in _FIELDS}

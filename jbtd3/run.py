@@ -6,6 +6,11 @@ report progress (`progress.Reporter`), write metrics and checkpoints, and prints
 a per-seed table and the Table 1 statistic. `resume=<folder>` continues a stopped
 run from its checkpoint; `resume=<folder> total_steps=N` extends it to N steps.
 `--help` prints every key (`cli_help`).
+
+`algo=btd3,td3`: algorithms of one code path (config.resolve_group) as ONE
+program whose members are algorithms x seeds; each algorithm's metrics and
+summary go to <out>/<algo>/, an ordinary run folder; the joint checkpoint stays
+in <out> (resume=<out> continues all of them).
 """
 
 from __future__ import annotations
@@ -64,7 +69,7 @@ def finite_per_seed(tree):
 class Resume(NamedTuple):
     folder: Path
     record: dict  # its config.json
-    old: object  # the Config it was started (or last extended) with
+    old: object  # the Config it was started (or last extended) with (a group's program's)
     extended: bool  # total_steps= changes its schedule (Config.eval_steps)
 
 
@@ -75,34 +80,46 @@ def _same(value, recorded) -> bool:
     return norm(value) == norm(recorded)
 
 
+def algo_folders(folder: Path, cfgs) -> list[Path]:
+    """Where each algorithm of a run writes its metrics and summary: the run
+    folder itself, or <folder>/<algo> for each algorithm of a group."""
+    return [folder] if len(cfgs) == 1 else [folder / c.algo for c in cfgs]
+
+
 def load_config(argv):
-    """(cfg, Resume or None); ConfigError on bad input. With resume=, keys other
-    than config.RESUME_KEYS must keep their recorded values; total_steps may not drop
-    below the env steps already trained."""
+    """([cfg per algorithm], Resume or None); ConfigError on bad input. With
+    resume=, keys other than config.RESUME_KEYS must keep their recorded values;
+    total_steps may not drop below the env steps already trained."""
     from jbtd3 import config, logio
 
     overrides = config.parse_overrides(argv)
     if not overrides.get("resume"):
-        return config.resolve(overrides), None
+        return config.resolve_group(overrides), None
     folder = Path(overrides["resume"])
     if not (folder / "config.json").is_file() or not (folder / "checkpoint").is_dir():
         raise config.ConfigError(f"resume={str(folder)!r}: no run folder with a checkpoint")
     try:
         rec = logio.read_config(folder)
+        names = rec.get("group") or [None]
+        recs = [rec] if names == [None] else [logio.read_config(folder / n) for n in names]
     except logio.RunFolderError as e:
         raise config.ConfigError(str(e)) from None
-    old = config.from_record(rec)
+    olds = [config.from_record(r) for r in recs]
+    old = config.program_config(olds)
     # compared with the run's resolved config, so a key newer than the run folder
     # counts at the value the run used (its default)
     recorded = dataclasses.asdict(old)
+    if len(olds) > 1:
+        recorded["algo"] = ",".join(names)
     changed = sorted(k for k in set(overrides) - set(config.RESUME_KEYS)
                      if not _same(overrides[k], recorded.get(k)))
     if changed:
         keys = ", ".join(config.RESUME_KEYS)
         raise config.ConfigError(f"{changed[0]}: only {keys} go with resume= "
                                  f"(the run has {changed[0]}={recorded.get(changed[0])!r})")
-    cfg = config.from_record(rec, {k: v for k, v in overrides.items()
-                                   if k in config.RESUME_KEYS and k != "resume"})
+    keep = {k: v for k, v in overrides.items() if k in config.RESUME_KEYS and k != "resume"}
+    cfgs = [config.from_record(r, keep) for r in recs]
+    cfg = config.program_config(cfgs)
     extended = cfg.eval_steps != old.eval_steps
     if extended:
         try:
@@ -125,7 +142,7 @@ def load_config(argv):
             raise config.ConfigError(
                 f"total_steps={cfg.total_steps}: the longer run would keep {cfg.eval_slots} "
                 f"evaluations in flight, this run keeps {old.eval_slots}; it cannot be extended")
-    return cfg, Resume(folder, rec, old, extended)
+    return cfgs, Resume(folder, rec, old, extended)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -138,13 +155,18 @@ def main(argv: list[str] | None = None) -> int:
     from jbtd3 import config, logio
 
     try:
-        cfg, resume = load_config(argv)
+        cfgs, resume = load_config(argv)
     except config.ConfigError as e:
         return fail(str(e))
-    folder = resume.folder if resume else Path(
-        cfg.out or time.strftime(f"runs/{cfg.env}-{cfg.algo}-%Y%m%d-%H%M%S"))
+    cfg = config.program_config(cfgs)  # the schedule and the program; cfgs: per algorithm
+    label = ",".join(c.algo for c in cfgs)
+    folder = resume.folder if resume else Path(cfg.out or time.strftime(
+        f"runs/{cfg.env}-{label.replace(',', '+')}-%Y%m%d-%H%M%S"))
     if resume is None and logio.folder_taken(folder):
         return fail(f"out={str(folder)!r} already exists and is not empty; choose another out")
+    if cfg.wandb and len(cfgs) > 1:
+        return fail(f"wandb=true with algo={label}: W&B logs one algorithm per run; "
+                    "run the algorithms one at a time to log them")
     if cfg.wandb:
         try:
             logio.import_wandb()
@@ -157,7 +179,8 @@ def main(argv: list[str] | None = None) -> int:
 
     parallel.maybe_initialize_distributed()
     try:
-        layout = parallel.make_layout(cfg.seeds, parallel.resolve_devices(cfg.devices))
+        layout = parallel.make_layout(len(cfgs) * cfg.seeds,
+                                      parallel.resolve_devices(cfg.devices))
     except ValueError as e:
         return fail(str(e))
     n_dev = 1 if layout.mesh is None else layout.mesh.size
@@ -168,23 +191,31 @@ def main(argv: list[str] | None = None) -> int:
     if limit is not None and per_device > 0.8 * limit:
         return fail(
             f"replay buffers need {per_device / 2**30:.1f} GiB per device "
-            f"({per_seed / 2**20:.0f} MiB per seed x {layout.padded // n_dev} seeds) but a "
+            f"({per_seed / 2**20:.0f} MiB per seed x {layout.padded // n_dev} seeds"
+            f"{' of all algorithms' if len(cfgs) > 1 else ''}) but a "
             f"device has {limit / 2**30:.1f} GiB; lower seeds or buffer_size, or add devices"
         )
     main_process = jax.process_index() == 0
     existed = folder.exists()
+    folders = algo_folders(folder, cfgs)
+    group = {} if len(cfgs) == 1 else {"group": [c.algo for c in cfgs]}
     if resume is None and main_process:
         folder.mkdir(parents=True, exist_ok=True)
-        logio.write_config(folder, cfg)
+        logio.write_config(folder, cfg, **group)
+        if group:
+            for c, f in zip(cfgs, folders):
+                f.mkdir()
+                logio.write_config(f, c, **group)
 
     steps = cfg.eval_steps[-1]
     doing = ("writing" if resume is None else
              f"extending to {steps:,} steps" if resume.extended else "resuming")
     print(
-        f"jbtd3: {cfg.algo} on {cfg.env} ({env.obs_size} obs, {env.action_size} act), "
-        f"{cfg.seeds} seeds x {steps:,} steps, "
+        f"jbtd3: {label} on {cfg.env} ({env.obs_size} obs, {env.action_size} act), "
+        f"{cfg.seeds} seeds x {steps:,} steps"
+        f"{f' x {len(cfgs)} algorithms in one program' if group else ''}, "
         f"{cfg.num_envs} envs/seed, on {n_dev} x {jax.devices()[0].device_kind}"
-        f"{f' ({layout.padded} seeds run, padded)' if layout.padded != cfg.seeds else ''}; replay "
+        f"{f' ({layout.padded} run, padded)' if layout.padded != layout.seeds else ''}; replay "
         f"{per_seed / 2**20:.0f} MiB/seed; {doing} {folder}",
         flush=True,
     )
@@ -202,10 +233,14 @@ def main(argv: list[str] | None = None) -> int:
             first = (str(e).strip().splitlines() or [type(e).__name__])[0]
             return fail(f"wandb.init failed: {first}")
     if resume is not None and resume.extended and main_process:  # the new schedule
-        logio.write_config(folder, cfg, extended_from=[
-            *resume.record.get("extended_from", []), resume.old.total_steps])
+        extended_from = [*resume.record.get("extended_from", []), resume.old.total_steps]
+        logio.write_config(folder, cfg, **group, extended_from=extended_from)
+        if group:
+            for c, f in zip(cfgs, folders):
+                logio.write_config(f, c, **group, extended_from=extended_from)
     try:
-        code, summary = run_training(cfg, argv, resume, folder, env, layout, main_process, sink)
+        code, summary = run_training(cfgs, argv, resume, folder, env, layout, main_process,
+                                     sink)
     except BaseException:
         if sink is not None:
             sink.finish(exit_code=1)
@@ -289,30 +324,60 @@ def print_summary(cfg, summary: dict, folder, wall: float, compile_s: float) -> 
     print(f"wall {wall:.1f} s (compile {compile_s:.1f} s); results in {folder}")
 
 
-def compile_programs(cfg, env, layout):
+def member_inputs(cfgs, layout):
+    """The init's input per member: seed keys, and for a group (algorithms x
+    seeds, algorithm-major) each member's algorithm index as well. Seed s of
+    every algorithm gets the key of seed s of a run of that algorithm alone;
+    padding members repeat the last algorithm with the keys of seeds >= seeds."""
+    import jax.numpy as jnp
+    import numpy as np
+
+    from jbtd3 import parallel
+
+    seeds = cfgs[0].seeds
+    keys = parallel.seed_keys(cfgs[0].seed, seeds + layout.padded - layout.seeds)
+    if len(cfgs) == 1:
+        return keys
+    pad = layout.padded - layout.seeds
+    keys = jnp.concatenate([keys[:seeds]] * len(cfgs) + [keys[seeds:]])
+    index = np.concatenate([np.repeat(np.arange(len(cfgs)), seeds),
+                            np.full(pad, len(cfgs) - 1)]).astype(np.int32)
+    return keys, jnp.asarray(index)
+
+
+def compile_programs(cfgs, env, layout):
     """(initial state, compiled chunk program, jitted finite_per_seed)."""
     import jax
     import numpy as np
 
-    from jbtd3 import parallel
-    from jbtd3.train import make_train
+    from jbtd3 import config, parallel
+    from jbtd3.train import group_init, make_train
 
-    init, chunk = parallel.programs(make_train(cfg, env), layout)
-    state = init(parallel.seed_keys(cfg.seed, layout.padded))
+    trainer = make_train(config.program_config(cfgs), env)
+    if len(cfgs) > 1:
+        trainer = trainer._replace(init=group_init([make_train(c, env) for c in cfgs]))
+    init, chunk = parallel.programs(trainer, layout)
+    state = init(member_inputs(cfgs, layout))
     chunk = chunk.lower(state, np.int32(0)).compile()
     agent_finite = jax.jit(finite_per_seed)  # [seeds] bool, after every chunk
     agent_finite(state.agent).block_until_ready()
     return state, chunk, agent_finite
 
 
-def restore(cfg, resume, like_state):
-    """A resumed run's (state, progress, evaluation steps and curves on disk);
-    progress["saved_at"]: the call index of the checkpoint loaded (None if the
-    state is not that checkpoint's)."""
+def restore(cfgs, resume, like_state):
+    """A resumed run's (state, progress, evaluation steps and curves on disk, the
+    curves [members] for a group: algorithm-major); progress["saved_at"]: the call
+    index of the checkpoint loaded (None if the state is not that checkpoint's)."""
+    import numpy as np
+
     from jbtd3 import logio
 
     state, progress = logio.load_checkpoint(resume.folder, like_state)
-    steps, curves = logio.read_curves(resume.folder, cfg.seeds)
+    parts = [logio.read_curves(f, c.seeds)
+             for c, f in zip(cfgs, algo_folders(resume.folder, cfgs))]
+    n = min(len(p[0]) for p in parts)  # evaluations every algorithm has on disk
+    steps = parts[0][0][:n]
+    curves = [np.concatenate([p[1][j] for p in parts]) for j in range(n)]
     progress["saved_at"] = progress["next_call"]
     if resume.extended and progress["next_call"] > resume.old.num_chunks:
         # Written by an older version after the run's final evaluation calls: the
@@ -325,10 +390,11 @@ def restore(cfg, resume, like_state):
     return state, progress, steps, curves
 
 
-def run_training(cfg, argv, resume, folder, env, layout, main_process,
+def run_training(cfgs, argv, resume, folder, env, layout, main_process,
                  sink) -> tuple[int, dict]:
     """Compile, loop over the chunk calls, write metrics, checkpoints and the
-    summary; (exit code, summary).
+    summaries (one per algorithm); (exit code, the first algorithm's summary).
+    Members are algorithms x seeds (algorithm-major; one algorithm: the seeds).
 
     The checkpoint holds the state after call next_call - 1 and is never written
     during the calls after the last training chunk (they only finish the
@@ -339,13 +405,20 @@ def run_training(cfg, argv, resume, folder, env, layout, main_process,
     import jax
     import numpy as np
 
-    from jbtd3 import logio, parallel
+    from jbtd3 import config, logio, parallel
     from jbtd3.progress import Reporter
+
+    cfg = config.program_config(cfgs)
+    seeds, members = cfg.seeds, layout.seeds  # members: len(cfgs) x seeds
+    folders = algo_folders(folder, cfgs)
+
+    def member_name(j: int) -> str:
+        return f"seed {j}" if len(cfgs) == 1 else f"{cfgs[j // seeds].algo} seed {j % seeds}"
 
     n_dev = 1 if layout.mesh is None else layout.mesh.size
     device = jax.devices()[0]
     t_start = time.perf_counter()
-    state, chunk, agent_finite = compile_programs(cfg, env, layout)
+    state, chunk, agent_finite = compile_programs(cfgs, env, layout)
     compile_s = time.perf_counter() - t_start
     print(f"jbtd3: compiled in {compile_s:.1f} s", flush=True)
 
@@ -354,7 +427,7 @@ def run_training(cfg, argv, resume, folder, env, layout, main_process,
     steps, curves = [], []
     saved = {"at": None}  # next_call of the checkpoint on disk
     if resume is not None:
-        state, progress, steps, curves = restore(cfg, resume, state)
+        state, progress, steps, curves = restore(cfgs, resume, state)
         progress["compile_s"].append(compile_s)
         saved["at"] = progress.pop("saved_at")
         if is_complete(cfg, progress["next_call"], len(steps)):
@@ -371,9 +444,9 @@ def run_training(cfg, argv, resume, folder, env, layout, main_process,
 
     checkpoint()  # a new run's initial state: a finite checkpoint exists from the start
 
-    writer = logio.MetricsWriter(folder, jax.process_index() if jax.process_count() > 1 else None,
-                                 tensorboard=cfg.tensorboard)
-    mine = parallel.own_seeds(layout)  # this process writes these seeds' rows
+    process = jax.process_index() if jax.process_count() > 1 else None
+    writers = [logio.MetricsWriter(f, process, tensorboard=cfg.tensorboard) for f in folders]
+    mine = parallel.own_seeds(layout)  # this process writes these members' rows
     pending, bad = progress["pending"], NonFinite(progress["bad_seeds"])
     evals_since_ckpt, t_train = 0, time.perf_counter()
     interrupted = stopped = False
@@ -388,18 +461,18 @@ def run_training(cfg, argv, resume, folder, env, layout, main_process,
     def absorb(c, m, ret, ok):
         """Host work for call c's outputs; returns the evaluated step or None."""
         m, ret, ok = parallel.gather((m, ret, ok))
-        m, ret, ok = jax.tree_util.tree_map(lambda x: np.asarray(x)[: cfg.seeds], (m, ret, ok))
+        m, ret, ok = jax.tree_util.tree_map(lambda x: np.asarray(x)[:members], (m, ret, ok))
         latest["beta"] = m.beta
         if c < cfg.num_chunks:  # call c trained env steps eval_steps[c] .. [c + 1]
-            pending[str(cfg.eval_steps[c + 1])] = [train_row(m, s) for s in range(cfg.seeds)]
+            pending[str(cfg.eval_steps[c + 1])] = [train_row(m, s) for s in range(members)]
             # Losses and Q during the chunk, and the parameters it ended with.
             for s in bad.record(m.finite & ok, cfg.eval_steps[c + 1]):
                 kept = logio.keep_last_finite(folder) if main_process else None
                 at = (steps_trained(logio.read_json(kept / "progress.json")["next_call"])
                       if kept else None)
                 report.warn(
-                    f"jbtd3: warning: seed {s} produced non-finite losses, Q values or "
-                    f"parameters by env step {cfg.eval_steps[c + 1]}; the other seeds go on"
+                    f"jbtd3: warning: {member_name(s)} produced non-finite losses, Q values "
+                    f"or parameters by env step {cfg.eval_steps[c + 1]}; the other seeds go on"
                     + (f"; last finite checkpoint (env step {at}) kept in {kept}"
                        if kept else ""))
         progress["next_call"] = c + 1
@@ -412,10 +485,11 @@ def run_training(cfg, argv, resume, folder, env, layout, main_process,
             return None
         steps.append(step)
         curves.append(ret.mean(axis=1))
-        rows = [{"seed": s, "env_step": step, "eval_return": float(ret[s].mean()),
+        rows = [{"seed": s % seeds, "env_step": step, "eval_return": float(ret[s].mean()),
                  "eval_return_std": float(ret[s].std()), **(trained[s] if trained else {})}
-                for s in range(cfg.seeds)]
-        writer.write([rows[s] for s in mine])
+                for s in range(members)]
+        for a, writer in enumerate(writers):
+            writer.write([rows[s] for s in mine if s // seeds == a])
         if sink is not None:
             sink.log(rows)
         return step
@@ -454,12 +528,12 @@ def run_training(cfg, argv, resume, folder, env, layout, main_process,
             # evaluation-only call left at the mean call time (an upper bound)
             elapsed = now - t_train
             done = steps_trained(c + 1) - steps_trained(first_call)
-            rate = done * cfg.seeds / max(elapsed, 1e-9)
+            rate = done * members / max(elapsed, 1e-9)
             per_call = elapsed / (c + 1 - first_call)
             left_steps = steps_trained(cfg.num_calls) - steps_trained(c + 1)
             left_drain = cfg.num_calls - max(c + 1, cfg.num_chunks)
-            eta = (left_steps * cfg.seeds / rate if rate > 0 else 0.0) + per_call * left_drain
-            good = bad.shown(cfg.seeds)
+            eta = (left_steps * members / rate if rate > 0 else 0.0) + per_call * left_drain
+            good = bad.shown(members)
             report.chunk(
                 steps_trained(c + 1), rate, eta,
                 None if step is None else (step, curves[-1][good].mean(), curves[-1][good].std()),
@@ -471,24 +545,34 @@ def run_training(cfg, argv, resume, folder, env, layout, main_process,
     finally:
         signal.signal(signal.SIGINT, previous)
         report.stop()
-    writer.close()
+    for writer in writers:
+        writer.close()
     if progress["next_call"] <= cfg.num_chunks:  # else: saved right after training
         checkpoint()
     wall = time.perf_counter() - t_start
     train_s = sum(progress["call_s"])
     steps_done = steps[-1] if steps else 0
-    summary = build_summary(
-        cfg, steps, curves, progress["bad_seeds"],
-        device=device.device_kind, devices=n_dev, seeds_run=layout.padded, jax=jax.__version__,
-        compile_s=progress["compile_s"], train_s=train_s, wall_s_this_process=wall,
-        env_steps_per_s_total=steps_done * cfg.seeds / max(train_s, 1e-9),
-        final_beta=np.asarray(parallel.gather(state.agent.beta.value))[: cfg.seeds].tolist(),
-        call_s=progress["call_s"], interrupted=interrupted, stopped_by_time_limit=stopped,
-        command="python -m jbtd3.run " + " ".join(argv))
-    if main_process:
-        logio.write_summary(folder, summary)
-    print_summary(cfg, summary, folder, wall, compile_s)
-    return (130 if interrupted else 0), summary
+    final_beta = np.asarray(parallel.gather(state.agent.beta.value))[:members]
+    group = {} if len(cfgs) == 1 else {"group": [c.algo for c in cfgs], "group_folder": ".."}
+    summaries = []
+    for a, (c, f) in enumerate(zip(cfgs, folders)):
+        own = range(a * seeds, (a + 1) * seeds)  # this algorithm's members
+        bad_own = {str(int(k) - own.start): v for k, v in progress["bad_seeds"].items()
+                   if int(k) in own}
+        summary = build_summary(
+            c, steps, [x[own.start:own.stop] for x in curves], bad_own,
+            device=device.device_kind, devices=n_dev, seeds_run=layout.padded,
+            jax=jax.__version__, compile_s=progress["compile_s"], train_s=train_s,
+            wall_s_this_process=wall,
+            env_steps_per_s_total=steps_done * members / max(train_s, 1e-9),
+            final_beta=final_beta[own.start:own.stop].tolist(), call_s=progress["call_s"],
+            interrupted=interrupted, stopped_by_time_limit=stopped, **group,
+            command="python -m jbtd3.run " + " ".join(argv))
+        if main_process:
+            logio.write_summary(f, summary)
+        print_summary(c, summary, f, wall, compile_s)
+        summaries.append(summary)
+    return (130 if interrupted else 0), summaries[0]
 
 
 if __name__ == "__main__":

@@ -258,3 +258,22 @@ def make_train(cfg, env: envs_lib.Env | None = None) -> Trainer:
         return state, {"eval_returns": rets[cfg.eval_slots - 1 :], "chunks": chunks}
 
     return Trainer(init, chunk, train)
+
+
+def group_init(trainers: list[Trainer]) -> Callable:
+    """The init of one program whose members are algorithms x seeds
+    (`algo=btd3,td3`, config.resolve_group): member (key, index) starts as
+    trainers[index].init(key). The trainers come from configs that differ only in
+    config.GROUP_FREE, so their states differ only in the agent's array leaves
+    (beta, its step size, the actor's critic weights); envs, buffer and evaluation
+    slots are trainers[0]'s (the same for every algorithm: same key, same shapes).
+    Pass it with the chunk of `make_train(config.program_config(cfgs))`."""
+
+    def init(member) -> TrainState:
+        key, index = member
+        state = trainers[0].init(key)
+        agents = [t.init(key).agent for t in trainers]  # the rest of each init: dead code
+        agent = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs)[index], *agents)
+        return state._replace(agent=agent)
+
+    return init

@@ -1,0 +1,123 @@
+"""algo=btd3,td3: algorithms of one code path as one program (members = algorithms
+x seeds). Oracle: each algorithm's rows equal those of a run of that algorithm
+alone (same seed keys, same data), and a stopped group resumes as if run straight."""
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from jbtd3 import config, logio
+
+ARGS = ["env=point", "seeds=2", "total_steps=3000", "eval_every=500", "warmup_steps=500",
+        "progress=off"]
+
+
+def cli(*args):
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    return subprocess.run([sys.executable, "-m", "jbtd3.run", *args], capture_output=True,
+                          text=True, env=env, timeout=600)
+
+
+def rows(folder):
+    return sorted(logio.read_metrics(folder), key=lambda r: (r["seed"], r["env_step"]))
+
+
+def test_group_configs_and_refusals():
+    cfgs = config.resolve_group({"algo": "btd3,td3", "env": "point"})
+    assert [c.algo for c in cfgs] == ["btd3", "td3"]
+    assert config.program_config(cfgs).algo == "btd3"  # the one that learns beta
+    assert config.program_config(config.resolve_group({"algo": "td3,btd3"})).algo == "btd3"
+    assert [c.algo for c in config.resolve_group({"algo": "td3"})] == ["td3"]
+    with pytest.raises(config.ConfigError, match="policy_delay \(2 vs 1\), n_critics"):
+        config.resolve_group({"algo": "btd3,ddpg"})
+    with pytest.raises(config.ConfigError, match="btd3 and sac cannot share one program"):
+        config.resolve_group({"algo": "btd3,sac"})
+    with pytest.raises(config.ConfigError, match="distinct algorithms"):
+        config.resolve_group({"algo": "btd3,btd3"})
+    with pytest.raises(config.ConfigError, match="'ppo'"):
+        config.resolve_group({"algo": "btd3,ppo"})
+
+
+@pytest.mark.parametrize("algo,needle", [
+    ("btd3,ddpg", "btd3 and ddpg cannot share one program"),
+    ("btd3,", "distinct algorithms"),
+])
+def test_bad_group_one_line_exit_2_no_folder(tmp_path, algo, needle):
+    out = tmp_path / "run"
+    r = cli("env=point", f"algo={algo}", f"out={out}")
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0], r.stderr
+    assert not out.exists()
+
+
+def test_group_equals_each_algorithm_alone(tmp_path):
+    group = tmp_path / "group"
+    r = cli(*ARGS, "algo=btd3,td3", f"out={group}")
+    assert r.returncode == 0, r.stderr
+    assert "2 algorithms in one program" in r.stdout
+    assert sorted(p.name for p in group.iterdir()) == ["btd3", "checkpoint", "config.json",
+                                                       "td3"]
+    assert logio.read_config(group)["group"] == ["btd3", "td3"]
+    for algo in ("btd3", "td3"):
+        alone = tmp_path / algo
+        assert cli(*ARGS, f"algo={algo}", f"out={alone}").returncode == 0
+        mine, theirs = rows(group / algo), rows(alone)
+        assert [(x["seed"], x["env_step"]) for x in mine] == [
+            (s, t) for s in (0, 1) for t in range(0, 3001, 500)]
+        for a, b in zip(mine, theirs):
+            assert sorted(a) == sorted(b)
+            for k in ("eval_return", "beta", "beta_updates", "critic_loss", "q_mean"):
+                if k in b:  # training metrics: rows after the first evaluation
+                    assert a[k] == pytest.approx(b[k], rel=1e-5, abs=1e-6), (algo, k, a, b)
+        s = logio.read_summary(group / algo)
+        assert s["algo"] == algo and s["group"] == ["btd3", "td3"] and s["complete"]
+        assert s["per_seed_max"] == pytest.approx(logio.read_summary(alone)["per_seed_max"])
+        assert logio.read_config(group / algo)["algo"] == algo
+    # the members really are different algorithms: only BTD3 moved its beta
+    assert max(x.get("beta_updates", 0) for x in rows(group / "btd3")) > 0
+    assert all(x.get("beta", 0.0) == 0.0 for x in rows(group / "td3"))
+
+
+def test_group_extended_equals_straight_and_refusals(tmp_path):
+    straight, ext = tmp_path / "straight", tmp_path / "ext"
+    assert cli(*ARGS, "algo=btd3,td3", f"out={straight}").returncode == 0
+    short = [a if not a.startswith("total_steps") else "total_steps=1500" for a in ARGS]
+    assert cli(*short, "algo=btd3,td3", f"out={ext}").returncode == 0
+    assert logio.read_summary(ext / "btd3")["env_steps_per_seed"] == 1500
+    r = cli(f"resume={ext}", "total_steps=3000", "progress=off")
+    assert r.returncode == 0, r.stderr
+    for algo in ("btd3", "td3"):
+        assert json.dumps(rows(ext / algo)) == json.dumps(rows(straight / algo))
+        assert logio.read_config(ext / algo)["extended_from"] == [1500]
+    r = cli(f"resume={ext}")
+    assert r.returncode == 0 and "already complete" in r.stdout
+    r = cli(f"resume={ext}", "beta=0.3")
+    assert r.returncode == 2 and "only resume" in r.stderr.strip().splitlines()[0]
+    r = cli(*ARGS, "algo=btd3,td3", "wandb=true", f"out={tmp_path / 'w'}")
+    assert r.returncode == 2 and "one algorithm per run" in r.stderr
+
+
+def test_table1_runs_btd3_and_td3_together(tmp_path, capsys):
+    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "experiments"))
+    import table1
+
+    out = tmp_path / "t1"
+    args = ["--envs", "point", "--algos", "btd3,td3,ddpg", "--out", str(out), "seeds=2",
+            "total_steps=1000", "eval_every=500", "warmup_steps=500", "progress=off"]
+    assert table1.main(args) == 0
+    started = [x for x in capsys.readouterr().out.splitlines() if x.startswith("+ ")]
+    assert len(started) == 2 and "algo=btd3,td3" in started[0]  # the group, ddpg alone
+    assert sorted(p.name for p in out.iterdir() if p.is_dir()) == ["point-btd3+td3",
+                                                                  "point-ddpg"]
+    assert table1.cell_folder(out, "point", "td3") == out / "point-btd3+td3" / "td3"
+    assert table1.cell_folder(out, "point", "ddpg") == out / "point-ddpg"
+    cells = json.loads((out / "table1.json").read_text())
+    assert {"point-btd3", "point-td3", "point-ddpg"} <= set(cells)
+    assert cells["point-td3"]["algo"] == "td3" and cells["point-td3"]["seeds"] == 2
+    assert (out / "fig3.png").is_file()
+    assert table1.main(args) == 0  # finished cells are skipped
+    assert not [x for x in capsys.readouterr().out.splitlines() if x.startswith("+ ")]
