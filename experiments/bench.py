@@ -5,7 +5,9 @@ updates/s, per seed and in total, for several seed counts
     python experiments/bench.py env=hopper arch=td3 num_envs=16 --seeds 1,10,100 \
         --chunks 3 --out bench.json
 
-Any key=value is a Config override. Each seed count compiles its own program,
+Any key=value is a Config override; `algo=btd3,td3` times the program of
+several algorithms (members = algorithms x seeds, as `jbtd3.run` runs them; the
+rates count every member's env steps). Each seed count compiles its own program,
 built as `jbtd3.run` builds it (`parallel.programs`, seeds sharded over
 `devices=`, keys from `parallel.seed_keys`, so seed i is the CLI's seed i); the
 first chunk call is excluded from the timing, then `--chunks` training chunks are
@@ -18,6 +20,7 @@ more chunk call (`profile_s{N}/`, with a Perfetto `*.trace.json.gz`), untimed;
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import gzip
 import json
 import os
@@ -29,7 +32,7 @@ import kernels
 import numpy as np
 
 from jbtd3 import config, parallel
-from jbtd3.train import make_train
+from jbtd3.train import make_group_train, make_train
 
 
 def hlo_stats(text: str, top: int = 6) -> dict:
@@ -52,12 +55,16 @@ def hlo_stats(text: str, top: int = 6) -> dict:
             "top": [{"name": n, "ops": t, **c} for t, n, c in ranked]}
 
 
-def bench_one(cfg, seeds: int, chunks: int, hlo_wanted: bool = False, dump: str = "") -> dict:
-    trainer = make_train(cfg)
-    layout = parallel.make_layout(seeds, parallel.resolve_devices(cfg.devices))
+def bench_one(cfgs, seeds: int, chunks: int, hlo_wanted: bool = False, dump: str = "") -> dict:
+    """cfgs: one Config per algorithm of the program (config.resolve_group)."""
+    cfgs = [dataclasses.replace(c, seeds=seeds) for c in cfgs]
+    cfg = config.program_config(cfgs)
+    trainer = make_train(cfg) if len(cfgs) == 1 else make_group_train(cfgs)
+    members = len(cfgs) * seeds
+    layout = parallel.make_layout(members, parallel.resolve_devices(cfg.devices))
     t0 = time.perf_counter()
     init, chunk = parallel.programs(trainer, layout)
-    state = init(parallel.seed_keys(cfg.seed, layout.padded))
+    state = init(parallel.member_inputs(cfgs, layout))
     jax.block_until_ready(state)
     t1 = time.perf_counter()
     lowered = chunk.lower(state, np.int32(0))
@@ -88,13 +95,14 @@ def bench_one(cfg, seeds: int, chunks: int, hlo_wanted: bool = False, dump: str 
     dt = float(np.median(times[1:] if len(times) > 1 else times))
     steps = cfg.env_steps_per_chunk
     return {
-        "seeds": seeds, "compile_s": compile_s, "init_s": t1 - t0, "lower_s": t2 - t1,
+        "seeds": seeds, "algos": [c.algo for c in cfgs], "members": members,
+        "compile_s": compile_s, "init_s": t1 - t0, "lower_s": t2 - t1,
         "xla_compile_s": t3 - t2, "chunk_s": times,
-        "env_steps_per_s_per_seed": steps / dt, "env_steps_per_s_total": steps * seeds / dt,
-        "updates_per_s_total": steps * seeds / dt,  # UTD 1: one update per env step
+        "env_steps_per_s_per_seed": steps / dt, "env_steps_per_s_total": steps * members / dt,
+        "updates_per_s_total": steps * members / dt,  # UTD 1: one update per env step
         "us_per_update_step": dt / steps * 1e6,
         "est_1M_steps_s": 1e6 / (steps / dt),
-        "finite": bool(np.all(np.asarray(parallel.gather(m.finite))[:seeds])),
+        "finite": bool(np.all(np.asarray(parallel.gather(m.finite))[:members])),
         "devices": 1 if layout.mesh is None else layout.mesh.size, "seeds_run": layout.padded,
         "hlo": hlo,
     }
@@ -123,7 +131,8 @@ def main(argv=None) -> int:
                    help="folder for the optimized HLO and a profile of one chunk call")
     args, rest = p.parse_known_args(argv)
     try:
-        cfg = config.resolve(config.parse_overrides(rest))
+        cfgs = config.resolve_group(config.parse_overrides(rest))
+        cfg = config.program_config(cfgs)
         parallel.resolve_devices(cfg.devices)
     except (config.ConfigError, ValueError) as e:
         print(f"bench: error: {e}", file=sys.stderr)
@@ -131,9 +140,9 @@ def main(argv=None) -> int:
     dev = jax.devices()[0].device_kind
     rows = []
     for s in args.seeds:
-        r = bench_one(cfg, s, args.chunks, args.hlo, args.dump)
+        r = bench_one(cfgs, s, args.chunks, args.hlo, args.dump)
         rows.append(r)
-        print(f"{dev} {cfg.env} {cfg.algo} arch={cfg.arch} num_envs={cfg.num_envs} seeds={s:4d}: "
+        print(f"{dev} {cfg.env} {','.join(r['algos'])} arch={cfg.arch} num_envs={cfg.num_envs} seeds={s:4d}: "
               f"compile {r['compile_s']:5.1f} s, {r['env_steps_per_s_per_seed']:9,.0f} steps/s "
               f"per seed, {r['env_steps_per_s_total']:10,.0f} total, "
               f"{r['us_per_update_step']:6.1f} us/step, 1M steps in {r['est_1M_steps_s']:5.0f} s "

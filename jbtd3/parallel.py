@@ -19,6 +19,7 @@ import os
 from typing import NamedTuple
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
@@ -64,6 +65,23 @@ def seed_keys(base_seed: int, n: int) -> jax.Array:
     return jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(base_seed), i))(
         np.arange(n)
     )
+
+
+def member_inputs(cfgs, layout: Layout):
+    """The input of `programs`' init, one per member: the seed keys of a run of
+    cfgs[0] (one Config), or for a group (train.make_group_train: members are
+    algorithms x seeds, algorithm-major) (keys, algorithm index). Seed s of every
+    algorithm gets the key of seed s of a run of that algorithm alone; padding
+    members repeat the last algorithm with the keys of seeds >= seeds."""
+    seeds = cfgs[0].seeds
+    keys = seed_keys(cfgs[0].seed, seeds + layout.padded - layout.seeds)
+    if len(cfgs) == 1:
+        return keys
+    pad = layout.padded - layout.seeds
+    keys = jnp.concatenate([keys[:seeds]] * len(cfgs) + [keys[seeds:]])
+    index = np.concatenate([np.repeat(np.arange(len(cfgs)), seeds),
+                            np.full(pad, len(cfgs) - 1)]).astype(np.int32)
+    return keys, jnp.asarray(index)
 
 
 def programs(trainer, layout: Layout):

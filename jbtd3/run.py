@@ -208,6 +208,7 @@ def main(argv: list[str] | None = None) -> int:
                 logio.write_config(f, c, **group)
 
     steps = cfg.eval_steps[-1]
+    kind = "members" if group else "seeds"
     doing = ("writing" if resume is None else
              f"extending to {steps:,} steps" if resume.extended else "resuming")
     print(
@@ -215,7 +216,7 @@ def main(argv: list[str] | None = None) -> int:
         f"{cfg.seeds} seeds x {steps:,} steps"
         f"{f' x {len(cfgs)} algorithms in one program' if group else ''}, "
         f"{cfg.num_envs} envs/seed, on {n_dev} x {jax.devices()[0].device_kind}"
-        f"{f' ({layout.padded} run, padded)' if layout.padded != layout.seeds else ''}; replay "
+        f"{f' ({layout.padded} {kind} run, padded)' if layout.padded != layout.seeds else ''}; replay "
         f"{per_seed / 2**20:.0f} MiB/seed; {doing} {folder}",
         flush=True,
     )
@@ -324,40 +325,17 @@ def print_summary(cfg, summary: dict, folder, wall: float, compile_s: float) -> 
     print(f"wall {wall:.1f} s (compile {compile_s:.1f} s); results in {folder}")
 
 
-def member_inputs(cfgs, layout):
-    """The init's input per member: seed keys, and for a group (algorithms x
-    seeds, algorithm-major) each member's algorithm index as well. Seed s of
-    every algorithm gets the key of seed s of a run of that algorithm alone;
-    padding members repeat the last algorithm with the keys of seeds >= seeds."""
-    import jax.numpy as jnp
-    import numpy as np
-
-    from jbtd3 import parallel
-
-    seeds = cfgs[0].seeds
-    keys = parallel.seed_keys(cfgs[0].seed, seeds + layout.padded - layout.seeds)
-    if len(cfgs) == 1:
-        return keys
-    pad = layout.padded - layout.seeds
-    keys = jnp.concatenate([keys[:seeds]] * len(cfgs) + [keys[seeds:]])
-    index = np.concatenate([np.repeat(np.arange(len(cfgs)), seeds),
-                            np.full(pad, len(cfgs) - 1)]).astype(np.int32)
-    return keys, jnp.asarray(index)
-
-
 def compile_programs(cfgs, env, layout):
     """(initial state, compiled chunk program, jitted finite_per_seed)."""
     import jax
     import numpy as np
 
-    from jbtd3 import config, parallel
-    from jbtd3.train import group_init, make_train
+    from jbtd3 import parallel
+    from jbtd3.train import make_group_train, make_train
 
-    trainer = make_train(config.program_config(cfgs), env)
-    if len(cfgs) > 1:
-        trainer = trainer._replace(init=group_init([make_train(c, env) for c in cfgs]))
+    trainer = make_train(cfgs[0], env) if len(cfgs) == 1 else make_group_train(cfgs, env)
     init, chunk = parallel.programs(trainer, layout)
-    state = init(member_inputs(cfgs, layout))
+    state = init(parallel.member_inputs(cfgs, layout))
     chunk = chunk.lower(state, np.int32(0)).compile()
     agent_finite = jax.jit(finite_per_seed)  # [seeds] bool, after every chunk
     agent_finite(state.agent).block_until_ready()

@@ -71,7 +71,9 @@ class Trainer(NamedTuple):
     train: Callable  # key -> (TrainState, metrics), the whole run in one program
 
 
-def make_train(cfg, env: envs_lib.Env | None = None) -> Trainer:
+def make_train(cfg, env: envs_lib.Env | None = None, init: Callable | None = None) -> Trainer:
+    """The run of cfg as pure functions. `init` replaces the fresh start from a key
+    (make_group_train's member init); `train` starts from it."""
     env = env or envs_lib.make_env(cfg.env, cfg.physics)
     n_env, spi, d = cfg.num_envs, cfg.steps_per_iter, cfg.policy_delay
     n_blocks = cfg.transitions_per_iter // d
@@ -81,7 +83,7 @@ def make_train(cfg, env: envs_lib.Env | None = None) -> Trainer:
     # BSAC's beta compares soft values with soft returns: keep the entropy bonus.
     keep_bonus = learn_beta and cfg.algo == "sac"
 
-    def init(key) -> TrainState:
+    def fresh(key) -> TrainState:
         k_agent, k_env, k_eval, k_key = jax.random.split(key, 4)
         agent = algo.init(k_agent, env.obs_size, env.action_size, cfg, env.grid)
         env_carry = envs_lib.vector_reset(env, k_env, n_env, cfg.reset_pool)
@@ -96,6 +98,8 @@ def make_train(cfg, env: envs_lib.Env | None = None) -> Trainer:
             eval=ev.slots_init(env, agent.actor, cfg.eval_slots, cfg.eval_episodes, k_eval),
             key=k_key,
         )
+
+    init = init or fresh
 
     def act(state: TrainState, key, warm):
         k_noise, k_rand = jax.random.split(key)
@@ -260,20 +264,26 @@ def make_train(cfg, env: envs_lib.Env | None = None) -> Trainer:
     return Trainer(init, chunk, train)
 
 
-def group_init(trainers: list[Trainer]) -> Callable:
-    """The init of one program whose members are algorithms x seeds
-    (`algo=btd3,td3`, config.resolve_group): member (key, index) starts as
-    trainers[index].init(key). The trainers come from configs that differ only in
-    config.GROUP_FREE, so their states differ only in the agent's array leaves
-    (beta, its step size, the actor's critic weights); envs, buffer and evaluation
-    slots are trainers[0]'s (the same for every algorithm: same key, same shapes).
-    Pass it with the chunk of `make_train(config.program_config(cfgs))`."""
+
+def make_group_train(cfgs: list, env: envs_lib.Env | None = None) -> Trainer:
+    """One program whose members are algorithms x seeds (`algo=btd3,td3`,
+    config.resolve_group): the chunk (and train) of config.program_config(cfgs),
+    and an init of member (key, index) that starts as a run of cfgs[index] alone
+    (inputs: parallel.member_inputs). The configs differ only in config.GROUP_FREE,
+    so the states differ only in the agent's array leaves (beta, its step size, the
+    actor's critic weights); envs, buffer and evaluation slots are cfgs[0]'s (the
+    same for every algorithm: same key, same shapes). The whole-run `train` takes
+    the same (key, index) member."""
+    from jbtd3 import config
+
+    env = env or envs_lib.make_env(cfgs[0].env, cfgs[0].physics)
+    inits = [make_train(c, env).init for c in cfgs]
 
     def init(member) -> TrainState:
         key, index = member
-        state = trainers[0].init(key)
-        agents = [t.init(key).agent for t in trainers]  # the rest of each init: dead code
+        state = inits[0](key)
+        agents = [i(key).agent for i in inits]  # the rest of each init: dead code
         agent = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs)[index], *agents)
         return state._replace(agent=agent)
 
-    return init
+    return make_train(config.program_config(cfgs), env, init)
