@@ -142,7 +142,8 @@ def main(argv=None) -> int:
     for s in args.seeds:
         r = bench_one(cfgs, s, args.chunks, args.hlo, args.dump)
         rows.append(r)
-        print(f"{dev} {cfg.env} {','.join(r['algos'])} arch={cfg.arch} num_envs={cfg.num_envs} seeds={s:4d}: "
+        print(f"{dev} {cfg.env} {','.join(r['algos'])} arch={cfg.arch} "
+              f"num_envs={cfg.num_envs} seeds={s:4d}: "
               f"compile {r['compile_s']:5.1f} s, {r['env_steps_per_s_per_seed']:9,.0f} steps/s "
               f"per seed, {r['env_steps_per_s_total']:10,.0f} total, "
               f"{r['us_per_update_step']:6.1f} us/step, 1M steps in {r['est_1M_steps_s']:5.0f} s "

@@ -5,12 +5,14 @@
     python experiments/table1.py --aggregate-only      # just rebuild the table
 
 Each (env, algo) is one `python -m jbtd3.run` (all seeds vmapped in one program)
-writing to <out>/<env>-<algo>, except the algorithms of --together (default
-btd3,td3: one code path): per env they are ONE program, `jbtd3.run
-algo=btd3,td3`, writing <out>/<env>-btd3+td3/<algo> (the same numbers as separate
-runs, for about the device time of one; --together "" runs every cell alone). A
-finished folder is skipped, a stopped one is resumed. The table (table1.md, table1.json) reports per cell the paper's
-statistic (mean +- std over seeds of each seed's max evaluation), the TD3
+writing to <out>/<env>-<algo>, except the algorithms of --together (one code
+path, e.g. btd3,td3): per env they are ONE program, `jbtd3.run algo=btd3,td3`,
+writing <out>/<env>-btd3+td3/<algo> (the same numbers as separate runs). The
+default, auto, is btd3,td3 on a GPU or TPU, where the second algorithm rides in
+the first one's small kernels, and "" (every cell alone) on a CPU, where the
+group was measured slower than two runs (NOTES.md 9). A finished folder is
+skipped, a stopped one is resumed. The table (table1.md, table1.json) reports
+per cell the paper's statistic (mean +- std over seeds of each seed's max evaluation), the TD3
 paper's (max over time of the seed-mean curve) and the final evaluation; the
 best mean per env is bold. Beside them (Agarwal et al. 2021, jbtd3.stats): the
 interquartile mean of the max and of the final returns with 95% bootstrap
@@ -208,11 +210,16 @@ def main(argv=None) -> int:
     p.add_argument("--envs", default=",".join(ENVS))
     p.add_argument("--algos", default=",".join(ALGOS))
     p.add_argument("--out", default="experiments/results/table1")
-    p.add_argument("--together", default="btd3,td3",
-                   help="algorithms run as one program per env ('' for none)")
+    p.add_argument("--together", default="auto",
+                   help="algorithms run as one program per env ('' for none; auto: "
+                        "btd3,td3 on a GPU or TPU, none on a CPU)")
     p.add_argument("--aggregate-only", action="store_true")
     args, extra = p.parse_known_args(argv)
     envs, algos, out = args.envs.split(","), args.algos.split(","), Path(args.out)
+    if args.together == "auto":
+        import jax
+
+        args.together = "" if jax.default_backend() == "cpu" else "btd3,td3"
     together = [a for a in args.together.split(",") if a in algos]
     failed = []
     if not args.aggregate_only:

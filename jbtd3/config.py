@@ -84,7 +84,9 @@ class Config:
     """btd3 (learned beta), td3 (beta fixed at 0, actor on Q1), ddpg (one critic),
     sac (tanh-Gaussian actor, learned temperature; beta fixed at 0 unless set);
     discrete actions: dqn, ddqn (double DQN), cdqn (clipped double DQN, beta 0),
-    bdqn (balanced, learned beta)."""
+    bdqn (balanced, learned beta). A comma list of algorithms of one code path
+    (btd3,td3; cdqn,bdqn; dqn,ddqn) runs them as one program, each writing
+    <out>/<algo>."""
     seeds: int | None = None
     """Number of seeds, vmapped in one program (paper: 10; humanoid 5)."""
     seed: int = 0

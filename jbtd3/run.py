@@ -216,7 +216,8 @@ def main(argv: list[str] | None = None) -> int:
         f"{cfg.seeds} seeds x {steps:,} steps"
         f"{f' x {len(cfgs)} algorithms in one program' if group else ''}, "
         f"{cfg.num_envs} envs/seed, on {n_dev} x {jax.devices()[0].device_kind}"
-        f"{f' ({layout.padded} {kind} run, padded)' if layout.padded != layout.seeds else ''}; replay "
+        f"{f' ({layout.padded} {kind} run, padded)' if layout.padded != layout.seeds else ''}"
+        f"; replay "
         f"{per_seed / 2**20:.0f} MiB/seed; {doing} {folder}",
         flush=True,
     )

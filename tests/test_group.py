@@ -31,7 +31,7 @@ def test_group_configs_and_refusals():
     assert config.program_config(cfgs).algo == "btd3"  # the one that learns beta
     assert config.program_config(config.resolve_group({"algo": "td3,btd3"})).algo == "btd3"
     assert [c.algo for c in config.resolve_group({"algo": "td3"})] == ["td3"]
-    with pytest.raises(config.ConfigError, match="policy_delay \(2 vs 1\), n_critics"):
+    with pytest.raises(config.ConfigError, match=r"policy_delay \(2 vs 1\), n_critics"):
         config.resolve_group({"algo": "btd3,ddpg"})
     with pytest.raises(config.ConfigError, match="btd3 and sac cannot share one program"):
         config.resolve_group({"algo": "btd3,sac"})
@@ -106,7 +106,8 @@ def test_table1_runs_btd3_and_td3_together(tmp_path, capsys):
     import table1
 
     out = tmp_path / "t1"
-    args = ["--envs", "point", "--algos", "btd3,td3,ddpg", "--out", str(out), "seeds=2",
+    args = ["--envs", "point", "--algos", "btd3,td3,ddpg", "--together", "btd3,td3",
+            "--out", str(out), "seeds=2",
             "total_steps=1000", "eval_every=500", "warmup_steps=500", "progress=off"]
     assert table1.main(args) == 0
     started = [x for x in capsys.readouterr().out.splitlines() if x.startswith("+ ")]
