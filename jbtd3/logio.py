@@ -239,7 +239,15 @@ def load_checkpoint(folder: Path, like_state, name: str = CHECKPOINT) -> tuple[o
 
     like = _storable(like_state)
     abstract = jax.tree_util.tree_map(ocp.utils.to_shape_dtype_struct, like)
-    stored = ocp.StandardCheckpointer().restore((folder / name / "state").absolute(), abstract)
+    try:
+        stored = ocp.StandardCheckpointer().restore((folder / name / "state").absolute(),
+                                                    abstract)
+    except (ValueError, KeyError, TypeError) as e:
+        first = (str(e).strip().splitlines() or [type(e).__name__])[0]
+        raise RunFolderError(
+            f"{folder / name}: its train state does not fit this version's program (written "
+            f"by an older jbtd3? the optimizer state is one flat vector per network since "
+            f"NOTES.md 10): {first}") from None
     leaves, treedef = jax.tree_util.tree_flatten(like_state)
     leaves = [stored.get(str(i), x) for i, x in enumerate(leaves)]
     return jax.tree_util.tree_unflatten(treedef, leaves), read_json(

@@ -234,12 +234,6 @@ def main(argv: list[str] | None = None) -> int:
                     folder.mkdir()
             first = (str(e).strip().splitlines() or [type(e).__name__])[0]
             return fail(f"wandb.init failed: {first}")
-    if resume is not None and resume.extended and main_process:  # the new schedule
-        extended_from = [*resume.record.get("extended_from", []), resume.old.total_steps]
-        logio.write_config(folder, cfg, **group, extended_from=extended_from)
-        if group:
-            for c, f in zip(cfgs, folders):
-                logio.write_config(f, c, **group, extended_from=extended_from)
     try:
         code, summary = run_training(cfgs, argv, resume, folder, env, layout, main_process,
                                      sink)
@@ -406,7 +400,17 @@ def run_training(cfgs, argv, resume, folder, env, layout, main_process,
     steps, curves = [], []
     saved = {"at": None}  # next_call of the checkpoint on disk
     if resume is not None:
-        state, progress, steps, curves = restore(cfgs, resume, state)
+        try:
+            state, progress, steps, curves = restore(cfgs, resume, state)
+        except logio.RunFolderError as e:  # the folder is left as it was
+            print(f"jbtd3: error: {e}", file=sys.stderr)
+            return 2, {}
+        if resume.extended and main_process:  # the new schedule, once the state loaded
+            group = {} if len(cfgs) == 1 else {"group": [c.algo for c in cfgs]}
+            extended_from = [*resume.record.get("extended_from", []), resume.old.total_steps]
+            logio.write_config(folder, cfg, **group, extended_from=extended_from)
+            for c, f in zip(cfgs, folders if group else []):
+                logio.write_config(f, c, **group, extended_from=extended_from)
         progress["compile_s"].append(compile_s)
         saved["at"] = progress.pop("saved_at")
         if is_complete(cfg, progress["next_call"], len(steps)):

@@ -32,8 +32,12 @@ from jbtd3 import dqn, losses, networks, sac
 from jbtd3.types import Params, Transition
 
 
+def _flat_adam(learning_rate):
+    return optax.flatten(optax.adam(learning_rate))
+
+
 def _adam(lr):
-    return optax.inject_hyperparams(optax.adam)(learning_rate=lr)
+    return optax.inject_hyperparams(_flat_adam)(learning_rate=lr)
 
 
 def _rmsprop(lr):

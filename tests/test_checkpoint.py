@@ -86,6 +86,21 @@ def test_resume_errors(tmp_path):
     assert r.returncode == 2 and "no run folder with a checkpoint" in r.stderr
 
 
+def test_checkpoint_of_another_state_is_refused_and_the_folder_kept(tmp_path):
+    """A checkpoint whose train state does not fit the program (an older version's
+    optimizer state, say): one line, exit 2, config.json not rewritten."""
+    run = tmp_path / "run"
+    assert cli(*EXT, "total_steps=300", f"out={run}").returncode == 0
+    progress = logio.read_json(run / "checkpoint" / "progress.json")
+    logio.save_checkpoint(run, {"other": np.ones(3, np.float32)}, progress)
+    before = (run / "config.json").read_text()
+    r = cli(f"resume={run}", "total_steps=600", "progress=off")
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "does not fit this version's program" in lines[0], r.stderr
+    assert (run / "config.json").read_text() == before
+
+
 # eval_every 30 < the 50-step episodes: 2 evaluations in flight (eval_slots 2), so
 # a finished run's last 2 calls only finish evaluations.
 EXT = ["env=point", "seeds=2", "eval_every=30", "warmup_steps=300", "buffer_size=5000",

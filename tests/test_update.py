@@ -106,3 +106,37 @@ def test_block_targets_equal_each_critic_steps_own_target():
         disc = 0.99 * (1 - b.terminal)
         want = np.stack([b.reward + disc * (0.5 * q + 0.5 * qmin) for q in (q1, q2)])
         np.testing.assert_allclose(got[i], want, rtol=1e-5, atol=1e-5)
+
+
+def test_flat_adam_equals_adam_on_each_leaf():
+    """opt_step's Adam runs on one flat vector per network (fewer small kernels,
+    NOTES.md 10); oracle: optax.adam on each leaf, three steps of a critic pair."""
+    import optax
+
+    from jbtd3 import resolve
+
+    params = networks.critic_init(jax.random.PRNGKey(0), 5, 2, (16, 8), 2)
+    lr = 1e-3
+    state = update.opt_init(resolve({"env": "point", "lr": lr}), params)
+    ref_opt = optax.adam(lr)
+    ref_params, ref_state = params, ref_opt.init(params)
+
+    def loss(p, x):
+        q = networks.critic_apply(p, x[:, :5], x[:, 5:])
+        return jnp.mean(q ** 2), q
+
+    for i in range(3):
+        x = jax.random.normal(jax.random.PRNGKey(i + 1), (32, 7))
+        params, state, _, _ = update.opt_step(loss, params, state, x)
+        grads = jax.grad(lambda p: loss(p, x)[0])(ref_params)
+        upd, ref_state = ref_opt.update(grads, ref_state, ref_params)
+        ref_params = optax.apply_updates(ref_params, upd)
+    leaves = jax.tree_util.tree_leaves(params)
+    assert len(leaves) == len(jax.tree_util.tree_leaves(ref_params)) > 1
+    for a, b in zip(leaves, jax.tree_util.tree_leaves(ref_params)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6, atol=1e-7)
+    n = sum(x.size for x in leaves)  # the moments are one vector each (mu, nu)
+    assert sum(x.shape == (n,) for x in jax.tree_util.tree_leaves(state)) == 2
+    start = networks.critic_init(jax.random.PRNGKey(0), 5, 2, (16, 8), 2)
+    moved = jax.tree_util.tree_leaves(start)
+    assert any(not np.allclose(a, b) for a, b in zip(leaves, moved))
