@@ -32,7 +32,7 @@ import kernels
 import numpy as np
 
 from jbtd3 import config, parallel
-from jbtd3.train import make_group_train, make_train
+from jbtd3.train import make_train
 
 
 def hlo_stats(text: str, top: int = 6) -> dict:
@@ -57,14 +57,23 @@ def hlo_stats(text: str, top: int = 6) -> dict:
 
 def bench_one(cfgs, seeds: int, chunks: int, hlo_wanted: bool = False, dump: str = "") -> dict:
     """cfgs: one Config per algorithm of the program (config.resolve_group)."""
+    # One algorithm uses only what every version of the package has, so this script
+    # also times the baseline packages of older commits (experiments/gpu/make_base.sh).
     cfgs = [dataclasses.replace(c, seeds=seeds) for c in cfgs]
-    cfg = config.program_config(cfgs)
-    trainer = make_train(cfg) if len(cfgs) == 1 else make_group_train(cfgs)
     members = len(cfgs) * seeds
+    if len(cfgs) == 1:
+        cfg = cfgs[0]
+        trainer = make_train(cfg)
+    else:
+        from jbtd3.train import make_group_train
+
+        cfg = config.program_config(cfgs)
+        trainer = make_group_train(cfgs)
     layout = parallel.make_layout(members, parallel.resolve_devices(cfg.devices))
     t0 = time.perf_counter()
     init, chunk = parallel.programs(trainer, layout)
-    state = init(parallel.member_inputs(cfgs, layout))
+    state = init(parallel.seed_keys(cfg.seed, layout.padded) if len(cfgs) == 1
+                 else parallel.member_inputs(cfgs, layout))
     jax.block_until_ready(state)
     t1 = time.perf_counter()
     lowered = chunk.lower(state, np.int32(0))
@@ -131,14 +140,16 @@ def main(argv=None) -> int:
                    help="folder for the optimized HLO and a profile of one chunk call")
     args, rest = p.parse_known_args(argv)
     try:
-        cfgs = config.resolve_group(config.parse_overrides(rest))
-        cfg = config.program_config(cfgs)
-        parallel.resolve_devices(cfg.devices)
+        over = config.parse_overrides(rest)
+        cfgs = (config.resolve_group(over) if "," in str(over.get("algo", ""))
+                else [config.resolve(over)])
+        parallel.resolve_devices(cfgs[0].devices)
     except (config.ConfigError, ValueError) as e:
         print(f"bench: error: {e}", file=sys.stderr)
         return 2
     dev = jax.devices()[0].device_kind
     rows = []
+    cfg = cfgs[0] if len(cfgs) == 1 else config.program_config(cfgs)
     for s in args.seeds:
         r = bench_one(cfgs, s, args.chunks, args.hlo, args.dump)
         rows.append(r)

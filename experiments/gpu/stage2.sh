@@ -7,7 +7,9 @@
 #   bash experiments/gpu/stage2.sh second    rejax and ours at 1 seed, reset pool, 1 eval episode, 64 envs
 #   bash experiments/gpu/stage2.sh profile   device time per loop body and source op (bench --dump,
 #       then experiments/kernels.py on the device: the raw profile stays there) at num_envs 16,
-#       the baseline packages in .base (make_base.sh) and unsafe_rbg keys beside it, MinAtar, num_envs 1
+#       and the timing of this code beside the baseline packages in .base (make_base.sh)
+#   bash experiments/gpu/stage2.sh profile2  this code and the btd3,td3 group program at num_envs
+#       32, unsafe_rbg keys, MinAtar's and num_envs=1's profiles
 # Each bench row is one compile (~1 min on an H100) and 4 timed chunks. Packs
 # /tmp/res into $OUT/results.tgz after every row, so a time-out keeps what finished.
 source "$(dirname "$0")/common.sh"
@@ -17,6 +19,15 @@ CB="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHI
 row() {  # name, then bench args
   local name=$1; shift
   $B "$@" --out $R/$name.json 2>&1 | quiet | tail -3 | tee $R/$name.log
+  pack
+}
+prof() {  # name, then bench args ($B): timing, HLO and a profile, split on the device. Command
+  # buffers off: inside one, kernels lose their HLO names (openxla/xprof#3070); they moved
+  # the step time by 2% (e16_cmdbuf)
+  local name=$1; shift
+  XLA_FLAGS=--xla_gpu_enable_command_buffer= $B "$@" --dump $R/dump_$name --out $R/prof_$name.json 2>&1 | quiet | tail -2 | tee $R/prof_$name.log
+  python3 experiments/kernels.py $R/dump_$name --out $R/kernels_$name.md 2>&1 | tail -60 | tee $R/kernels_$name.log
+  rm -rf $R/dump_$name/profile_s*
   pack
 }
 mode=${1:-split}
@@ -41,15 +52,6 @@ if [ "$mode" = second ]; then  # the rest of stage 1's peer rows, then more of t
 fi
 if [ "$mode" = profile ]; then  # short chunks (eval_every 800): a profile of ~50 iterations
   P="num_envs=16 eval_every=800 --chunks 2"
-  prof() {  # name, then bench args: timing, HLO and a profile, split on the device. Command
-    # buffers off: inside one, kernels lose their HLO names (openxla/xprof#3070); they moved
-    # the step time by 2% (e16_cmdbuf)
-    local name=$1; shift
-    XLA_FLAGS=--xla_gpu_enable_command_buffer= $B "$@" --dump $R/dump_$name --out $R/prof_$name.json 2>&1 | quiet | tail -2 | tee $R/prof_$name.log
-    python3 experiments/kernels.py $R/dump_$name --out $R/kernels_$name.md 2>&1 | tail -60 | tee $R/kernels_$name.log
-    rm -rf $R/dump_$name/profile_s*
-    pack
-  }
   prof e16 $P
   # timing rows, default flags, in the same call: this code, the packages of older commits
   # (.base/NAME/jbtd3: `bash experiments/gpu/make_base.sh COMMIT NAME`, carried as ".base"), and
@@ -61,7 +63,13 @@ if [ "$mode" = profile ]; then  # short chunks (eval_every 800): a profile of ~5
     PYTHONPATH=/tmp/site:$PWD/$d $B $P --out $R/base_$n.json 2>&1 | quiet | tail -2 | tee $R/base_$n.log
     cp "$d/COMMIT" $R/base_$n.commit; pack
   done
-  JAX_DEFAULT_PRNG_IMPL=unsafe_rbg $B $P --out $R/rbg_e16.json 2>&1 | quiet | tail -2 | tee $R/rbg_e16.log
+fi
+if [ "$mode" = profile2 ]; then  # the rest: the group program (NOTES 9) beside this code at
+  # num_envs=32, XLA's RngBitGenerator keys, MinAtar's and num_envs=1's splits
+  P="eval_every=800 --chunks 2"
+  $B $P num_envs=32 --out $R/new_e32.json 2>&1 | quiet | tail -2 | tee $R/new_e32.log; pack
+  $B $P num_envs=32 algo=btd3,td3 --out $R/group_e32.json 2>&1 | quiet | tail -2 | tee $R/group_e32.log; pack
+  JAX_DEFAULT_PRNG_IMPL=unsafe_rbg $B $P num_envs=16 --out $R/rbg_e16.json 2>&1 | quiet | tail -2 | tee $R/rbg_e16.log
   pack
   # MinAtar (issue 13): gymnax 1.1.0 replaces rejax's 0.0.9 (.whl/alt; seaborn and pandas in .whl)
   python3 -m pip install -q --no-index --no-deps --upgrade --target /tmp/site .whl/alt/gymnax-1.1.0-py3-none-any.whl
