@@ -186,6 +186,11 @@ class Config:
     progress: str = "auto"
     """Per-chunk progress: bar (a rich progress bar), lines (plain lines, at most
     every 5 s), off, or auto (bar when stdout is a terminal, else lines)."""
+    compile_cache: str = "auto"
+    """Folder of JAX's persistent compilation cache: a rerun of the same program
+    (same env, algo, schedule and shapes; any seed) loads its compiled XLA
+    instead of compiling it again. auto: $JAX_COMPILATION_CACHE_DIR, else
+    ~/.cache/jbtd3/xla; off: no cache. Results do not depend on it."""
     wandb: bool = False
     """Also log the TensorBoard scalars to Weights & Biases (needs the wandb
     package; WANDB_MODE=offline/disabled as usual)."""
@@ -330,7 +335,8 @@ class Config:
 
 # Keys that may go with resume=<run> (total_steps extends the run); every other key
 # must keep the run's recorded value.
-RESUME_KEYS = ("resume", "total_steps", "time_limit", "checkpoint_every", "progress")
+RESUME_KEYS = ("resume", "total_steps", "time_limit", "checkpoint_every", "progress",
+               "compile_cache")
 
 _DISCRETE = dict(policy_noise=0.0, policy_delay=1, actor_q="mean")
 ALGO_SETTINGS = {

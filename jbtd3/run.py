@@ -80,6 +80,23 @@ def _same(value, recorded) -> bool:
     return norm(value) == norm(recorded)
 
 
+def use_compile_cache(spec: str) -> str | None:
+    """Point JAX's persistent compilation cache at the folder `compile_cache=spec`
+    names (auto: $JAX_COMPILATION_CACHE_DIR, else ~/.cache/jbtd3/xla; off: none),
+    creating it; returns the folder or None. Raises OSError if it cannot be made."""
+    import os
+
+    import jax
+
+    if spec == "off":
+        return None
+    path = (os.environ.get("JAX_COMPILATION_CACHE_DIR") if spec == "auto" else spec) or \
+        os.path.join(os.path.expanduser("~"), ".cache", "jbtd3", "xla")
+    Path(path).mkdir(parents=True, exist_ok=True)
+    jax.config.update("jax_compilation_cache_dir", path)
+    return path
+
+
 def algo_folders(folder: Path, cfgs) -> list[Path]:
     """Where each algorithm of a run writes its metrics and summary: the run
     folder itself, or <folder>/<algo> for each algorithm of a group."""
@@ -177,6 +194,11 @@ def main(argv: list[str] | None = None) -> int:
 
     from jbtd3 import envs, parallel
 
+    try:
+        cache = use_compile_cache(cfg.compile_cache)
+    except OSError as e:
+        return fail(f"compile_cache={cfg.compile_cache!r}: cannot make its folder "
+                    f"({e.strerror or e})")
     parallel.maybe_initialize_distributed()
     try:
         layout = parallel.make_layout(len(cfgs) * cfg.seeds,
@@ -236,7 +258,7 @@ def main(argv: list[str] | None = None) -> int:
             return fail(f"wandb.init failed: {first}")
     try:
         code, summary = run_training(cfgs, argv, resume, folder, env, layout, main_process,
-                                     sink)
+                                     sink, cache)
     except BaseException:
         if sink is not None:
             sink.finish(exit_code=1)
@@ -364,7 +386,7 @@ def restore(cfgs, resume, like_state):
 
 
 def run_training(cfgs, argv, resume, folder, env, layout, main_process,
-                 sink) -> tuple[int, dict]:
+                 sink, cache: str | None = None) -> tuple[int, dict]:
     """Compile, loop over the chunk calls, write metrics, checkpoints and the
     summaries (one per algorithm); (exit code, the first algorithm's summary).
     Members are algorithms x seeds (algorithm-major; one algorithm: the seeds).
@@ -393,7 +415,8 @@ def run_training(cfgs, argv, resume, folder, env, layout, main_process,
     t_start = time.perf_counter()
     state, chunk, agent_finite = compile_programs(cfgs, env, layout)
     compile_s = time.perf_counter() - t_start
-    print(f"jbtd3: compiled in {compile_s:.1f} s", flush=True)
+    print(f"jbtd3: compiled in {compile_s:.1f} s"
+          + (f" (XLA compilation cache: {cache})" if cache else ""), flush=True)
 
     progress = {"next_call": 0, "pending": {}, "bad_seeds": {}, "call_s": [],
                 "compile_s": [compile_s]}

@@ -135,7 +135,7 @@ def test_extend_refusals(tmp_path):
     for args, needle in [
         (["total_steps=200"], "total_steps=200: the run has trained 300 env steps"),
         (["seeds=3"], "seeds: only resume, total_steps, time_limit, checkpoint_every, "
-                      "progress go with resume= (the run has seeds=2)"),
+                      "progress, compile_cache go with resume= (the run has seeds=2)"),
         (["total_steps=600", "eval_every=60"], "eval_every: only resume"),
     ]:
         r = cli(f"resume={run}", *args)

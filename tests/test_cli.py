@@ -184,3 +184,28 @@ def test_build_summary_and_completion():
     # complete: every training call made and all num_chunks + 1 evaluations written
     assert is_complete(cfg, 2, 3) and is_complete(cfg, 4, 3)
     assert not is_complete(cfg, 2, 2) and not is_complete(cfg, 1, 3)
+
+
+def test_compile_cache_folder_off_and_bad_path(tmp_path):
+    """compile_cache=DIR: the compiled programs land in DIR and a rerun of the same
+    program (another seed) reads them back with the same results as without a
+    cache; off writes nothing; a folder that cannot be made is one line, exit 2."""
+    cache, blocker = tmp_path / "cache", tmp_path / "file"
+    base = ["env=point", "seeds=2", "total_steps=1000", "eval_every=500", "warmup_steps=500",
+            "progress=off", "tensorboard=false"]
+    assert cli(*base, f"compile_cache={cache}", f"out={tmp_path / 'a'}").returncode == 0
+    entries = sorted(p.name for p in cache.iterdir())
+    assert any(n.startswith("jit_chunk-") for n in entries), entries
+    r = cli(*base, "seed=1", f"compile_cache={cache}", f"out={tmp_path / 'b'}")
+    assert r.returncode == 0 and f"XLA compilation cache: {cache}" in r.stdout
+    assert sorted(p.name for p in cache.iterdir()) == entries  # nothing new: all read back
+    r = cli(*base, "compile_cache=off", f"out={tmp_path / 'c'}")
+    assert r.returncode == 0 and "compilation cache" not in r.stdout
+    rows = {n: (tmp_path / n / "metrics.jsonl").read_text() for n in "abc"}
+    assert rows["a"] == rows["c"] != rows["b"]
+    blocker.write_text("not a folder")
+    r = cli(*base, f"compile_cache={blocker / 'x'}", f"out={tmp_path / 'd'}")
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "compile_cache=" in lines[0] and "cannot make" in lines[0]
+    assert not (tmp_path / "d").exists()

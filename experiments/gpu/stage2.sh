@@ -56,13 +56,15 @@ if [ "$mode" = profile ]; then  # short chunks (eval_every 800): a profile of ~5
   # timing rows, default flags, in the same call: this code, the packages of older commits
   # (.base/NAME/jbtd3: `bash experiments/gpu/make_base.sh COMMIT NAME`, carried as ".base"), and
   # XLA's RngBitGenerator keys instead of threefry (no code change)
-  $B $P --out $R/new_e16.json 2>&1 | quiet | tail -2 | tee $R/new_e16.log; pack
+  # (new_e16 fills a persistent compilation cache; new_e16_warm, last, reruns it from there)
+  JAX_COMPILATION_CACHE_DIR=/tmp/xla_cache $B $P --out $R/new_e16.json 2>&1 | quiet | tail -2 | tee $R/new_e16.log; pack
   for d in .base/*/; do
     [ -d "$d/jbtd3" ] || continue
     n=$(basename "$d")
     PYTHONPATH=/tmp/site:$PWD/$d $B $P --out $R/base_$n.json 2>&1 | quiet | tail -2 | tee $R/base_$n.log
     cp "$d/COMMIT" $R/base_$n.commit; pack
   done
+  JAX_COMPILATION_CACHE_DIR=/tmp/xla_cache $B $P --out $R/new_e16_warm.json 2>&1 | quiet | tail -2 | tee $R/new_e16_warm.log; pack
 fi
 if [ "$mode" = profile2 ]; then  # the rest: the group program (NOTES 9) beside this code at
   # num_envs=32, XLA's RngBitGenerator keys, MinAtar's and num_envs=1's splits
