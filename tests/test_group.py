@@ -122,3 +122,23 @@ def test_table1_runs_btd3_and_td3_together(tmp_path, capsys):
     assert (out / "fig3.png").is_file()
     assert table1.main(args) == 0  # finished cells are skipped
     assert not [x for x in capsys.readouterr().out.splitlines() if x.startswith("+ ")]
+
+
+def test_group_sharded_over_devices_equals_one_device(tmp_path):
+    """3 seeds x 2 algorithms = 6 members on 4 (fake CPU) devices: padded to 8, the
+    padding dropped, each algorithm's rows those of the one-device program."""
+    args = ["env=point", "seeds=3", "total_steps=1000", "eval_every=500", "warmup_steps=500",
+            "algo=btd3,td3", "progress=off", "tensorboard=false"]
+    one, four = tmp_path / "one", tmp_path / "four"
+    assert cli(*args, f"out={one}").returncode == 0
+    env = {**os.environ, "JAX_PLATFORMS": "cpu",
+           "XLA_FLAGS": "--xla_force_host_platform_device_count=4"}
+    r = subprocess.run([sys.executable, "-m", "jbtd3.run", *args, f"out={four}"],
+                       capture_output=True, text=True, env=env, timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert "on 4 x cpu (8 members run, padded)" in r.stdout
+    for algo in ("btd3", "td3"):
+        a, b = rows(one / algo), rows(four / algo)
+        assert [(x["seed"], x["env_step"]) for x in b] == [
+            (s, t) for s in range(3) for t in (0, 500, 1000)]
+        assert [x["eval_return"] for x in a] == pytest.approx([x["eval_return"] for x in b])
