@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jbtd3 import bias, config, envs, parallel
+from jbtd3 import bias, config, envs, logio, parallel
 from jbtd3.train import make_train
 
 FIXED_KEYS = ("algo", "beta", "beta_lr", "beta_step")  # the settings set these
@@ -58,6 +58,11 @@ def parse(argv, description: str, default_out: str, **extra):
     out = Path(args.out)
     if out.exists() and (not out.is_dir() or any(out.iterdir())) and not args.force:
         fail(f"{out} exists and is not empty (use --force to write into it)")
+    spec = next(iter(cfgs.values())).compile_cache
+    try:  # the programs of a rerun load from JAX's compilation cache (Config.compile_cache)
+        logio.use_compile_cache(spec)
+    except OSError as e:
+        fail(f"compile_cache={spec!r}: cannot make its folder ({e.strerror or e})")
     args.overrides = over
     return args, cfgs
 

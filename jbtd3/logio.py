@@ -188,6 +188,21 @@ class WandbSink:
         self.run.finish(exit_code=exit_code)
 
 
+def use_compile_cache(spec: str) -> str | None:
+    """Point JAX's persistent compilation cache at the folder `compile_cache=spec`
+    names (auto: $JAX_COMPILATION_CACHE_DIR, else ~/.cache/jbtd3/xla; off: none),
+    creating it; returns the folder or None. Raises OSError if it cannot be made."""
+    import jax
+
+    if spec == "off":
+        return None
+    path = (os.environ.get("JAX_COMPILATION_CACHE_DIR") if spec == "auto" else spec) or \
+        os.path.join(os.path.expanduser("~"), ".cache", "jbtd3", "xla")
+    Path(path).mkdir(parents=True, exist_ok=True)
+    jax.config.update("jax_compilation_cache_dir", path)
+    return path
+
+
 def read_json(path) -> dict:
     with open(path) as f:
         return json.load(f)

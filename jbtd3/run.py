@@ -80,23 +80,6 @@ def _same(value, recorded) -> bool:
     return norm(value) == norm(recorded)
 
 
-def use_compile_cache(spec: str) -> str | None:
-    """Point JAX's persistent compilation cache at the folder `compile_cache=spec`
-    names (auto: $JAX_COMPILATION_CACHE_DIR, else ~/.cache/jbtd3/xla; off: none),
-    creating it; returns the folder or None. Raises OSError if it cannot be made."""
-    import os
-
-    import jax
-
-    if spec == "off":
-        return None
-    path = (os.environ.get("JAX_COMPILATION_CACHE_DIR") if spec == "auto" else spec) or \
-        os.path.join(os.path.expanduser("~"), ".cache", "jbtd3", "xla")
-    Path(path).mkdir(parents=True, exist_ok=True)
-    jax.config.update("jax_compilation_cache_dir", path)
-    return path
-
-
 def algo_folders(folder: Path, cfgs) -> list[Path]:
     """Where each algorithm of a run writes its metrics and summary: the run
     folder itself, or <folder>/<algo> for each algorithm of a group."""
@@ -195,7 +178,7 @@ def main(argv: list[str] | None = None) -> int:
     from jbtd3 import envs, parallel
 
     try:
-        cache = use_compile_cache(cfg.compile_cache)
+        cache = logio.use_compile_cache(cfg.compile_cache)
     except OSError as e:
         return fail(f"compile_cache={cfg.compile_cache!r}: cannot make its folder "
                     f"({e.strerror or e})")
