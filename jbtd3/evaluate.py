@@ -52,14 +52,16 @@ def evaluate(env: Env, actor, key, n_episodes: int, episode_length: int) -> jax.
 # are stepped in the training envs' batched call, one step per training step;
 # its result is read `num_slots` chunks later. With the same key and policy it
 # gives exactly `evaluate(...)`'s returns.
-def slots_init(env: Env, actor, num_slots: int, n_episodes: int, key) -> EvalSlots:
-    keys = jax.random.split(key, num_slots * n_episodes)
-    state, obs = jax.vmap(env.reset)(keys)
-    unflat = lambda x: x.reshape((num_slots, n_episodes) + x.shape[1:])  # noqa: E731
+def slots_init(actor, num_slots: int, n_episodes: int, state, obs) -> EvalSlots:
+    """num_slots idle slots of n_episodes envs (none alive). `state` and `obs` (one
+    env's, e.g. a training env's first reset) only fill them: `slots_start` resets a
+    slot's envs before it evaluates, and idle envs count for nothing. (No reset of
+    their own: one MJX reset less to compile in the init program.)"""
+    fill = lambda x: jnp.broadcast_to(x, (num_slots, n_episodes) + x.shape)  # noqa: E731
     return EvalSlots(
         actor=jax.tree_util.tree_map(lambda x: jnp.stack([x] * num_slots), actor),
-        state=jax.tree_util.tree_map(unflat, state),
-        obs=unflat(obs),
+        state=jax.tree_util.tree_map(fill, state),
+        obs=fill(obs),
         t=jnp.zeros((num_slots,), jnp.int32),
         alive=jnp.zeros((num_slots, n_episodes), bool),
         total=jnp.zeros((num_slots, n_episodes)),

@@ -84,7 +84,8 @@ def make_train(cfg, env: envs_lib.Env | None = None, init: Callable | None = Non
     keep_bonus = learn_beta and cfg.algo == "sac"
 
     def fresh(key) -> TrainState:
-        k_agent, k_env, k_eval, k_key = jax.random.split(key, 4)
+        k_agent, k_env, _, k_key = jax.random.split(key, 4)  # (the third: unused, kept
+        # so that the other keys, and every run's numbers, stay those of earlier versions)
         agent = algo.init(k_agent, env.obs_size, env.action_size, cfg, env.grid)
         env_carry = envs_lib.vector_reset(env, k_env, n_env, cfg.reset_pool)
         zeros = jnp.zeros((n_env,), jnp.float32)
@@ -95,7 +96,9 @@ def make_train(cfg, env: envs_lib.Env | None = None, init: Callable | None = Non
             agent=agent,
             buffer=replay.init(row, cfg.buffer_rows),
             env=env_carry,
-            eval=ev.slots_init(env, agent.actor, cfg.eval_slots, cfg.eval_episodes, k_eval),
+            eval=ev.slots_init(agent.actor, cfg.eval_slots, cfg.eval_episodes,
+                               jax.tree_util.tree_map(lambda x: x[0], env_carry.state),
+                               env_carry.obs[0]),
             key=k_key,
         )
 
