@@ -241,6 +241,22 @@ def keep_last_finite(folder: Path) -> Path | None:
     return dst
 
 
+def checkpoint_home(folder) -> tuple[Path, int]:
+    """(the folder holding `folder`'s checkpoint, the index of its seed 0 among the
+    checkpoint's members): the run folder itself and 0, or for an algorithm of a
+    group run (`algo=btd3,td3`: <out>/<algo>, config "group") the group folder and
+    the algorithm's place x seeds (members are algorithm-major)."""
+    folder = Path(folder)
+    try:
+        rec = read_config(folder)
+    except RunFolderError:
+        return folder, 0
+    group = rec.get("group") or []
+    if folder.name in group and not has_checkpoint(folder) and (folder.parent / CONFIG).is_file():
+        return folder.parent, group.index(folder.name) * int(rec["seeds"])
+    return folder, 0
+
+
 def has_checkpoint(folder, name: str = CHECKPOINT) -> bool:
     """Whether <folder>/<name> holds a train state written by save_checkpoint."""
     return (Path(folder) / name / "state").is_dir()

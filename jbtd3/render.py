@@ -122,7 +122,7 @@ def read_config(folder: Path):
     if cfg.env not in config.BRAX_ENVS:
         raise RenderError(f"env={cfg.env!r} has no MuJoCo model to render; "
                           f"only {', '.join(config.BRAX_ENVS)}")
-    if not logio.has_checkpoint(folder):
+    if not logio.has_checkpoint(logio.checkpoint_home(folder)[0]):
         raise RenderError(f"{str(folder)!r}: no checkpoint (checkpoint/state) to render")
     return cfg
 
@@ -158,7 +158,8 @@ def pick_seed(folder: Path, seeds: int, choice: str) -> int:
 
 
 def load_actor(folder: Path, cfg, env, seed_index: int):
-    """Seed `seed_index`'s actor parameters (numpy) from the run's checkpoint,
+    """Seed `seed_index`'s actor parameters (numpy) from the run's checkpoint (a
+    group run's, for one of its algorithms: logio.checkpoint_home),
     restoring only the actor's leaves (not the replay buffers), as host arrays
     whatever devices the run was sharded over."""
     import jax
@@ -167,8 +168,9 @@ def load_actor(folder: Path, cfg, env, seed_index: int):
     from jbtd3.train import make_train
 
     abstract = jax.eval_shape(make_train(cfg, env).init, jax.random.PRNGKey(0))
+    home, first = logio.checkpoint_home(folder)  # a group run's algorithm: its members
     try:
-        stored = logio.load_checkpoint_part(folder, abstract, ("agent", "actor"))
+        stored = logio.load_checkpoint_part(home, abstract, ("agent", "actor"))
     except logio.RunFolderError as e:
         raise RenderError(str(e)) from None
     out = []
@@ -177,7 +179,7 @@ def load_actor(folder: Path, cfg, env, seed_index: int):
         if arr.shape[1:] != x.shape:
             raise RenderError(f"a checkpoint leaf of the actor has shape {arr.shape}, expected "
                               f"[seeds, {', '.join(map(str, x.shape))}]: not this config's run")
-        out.append(arr[seed_index])
+        out.append(arr[first + seed_index])
     return jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(stored), out)
 
 

@@ -298,3 +298,31 @@ def test_page_draws_in_chromium(rendered, tmp_path):
     assert shot[top].std() > 10 and colours > 50, (shot[top].std(), colours)
     assert empty[top].std() < 1
     assert np.abs(shot[top] - empty[top]).mean() > 20
+
+
+@pytest.mark.slow
+def test_load_actor_of_a_group_runs_algorithm(hopper_env, tmp_path):
+    """An algorithm of a group run (algo=btd3,td3: <out>/<algo>, the checkpoint in
+    <out>, members algorithm-major) renders its own seeds' actors."""
+    env, folder = hopper_env, tmp_path / "group"
+    over = {"env": "hopper", "seeds": 2, "arch": "tiny", "buffer_size": 5000,
+            "warmup_steps": 1000, "episode_length": EPISODE}
+    cfgs = {a: resolve({**over, "algo": a}) for a in ("btd3", "td3")}
+    keys = jax.random.split(jax.random.PRNGKey(0), 4)
+    abstract = jax.eval_shape(jax.vmap(make_train(cfgs["btd3"], env).init), keys)
+    state = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), abstract)
+    actors = jax.vmap(lambda k: networks.actor_init(
+        k, env.obs_size, env.action_size, (64, 64)))(jax.random.split(jax.random.PRNGKey(3), 4))
+    state = state._replace(agent=state.agent._replace(actor=actors))
+    folder.mkdir()
+    logio.write_config(folder, cfgs["btd3"], group=["btd3", "td3"])
+    logio.save_checkpoint(folder, state, {"next_call": 1})
+    for a, c in cfgs.items():
+        (folder / a).mkdir()
+        logio.write_config(folder / a, c, group=["btd3", "td3"])
+    assert logio.checkpoint_home(folder / "td3") == (folder, 2)
+    assert render.read_config(folder / "td3").algo == "td3"
+    got = render.load_actor(folder / "td3", cfgs["td3"], env, 1)
+    for a, b in zip(jax.tree_util.tree_leaves(got),
+                    jax.tree_util.tree_leaves(jax.tree_util.tree_map(lambda x: x[3], actors))):
+        np.testing.assert_array_equal(a, b)
