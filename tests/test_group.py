@@ -142,3 +142,27 @@ def test_group_sharded_over_devices_equals_one_device(tmp_path):
         assert [(x["seed"], x["env_step"]) for x in b] == [
             (s, t) for s in range(3) for t in (0, 500, 1000)]
         assert [x["eval_return"] for x in a] == pytest.approx([x["eval_return"] for x in b])
+
+
+def test_group_trainer_as_a_library_equals_each_trainer():
+    """train.make_group_train's whole-run `train` on members (key, algorithm index)
+    returns, per member, what make_train(cfg).train returns for its key."""
+    import jax
+    import numpy as np
+
+    from jbtd3 import parallel
+    from jbtd3.train import make_group_train, make_train
+
+    over = {"env": "point", "seeds": 2, "total_steps": 1000, "eval_every": 500,
+            "warmup_steps": 500, "algo": "btd3,td3"}
+    cfgs = config.resolve_group(over)
+    layout = parallel.make_layout(4, 1)
+    members = parallel.member_inputs(cfgs, layout)
+    _, out = jax.jit(jax.vmap(make_group_train(cfgs).train))(members)
+    keys = parallel.seed_keys(0, 2)
+    for a, cfg in enumerate(cfgs):
+        _, alone = jax.jit(jax.vmap(make_train(cfg).train))(keys)
+        np.testing.assert_allclose(np.asarray(out["eval_returns"][2 * a: 2 * a + 2]),
+                                   np.asarray(alone["eval_returns"]), rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(np.asarray(out["chunks"].beta[2 * a: 2 * a + 2]),
+                                   np.asarray(alone["chunks"].beta), rtol=1e-5, atol=1e-6)
