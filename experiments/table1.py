@@ -38,16 +38,28 @@ ENVS = ["hopper", "walker2d", "halfcheetah", "ant", "humanoid", "reacher"]
 ALGOS = ["btd3", "td3", "ddpg", "sac"]
 
 
+def groups(out: Path, env: str) -> dict[str, list[str]]:
+    """The group folders of env under out: {folder name: its algorithms}."""
+    return {g.name: g.name[len(env) + 1:].split("+")
+            for g in sorted(out.glob(f"{env}-*+*")) if g.is_dir()}
+
+
 def cell_folder(out: Path, env: str, algo: str) -> Path:
     """Where cell (env, algo) lives: <out>/<env>-<algo>, or <algo> inside a group
-    folder <out>/<env>-<a>+<b>... that ran it together with others."""
-    alone = out / f"{env}-{algo}"
-    if alone.exists():
-        return alone
-    for group in sorted(out.glob(f"{env}-*+*")):
-        if algo in group.name[len(env) + 1:].split("+"):
-            return group / algo
-    return alone
+    folder <out>/<env>-<a>+<b>... that ran it together with others; the first of
+    them with a summary, else the first that exists."""
+    found = [out / f"{env}-{algo}"] + [out / g / algo for g, a in groups(out, env).items()
+                                       if algo in a]
+    return next((f for f in found if (f / logio.SUMMARY).is_file()),
+                next((f for f in found if f.exists()), found[0]))
+
+
+def accelerator() -> bool:
+    """Whether JAX here runs on a GPU or TPU: asked in a short-lived process, so that
+    this one never holds the device (or its memory) while the cells run."""
+    r = subprocess.run([sys.executable, "-c", "import jax; print(jax.default_backend())"],
+                       capture_output=True, text=True, timeout=600)
+    return r.returncode == 0 and r.stdout.split()[-1:] not in (["cpu"], [])
 
 
 def run_cell(folder: Path, env: str, algo: str, extra: list[str]) -> int:
@@ -216,19 +228,24 @@ def main(argv=None) -> int:
     p.add_argument("--aggregate-only", action="store_true")
     args, extra = p.parse_known_args(argv)
     envs, algos, out = args.envs.split(","), args.algos.split(","), Path(args.out)
-    if args.together == "auto":
-        import jax
-
-        args.together = "" if jax.default_backend() == "cpu" else "btd3,td3"
-    together = [a for a in args.together.split(",") if a in algos]
     failed = []
     if not args.aggregate_only:
+        if args.together == "auto":
+            args.together = "btd3,td3" if accelerator() else ""
+        together = [a for a in args.together.split(",") if a in algos]
         for env in envs:
-            # a group, unless one of its cells was started alone (then all alone)
-            group = together if len(together) > 1 and not any(
-                (out / f"{env}-{a}").exists() for a in together) else []
-            cells = ([(f"{env}-{'+'.join(group)}", ",".join(group))] if group else []) + [
-                (f"{env}-{a}", a) for a in algos if a not in group]
+            # group folders already there are finished or resumed as they are, whatever
+            # --together says now; then a new group, unless one of its cells was
+            # started alone (then all alone); then the other cells alone
+            cells = [(g, ",".join(a)) for g, a in groups(out, env).items()
+                     if set(a) & set(algos)]
+            done = {a for _, names in cells for a in names.split(",")}
+            group = [a for a in together if a not in done]
+            if len(group) < 2 or any((out / f"{env}-{a}").exists() for a in group):
+                group = []
+            if group:
+                cells.append((f"{env}-{'+'.join(group)}", ",".join(group)))
+            cells += [(f"{env}-{a}", a) for a in algos if a not in done and a not in group]
             for name, algo in cells:
                 if run_cell(out / name, env, algo, extra) != 0:
                     failed.append(name)

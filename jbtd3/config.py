@@ -473,7 +473,16 @@ def resolve_group(overrides: dict | None = None) -> list[Config]:
                           "comma-separated (e.g. algo=btd3,td3)")
     cfgs = [resolve({**overrides, "algo": a}) for a in names]
     first = dataclasses.asdict(cfgs[0])
+
+    def family(algo):  # update.algorithm's code paths
+        return "dqn" if algo in DISCRETE_ALGOS else "sac" if algo == "sac" else "td3"
+
     for cfg in cfgs[1:]:
+        if family(cfg.algo) != family(cfgs[0].algo):
+            raise ConfigError(
+                f"algo={overrides['algo']}: {cfgs[0].algo} and {cfg.algo} cannot share one "
+                f"program: different agents ({family(cfgs[0].algo)} and {family(cfg.algo)} "
+                "families); only algorithms of one code path (e.g. btd3,td3) run together")
         other = dataclasses.asdict(cfg)
         diff = [k for k in first if k not in GROUP_FREE and first[k] != other[k]]
         if diff:

@@ -62,7 +62,10 @@ def parse(argv, description: str, default_out: str, **extra):
     try:  # the programs of a rerun load from JAX's compilation cache (Config.compile_cache)
         logio.use_compile_cache(spec)
     except OSError as e:
-        fail(f"compile_cache={spec!r}: cannot make its folder ({e.strerror or e})")
+        if spec != "auto":
+            fail(f"compile_cache={spec!r}: cannot make its folder ({e.strerror or e})")
+        print(f"{p.prog}: note: no compilation cache ({e.filename}: {e.strerror or e})",
+              file=sys.stderr)
     args.overrides = over
     return args, cfgs
 

@@ -191,7 +191,8 @@ class WandbSink:
 def use_compile_cache(spec: str) -> str | None:
     """Point JAX's persistent compilation cache at the folder `compile_cache=spec`
     names (auto: $JAX_COMPILATION_CACHE_DIR, else ~/.cache/jbtd3/xla; off: none),
-    creating it; returns the folder or None. Raises OSError if it cannot be made."""
+    creating it; returns the folder or None. Raises OSError if it cannot be made (the
+    callers go on without a cache for auto, and refuse an explicit folder)."""
     import jax
 
     if spec == "off":
@@ -252,7 +253,7 @@ def checkpoint_home(folder) -> tuple[Path, int]:
     except RunFolderError:
         return folder, 0
     group = rec.get("group") or []
-    if folder.name in group and not has_checkpoint(folder) and (folder.parent / CONFIG).is_file():
+    if folder.name in group and not has_checkpoint(folder) and has_checkpoint(folder.parent):
         return folder.parent, group.index(folder.name) * int(rec["seeds"])
     return folder, 0
 
@@ -276,9 +277,9 @@ def load_checkpoint(folder: Path, like_state, name: str = CHECKPOINT) -> tuple[o
     except (ValueError, KeyError, TypeError) as e:
         first = (str(e).strip().splitlines() or [type(e).__name__])[0]
         raise RunFolderError(
-            f"{folder / name}: its train state does not fit this version's program (written "
-            f"by an older jbtd3? the optimizer state is one flat vector per network since "
-            f"NOTES.md 10): {first}") from None
+            f"{folder / name}: its train state does not fit this program (another jbtd3 "
+            f"version, e.g. one before Adam's state was one flat vector per network, or "
+            f"another device count): {first}") from None
     leaves, treedef = jax.tree_util.tree_flatten(like_state)
     leaves = [stored.get(str(i), x) for i, x in enumerate(leaves)]
     return jax.tree_util.tree_unflatten(treedef, leaves), read_json(

@@ -180,8 +180,12 @@ def main(argv: list[str] | None = None) -> int:
     try:
         cache = logio.use_compile_cache(cfg.compile_cache)
     except OSError as e:
-        return fail(f"compile_cache={cfg.compile_cache!r}: cannot make its folder "
-                    f"({e.strerror or e})")
+        if cfg.compile_cache != "auto":
+            return fail(f"compile_cache={cfg.compile_cache!r}: cannot make its folder "
+                        f"({e.strerror or e})")
+        cache = None  # the default folder is a convenience: run without it
+        print(f"jbtd3: note: no compilation cache ({e.filename}: {e.strerror or e}); "
+              "compile_cache=DIR names another folder", file=sys.stderr)
     parallel.maybe_initialize_distributed()
     try:
         layout = parallel.make_layout(len(cfgs) * cfg.seeds,

@@ -97,7 +97,7 @@ def test_checkpoint_of_another_state_is_refused_and_the_folder_kept(tmp_path):
     r = cli(f"resume={run}", "total_steps=600", "progress=off")
     assert r.returncode == 2 and "Traceback" not in r.stderr
     lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and "does not fit this version's program" in lines[0], r.stderr
+    assert len(lines) == 1 and "does not fit this program" in lines[0], r.stderr
     assert (run / "config.json").read_text() == before
 
 

@@ -209,3 +209,10 @@ def test_compile_cache_folder_off_and_bad_path(tmp_path):
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "compile_cache=" in lines[0] and "cannot make" in lines[0]
     assert not (tmp_path / "d").exists()
+    # the default folder is a convenience: where it cannot be made, the run goes on
+    env = {**os.environ, "JAX_PLATFORMS": "cpu", "HOME": str(blocker)}
+    env.pop("JAX_COMPILATION_CACHE_DIR", None)
+    r = subprocess.run([sys.executable, "-m", "jbtd3.run", *base, f"out={tmp_path / 'e'}"],
+                       capture_output=True, text=True, env=env, timeout=600)
+    assert r.returncode == 0 and "note: no compilation cache" in r.stderr, r.stderr
+    assert (tmp_path / "e" / "metrics.jsonl").read_text() == rows["a"]

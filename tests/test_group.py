@@ -35,6 +35,9 @@ def test_group_configs_and_refusals():
         config.resolve_group({"algo": "btd3,ddpg"})
     with pytest.raises(config.ConfigError, match="btd3 and sac cannot share one program"):
         config.resolve_group({"algo": "btd3,sac"})
+    with pytest.raises(config.ConfigError, match="different agents"):  # same settings
+        config.resolve_group({"algo": "td3,sac", "env": "point", "policy_noise": 0.0,
+                              "policy_delay": 1, "tau": 0.005})
     with pytest.raises(config.ConfigError, match="distinct algorithms"):
         config.resolve_group({"algo": "btd3,btd3"})
     with pytest.raises(config.ConfigError, match="'ppo'"):
@@ -122,6 +125,13 @@ def test_table1_runs_btd3_and_td3_together(tmp_path, capsys):
     assert (out / "fig3.png").is_file()
     assert table1.main(args) == 0  # finished cells are skipped
     assert not [x for x in capsys.readouterr().out.splitlines() if x.startswith("+ ")]
+    # ... whatever --together and --algos say now: the group folder is the cells' home
+    alone = [a if a != "btd3,td3" else "" for a in args]
+    assert table1.main(alone) == 0
+    assert table1.main([a if a != "btd3,td3,ddpg" else "btd3" for a in args]) == 0
+    assert not [x for x in capsys.readouterr().out.splitlines() if x.startswith("+ ")]
+    assert sorted(p.name for p in out.iterdir() if p.is_dir()) == ["point-btd3+td3",
+                                                                  "point-ddpg"]
 
 
 def test_group_sharded_over_devices_equals_one_device(tmp_path):

@@ -321,6 +321,8 @@ def test_load_actor_of_a_group_runs_algorithm(hopper_env, tmp_path):
         (folder / a).mkdir()
         logio.write_config(folder / a, c, group=["btd3", "td3"])
     assert logio.checkpoint_home(folder / "td3") == (folder, 2)
+    with pytest.raises(render.RenderError, match="holds a group run"):
+        render.read_config(folder)
     assert render.read_config(folder / "td3").algo == "td3"
     got = render.load_actor(folder / "td3", cfgs["td3"], env, 1)
     for a, b in zip(jax.tree_util.tree_leaves(got),
