@@ -55,8 +55,13 @@ def hlo_stats(text: str, top: int = 6) -> dict:
             "top": [{"name": n, "ops": t, **c} for t, n, c in ranked]}
 
 
-def bench_one(cfgs, seeds: int, chunks: int, hlo_wanted: bool = False, dump: str = "") -> dict:
-    """cfgs: one Config per algorithm of the program (config.resolve_group)."""
+def bench_one(cfgs, seeds: int, chunks: int, hlo_wanted: bool = False, dump: str = "",
+              overlap: bool = False) -> dict:
+    """cfgs: one Config per algorithm of the program (config.resolve_group).
+    overlap: trace and compile the chunk program in a second thread (from the init
+    state's abstract shapes) while the init program compiles and runs, instead of
+    after it (an experiment on the first compile, NOTES.md 13; lower_s and
+    xla_compile_s are then the chunk's in that thread, from t0)."""
     # One algorithm uses only what every version of the package has, so this script
     # also times the baseline packages of older commits (experiments/gpu/make_base.sh).
     cfgs = [dataclasses.replace(c, seeds=seeds) for c in cfgs]
@@ -72,14 +77,40 @@ def bench_one(cfgs, seeds: int, chunks: int, hlo_wanted: bool = False, dump: str
     layout = parallel.make_layout(members, parallel.resolve_devices(cfg.devices))
     t0 = time.perf_counter()
     init, chunk = parallel.programs(trainer, layout)
-    state = init(parallel.seed_keys(cfg.seed, layout.padded) if len(cfgs) == 1
-                 else parallel.member_inputs(cfgs, layout))
-    jax.block_until_ready(state)
-    t1 = time.perf_counter()
-    lowered = chunk.lower(state, np.int32(0))
-    t2 = time.perf_counter()
-    chunk = lowered.compile()
-    t3 = time.perf_counter()
+    inputs = (parallel.seed_keys(cfg.seed, layout.padded) if len(cfgs) == 1
+              else parallel.member_inputs(cfgs, layout))
+    if overlap:
+        import concurrent.futures
+
+        abstract = jax.eval_shape(init, inputs)
+        marks = {}
+
+        def build():
+            marks["start"] = time.perf_counter()
+            low = chunk.lower(abstract, np.int32(0))
+            marks["lowered"] = time.perf_counter()
+            done = low.compile()
+            marks["compiled"] = time.perf_counter()
+            return done
+
+        with concurrent.futures.ThreadPoolExecutor(1) as pool:
+            future = pool.submit(build)
+            state = init(inputs)
+            jax.block_until_ready(state)
+            t1 = time.perf_counter()
+            chunk = future.result()
+        t3 = time.perf_counter()
+        lower_s, xla_s = (marks["lowered"] - marks["start"],
+                          marks["compiled"] - marks["lowered"])
+    else:
+        state = init(inputs)
+        jax.block_until_ready(state)
+        t1 = time.perf_counter()
+        lowered = chunk.lower(state, np.int32(0))
+        t2 = time.perf_counter()
+        chunk = lowered.compile()
+        t3 = time.perf_counter()
+        lower_s, xla_s = t2 - t1, t3 - t2
     compile_s = t3 - t0
     text = (chunk.as_text() or "") if hlo_wanted or dump else ""
     hlo = hlo_stats(text) if hlo_wanted else {}
@@ -104,9 +135,9 @@ def bench_one(cfgs, seeds: int, chunks: int, hlo_wanted: bool = False, dump: str
     dt = float(np.median(times[1:] if len(times) > 1 else times))
     steps = cfg.env_steps_per_chunk
     return {
-        "seeds": seeds, "algos": [c.algo for c in cfgs], "members": members,
-        "compile_s": compile_s, "init_s": t1 - t0, "lower_s": t2 - t1,
-        "xla_compile_s": t3 - t2, "chunk_s": times,
+        "seeds": seeds, "algos": [c.algo for c in cfgs], "members": members, "overlap": overlap,
+        "compile_s": compile_s, "init_s": t1 - t0, "lower_s": lower_s,
+        "xla_compile_s": xla_s, "chunk_s": times,
         "env_steps_per_s_per_seed": steps / dt, "env_steps_per_s_total": steps * members / dt,
         "updates_per_s_total": steps * members / dt,  # UTD 1: one update per env step
         "us_per_update_step": dt / steps * 1e6,
@@ -134,6 +165,8 @@ def main(argv=None) -> int:
                    help="comma list of positive seed counts")
     p.add_argument("--chunks", type=int, default=3)
     p.add_argument("--out", default="")
+    p.add_argument("--overlap", action="store_true",
+                   help="compile the chunk program while the init program compiles and runs")
     p.add_argument("--hlo", action="store_true",
                    help="count launch-sized ops per computation of the compiled chunk")
     p.add_argument("--dump", default="",
@@ -151,7 +184,7 @@ def main(argv=None) -> int:
     rows = []
     cfg = cfgs[0] if len(cfgs) == 1 else config.program_config(cfgs)
     for s in args.seeds:
-        r = bench_one(cfgs, s, args.chunks, args.hlo, args.dump)
+        r = bench_one(cfgs, s, args.chunks, args.hlo, args.dump, args.overlap)
         rows.append(r)
         print(f"{dev} {cfg.env} {','.join(r['algos'])} arch={cfg.arch} "
               f"num_envs={cfg.num_envs} seeds={s:4d}: "
