@@ -110,8 +110,9 @@ class Config:
     lr: float | None = None
     """Learning rate of actor and critics."""
     optimizer: str | None = None
-    """adam, or rmsprop (centered, momentum 0.95, decay 0.95, eps 0.01: DQN's and
-    MinAtar's; arch minatar)."""
+    """adam, rmsprop (centered, momentum 0.95, decay 0.95, eps 0.01: DQN's and
+    MinAtar's; arch minatar), or adam_flat (Adam on one flat vector per network:
+    fewer kernels, the same arithmetic, rounding that differs from adam's)."""
     batch_size: int | None = None
     """Minibatch size of each gradient step."""
     buffer_size: int = 1_000_000
@@ -530,8 +531,8 @@ def validate(cfg: Config) -> None:
     if cfg.actor_q not in allowed_q:
         raise ConfigError(f"actor_q={cfg.actor_q!r} with algo={cfg.algo}: allowed: "
                           f"{', '.join(allowed_q)}")
-    if cfg.optimizer not in ("adam", "rmsprop"):
-        raise ConfigError(f"optimizer={cfg.optimizer!r}: allowed: adam, rmsprop")
+    if cfg.optimizer not in ("adam", "rmsprop", "adam_flat"):
+        raise ConfigError(f"optimizer={cfg.optimizer!r}: allowed: adam, rmsprop, adam_flat")
     if cfg.conv and cfg.env not in GRID_ENVS:
         raise ConfigError(f"conv={cfg.conv} needs grid observations; env={cfg.env!r} has "
                           f"none (grid envs: {', '.join(GRID_ENVS)})")

@@ -277,9 +277,8 @@ def load_checkpoint(folder: Path, like_state, name: str = CHECKPOINT) -> tuple[o
     except (ValueError, KeyError, TypeError) as e:
         first = (str(e).strip().splitlines() or [type(e).__name__])[0]
         raise RunFolderError(
-            f"{folder / name}: its train state does not fit this program (another jbtd3 "
-            f"version, e.g. one before Adam's state was one flat vector per network, or "
-            f"another device count): {first}") from None
+            f"{folder / name}: its train state does not fit this program (written by "
+            f"another jbtd3 version, or for another device count): {first}") from None
     leaves, treedef = jax.tree_util.tree_flatten(like_state)
     leaves = [stored.get(str(i), x) for i, x in enumerate(leaves)]
     return jax.tree_util.tree_unflatten(treedef, leaves), read_json(

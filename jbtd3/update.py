@@ -32,12 +32,19 @@ from jbtd3 import dqn, losses, networks, sac
 from jbtd3.types import Params, Transition
 
 
-def _flat_adam(learning_rate):
+def _adam(lr):
+    return optax.inject_hyperparams(optax.adam)(learning_rate=lr)
+
+
+def _flat_adam_of(learning_rate):
     return optax.flatten(optax.adam(learning_rate))
 
 
-def _adam(lr):
-    return optax.inject_hyperparams(_flat_adam)(learning_rate=lr)
+def _flat_adam(lr):
+    """Adam on one flat vector per network (`optimizer=adam_flat`): the same
+    arithmetic in fewer, larger kernels (NOTES.md 10); the rounding differs from
+    per-leaf Adam, so runs are not byte-identical to `optimizer=adam`'s."""
+    return optax.inject_hyperparams(_flat_adam_of)(learning_rate=lr)
 
 
 def _rmsprop(lr):
@@ -55,16 +62,26 @@ class RMSPropState(NamedTuple):
     inner: Any
 
 
+class FlatAdamState(NamedTuple):
+    """An optimizer state of `_flat_adam` (its type tells `opt_step`, as above)."""
+
+    inner: Any
+
+
 # The update reads the learning rate from the optimizer state, so one transform
 # object per optimizer serves every lr.
 _OPT = _adam(0.0)
 _RMS = _rmsprop(0.0)
+_FLAT = _flat_adam(0.0)
 
 
 def opt_init(cfg, params):
-    """The state of cfg.optimizer (Adam, or `_rmsprop` wrapped in RMSPropState) at cfg.lr."""
+    """The state of cfg.optimizer at cfg.lr: Adam, `_rmsprop` wrapped in
+    RMSPropState, or `_flat_adam` wrapped in FlatAdamState."""
     if cfg.optimizer == "rmsprop":
         return RMSPropState(_rmsprop(cfg.lr).init(params))
+    if cfg.optimizer == "adam_flat":
+        return FlatAdamState(_flat_adam(cfg.lr).init(params))
     return _adam(cfg.lr).init(params)
 
 
@@ -77,6 +94,9 @@ def opt_step(loss_fn: Callable, params, opt_state, *args):
     if isinstance(opt_state, RMSPropState):
         upd, inner = _RMS.update(grads, opt_state.inner, params)
         opt_state = RMSPropState(inner)
+    elif isinstance(opt_state, FlatAdamState):
+        upd, inner = _FLAT.update(grads, opt_state.inner, params)
+        opt_state = FlatAdamState(inner)
     else:
         upd, opt_state = _OPT.update(grads, opt_state, params)
     return optax.apply_updates(params, upd), opt_state, loss, aux

@@ -109,15 +109,17 @@ def test_block_targets_equal_each_critic_steps_own_target():
 
 
 def test_flat_adam_equals_adam_on_each_leaf():
-    """opt_step's Adam runs on one flat vector per network (fewer small kernels,
-    NOTES.md 10); oracle: optax.adam on each leaf, three steps of a critic pair."""
+    """optimizer=adam_flat runs Adam on one flat vector per network (fewer small
+    kernels, NOTES.md 10); oracle: optax.adam on each leaf, three steps of a critic
+    pair (equal up to rounding)."""
     import optax
 
     from jbtd3 import resolve
 
     params = networks.critic_init(jax.random.PRNGKey(0), 5, 2, (16, 8), 2)
     lr = 1e-3
-    state = update.opt_init(resolve({"env": "point", "lr": lr}), params)
+    state = update.opt_init(resolve({"env": "point", "lr": lr, "optimizer": "adam_flat"}),
+                            params)
     ref_opt = optax.adam(lr)
     ref_params, ref_state = params, ref_opt.init(params)
 

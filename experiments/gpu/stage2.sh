@@ -58,6 +58,7 @@ if [ "$mode" = profile ]; then  # short chunks (eval_every 800): a profile of ~5
   # XLA's RngBitGenerator keys instead of threefry (no code change)
   # (new_e16 fills a persistent compilation cache; new_e16_warm, last, reruns it from there)
   JAX_COMPILATION_CACHE_DIR=/tmp/xla_cache $B $P --out $R/new_e16.json 2>&1 | quiet | tail -2 | tee $R/new_e16.log; pack
+  $B $P optimizer=adam_flat --out $R/flat_e16.json 2>&1 | quiet | tail -2 | tee $R/flat_e16.log; pack
   for d in .base/*/; do
     [ -d "$d/jbtd3" ] || continue
     n=$(basename "$d")
