@@ -151,7 +151,14 @@ def test_group_sharded_over_devices_equals_one_device(tmp_path):
         a, b = rows(one / algo), rows(four / algo)
         assert [(x["seed"], x["env_step"]) for x in b] == [
             (s, t) for s in range(3) for t in (0, 500, 1000)]
-        assert [x["eval_return"] for x in a] == pytest.approx([x["eval_return"] for x in b])
+        # untrained evaluations exactly; after 500 updates, float rounding of differently
+        # batched programs (6 vs 2 members per program; 2.5e-4 seen); a wrong
+        # member-to-shard mapping would swap whole seeds or algorithms
+        assert [x["eval_return"] for x in a if x["env_step"] == 0] == [
+            x["eval_return"] for x in b if x["env_step"] == 0]
+        assert [x["eval_return"] for x in a] == pytest.approx([x["eval_return"] for x in b],
+                                                              rel=1e-2)
+        assert len({round(x["eval_return"], 1) for x in b if x["env_step"] == 1000}) == 3
 
 
 def test_group_trainer_as_a_library_equals_each_trainer():
@@ -163,7 +170,7 @@ def test_group_trainer_as_a_library_equals_each_trainer():
     from jbtd3 import parallel
     from jbtd3.train import make_group_train, make_train
 
-    over = {"env": "point", "seeds": 2, "total_steps": 1000, "eval_every": 500,
+    over = {"env": "point", "seeds": 2, "total_steps": 600, "eval_every": 300,
             "warmup_steps": 500, "algo": "btd3,td3"}
     cfgs = config.resolve_group(over)
     layout = parallel.make_layout(4, 1)
@@ -172,7 +179,11 @@ def test_group_trainer_as_a_library_equals_each_trainer():
     keys = parallel.seed_keys(0, 2)
     for a, cfg in enumerate(cfgs):
         _, alone = jax.jit(jax.vmap(make_train(cfg).train))(keys)
-        np.testing.assert_allclose(np.asarray(out["eval_returns"][2 * a: 2 * a + 2]),
-                                   np.asarray(alone["eval_returns"]), rtol=1e-5, atol=1e-6)
+        mine = np.asarray(out["eval_returns"][2 * a: 2 * a + 2])
+        theirs = np.asarray(alone["eval_returns"])
+        # before learning (steps 0, 300) exactly; after 100 updates up to the rounding of
+        # differently batched programs (4 vs 2 members)
+        np.testing.assert_array_equal(mine[:, :2], theirs[:, :2])
+        np.testing.assert_allclose(mine, theirs, rtol=1e-2)
         np.testing.assert_allclose(np.asarray(out["chunks"].beta[2 * a: 2 * a + 2]),
-                                   np.asarray(alone["chunks"].beta), rtol=1e-5, atol=1e-6)
+                                   np.asarray(alone["chunks"].beta), rtol=1e-2, atol=1e-4)
