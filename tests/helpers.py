@@ -1,9 +1,14 @@
-"""Shared test fixtures: an agent and a random batch on the point env's shapes."""
+"""Shared test fixtures: an agent and a random batch on the point env's shapes; the
+CLI in a subprocess on the CPU, and a run folder's metrics rows in a fixed order."""
+
+import os
+import subprocess
+import sys
 
 import jax
 import jax.numpy as jnp
 
-from jbtd3 import resolve
+from jbtd3 import logio, resolve
 from jbtd3.types import Transition
 from jbtd3.update import init_agent
 
@@ -21,3 +26,15 @@ def agent_and_batch(algo="btd3", B=32, **over):
         done=jnp.zeros((B,)),
     )
     return cfg, agent, batch
+
+
+def cli(*args):
+    """`python -m jbtd3.run ARGS` on the CPU (stdout, stderr captured)."""
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    return subprocess.run([sys.executable, "-m", "jbtd3.run", *args], capture_output=True,
+                          text=True, env=env, timeout=600)
+
+
+def sorted_rows(folder) -> list[dict]:
+    """The folder's metrics rows ordered by (seed, env step)."""
+    return sorted(logio.read_metrics(folder), key=lambda r: (r["seed"], r["env_step"]))

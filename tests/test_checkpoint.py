@@ -8,6 +8,7 @@ import time
 import jax
 import numpy as np
 import pytest
+from helpers import cli, sorted_rows
 
 from jbtd3 import logio, resolve
 from jbtd3.train import make_train
@@ -15,11 +16,6 @@ from jbtd3.train import make_train
 ARGS = ["env=point", "seeds=2", "total_steps=4000", "eval_every=500", "checkpoint_every=3",
         "warmup_steps=500"]
 
-
-def cli(*args):
-    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
-    return subprocess.run([sys.executable, "-m", "jbtd3.run", *args], capture_output=True,
-                          text=True, env=env, timeout=600)
 
 
 def final_state(folder):
@@ -32,8 +28,7 @@ def final_state(folder):
 
 
 def same_runs(a, b):
-    rows_a = sorted(logio.read_metrics(a), key=lambda r: (r["seed"], r["env_step"]))
-    rows_b = sorted(logio.read_metrics(b), key=lambda r: (r["seed"], r["env_step"]))
+    rows_a, rows_b = sorted_rows(a), sorted_rows(b)
     assert json.dumps(rows_a) == json.dumps(rows_b)
     sa, pa = final_state(a)
     sb, pb = final_state(b)

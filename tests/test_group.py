@@ -8,21 +8,14 @@ import subprocess
 import sys
 
 import pytest
+from helpers import cli
+from helpers import sorted_rows as rows
 
 from jbtd3 import config, logio
 
 ARGS = ["env=point", "seeds=2", "total_steps=3000", "eval_every=500", "warmup_steps=500",
         "progress=off"]
 
-
-def cli(*args):
-    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
-    return subprocess.run([sys.executable, "-m", "jbtd3.run", *args], capture_output=True,
-                          text=True, env=env, timeout=600)
-
-
-def rows(folder):
-    return sorted(logio.read_metrics(folder), key=lambda r: (r["seed"], r["env_step"]))
 
 
 def test_group_configs_and_refusals():
