@@ -86,6 +86,23 @@ def algo_folders(folder: Path, cfgs) -> list[Path]:
     return [folder] if len(cfgs) == 1 else [folder / c.algo for c in cfgs]
 
 
+def group_record(cfgs) -> dict:
+    """The fields a group's config.json and summaries carry ({} for one algorithm)."""
+    return {} if len(cfgs) == 1 else {"group": [c.algo for c in cfgs]}
+
+
+def write_configs(folder: Path, cfg, cfgs, **extra):
+    """config.json of the run folder (the program's config) and, for a group, of
+    each algorithm's folder (its own config)."""
+    from jbtd3 import logio
+
+    group = group_record(cfgs)
+    logio.write_config(folder, cfg, **group, **extra)
+    for c, f in zip(cfgs, algo_folders(folder, cfgs) if group else []):
+        f.mkdir(exist_ok=True)
+        logio.write_config(f, c, **group, **extra)
+
+
 def load_config(argv):
     """([cfg per algorithm], Resume or None); ConfigError on bad input. With
     resume=, keys other than config.RESUME_KEYS must keep their recorded values;
@@ -206,15 +223,10 @@ def main(argv: list[str] | None = None) -> int:
         )
     main_process = jax.process_index() == 0
     existed = folder.exists()
-    folders = algo_folders(folder, cfgs)
-    group = {} if len(cfgs) == 1 else {"group": [c.algo for c in cfgs]}
+    group = group_record(cfgs)
     if resume is None and main_process:
         folder.mkdir(parents=True, exist_ok=True)
-        logio.write_config(folder, cfg, **group)
-        if group:
-            for c, f in zip(cfgs, folders):
-                f.mkdir()
-                logio.write_config(f, c, **group)
+        write_configs(folder, cfg, cfgs)
 
     steps = cfg.eval_steps[-1]
     kind = "members" if group else "seeds"
@@ -416,11 +428,8 @@ def run_training(cfgs, argv, resume, folder, env, layout, main_process,
             print(f"jbtd3: error: {e}", file=sys.stderr)
             return 2, {}
         if resume.extended and main_process:  # the new schedule, once the state loaded
-            group = {} if len(cfgs) == 1 else {"group": [c.algo for c in cfgs]}
             extended_from = [*resume.record.get("extended_from", []), resume.old.total_steps]
-            logio.write_config(folder, cfg, **group, extended_from=extended_from)
-            for c, f in zip(cfgs, folders if group else []):
-                logio.write_config(f, c, **group, extended_from=extended_from)
+            write_configs(folder, cfg, cfgs, extended_from=extended_from)
         progress["compile_s"].append(compile_s)
         saved["at"] = progress.pop("saved_at")
         if is_complete(cfg, progress["next_call"], len(steps)):
@@ -546,7 +555,9 @@ def run_training(cfgs, argv, resume, folder, env, layout, main_process,
     train_s = sum(progress["call_s"])
     steps_done = steps[-1] if steps else 0
     final_beta = np.asarray(parallel.gather(state.agent.beta.value))[:members]
-    group = {} if len(cfgs) == 1 else {"group": [c.algo for c in cfgs], "group_folder": ".."}
+    group = group_record(cfgs)
+    if group:
+        group["group_folder"] = ".."
     summaries = []
     for a, (c, f) in enumerate(zip(cfgs, folders)):
         own = range(a * seeds, (a + 1) * seeds)  # this algorithm's members
