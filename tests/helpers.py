@@ -28,11 +28,14 @@ def agent_and_batch(algo="btd3", B=32, **over):
     return cfg, agent, batch
 
 
-def cli(*args):
-    """`python -m jbtd3.run ARGS` on the CPU (stdout, stderr captured)."""
-    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
-    return subprocess.run([sys.executable, "-m", "jbtd3.run", *args], capture_output=True,
-                          text=True, env=env, timeout=600)
+def cli(*args, module="jbtd3.run", env=None, unset=(), timeout=600):
+    """`python -m MODULE ARGS` on the CPU (stdout, stderr captured); env: extra
+    environment variables, unset: ones to remove."""
+    full = {**os.environ, "JAX_PLATFORMS": "cpu", **(env or {})}
+    for name in unset:
+        full.pop(name, None)
+    return subprocess.run([sys.executable, "-m", module, *map(str, args)],
+                          capture_output=True, text=True, env=full, timeout=timeout)
 
 
 def sorted_rows(folder) -> list[dict]:

@@ -1,17 +1,9 @@
 import json
-import os
-import subprocess
-import sys
 
 import pytest
+from helpers import cli
 
 from jbtd3 import ConfigError, parse_overrides, resolve
-
-
-def cli(*args, cwd=None):
-    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
-    return subprocess.run([sys.executable, "-m", "jbtd3.run", *args], capture_output=True,
-                          text=True, cwd=cwd, env=env, timeout=600)
 
 
 @pytest.mark.parametrize("args,needle", [
@@ -210,9 +202,7 @@ def test_compile_cache_folder_off_and_bad_path(tmp_path):
     assert len(lines) == 1 and "compile_cache=" in lines[0] and "cannot make" in lines[0]
     assert not (tmp_path / "d").exists()
     # the default folder is a convenience: where it cannot be made, the run goes on
-    env = {**os.environ, "JAX_PLATFORMS": "cpu", "HOME": str(blocker)}
-    env.pop("JAX_COMPILATION_CACHE_DIR", None)
-    r = subprocess.run([sys.executable, "-m", "jbtd3.run", *base, f"out={tmp_path / 'e'}"],
-                       capture_output=True, text=True, env=env, timeout=600)
+    r = cli(*base, f"out={tmp_path / 'e'}", env={"HOME": str(blocker)},
+            unset=["JAX_COMPILATION_CACHE_DIR"])
     assert r.returncode == 0 and "note: no compilation cache" in r.stderr, r.stderr
     assert (tmp_path / "e" / "metrics.jsonl").read_text() == rows["a"]

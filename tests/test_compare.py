@@ -1,11 +1,10 @@
 """`python -m jbtd3.compare` on synthetic run folders written through logio's writers."""
 
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
+from helpers import cli
 
 from jbtd3 import compare, logio, resolve, stats
 
@@ -74,8 +73,7 @@ def test_json_record(tmp_path, capsys):
 def test_module_runs_as_a_command(tmp_path):
     a = fake_run(tmp_path / "a", "btd3", A[:4], steps=2)
     b = fake_run(tmp_path / "b", "td3", B[:3], steps=3)
-    r = subprocess.run([sys.executable, "-m", "jbtd3.compare", str(a), str(b), "--reps", "100"],
-                       capture_output=True, text=True, timeout=120)
+    r = cli(a, b, "--reps", "100", module="jbtd3.compare", timeout=120)
     assert r.returncode == 0, r.stderr
     assert "P(A > B), max returns" in r.stdout
     assert "note: A reached 1,000 env steps per seed, B 2,000" in r.stdout

@@ -218,26 +218,20 @@ def test_bad_combos_are_config_errors():
 # ------------------------------------------------------------------ CLI and learning
 def test_cli_run_folder_summary_and_beta(tmp_path):
     import json
-    import os
-    import subprocess
-    import sys
+
+    from helpers import cli
 
     out = tmp_path / "run"
-    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
-    r = subprocess.run([sys.executable, "-m", "jbtd3.run", "env=cartpole", "algo=bdqn",
-                        "seeds=2", "total_steps=2000", "eval_every=1000", "warmup_steps=500",
-                        "eval_episodes=2", "hidden=32,32", "tensorboard=false",
-                        "progress=off", f"out={out}"],
-                       capture_output=True, text=True, env=env, timeout=600)
+    r = cli("env=cartpole", "algo=bdqn", "seeds=2", "total_steps=2000", "eval_every=1000",
+            "warmup_steps=500", "eval_episodes=2", "hidden=32,32", "tensorboard=false",
+            "progress=off", f"out={out}")
     assert r.returncode == 0, r.stderr
     assert "Table 1 (bdqn, cartpole" in r.stdout
     summary = json.loads((out / "summary.json").read_text())
     assert summary["algo"] == "bdqn" and len(summary["per_seed_max"]) == 2
     rows = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
     assert {"beta", "beta_updates", "q_mean"} <= set(rows[-1])
-    bad = subprocess.run([sys.executable, "-m", "jbtd3.run", "env=cartpole", "algo=td3",
-                          f"out={tmp_path / 'bad'}"], capture_output=True, text=True, env=env,
-                         timeout=600)
+    bad = cli("env=cartpole", "algo=td3", f"out={tmp_path / 'bad'}")
     assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
     assert "does not fit" in bad.stderr
 

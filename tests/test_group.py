@@ -4,7 +4,6 @@ alone (same seed keys, same data), and a stopped group resumes as if run straigh
 
 import json
 import os
-import subprocess
 import sys
 
 import pytest
@@ -134,10 +133,7 @@ def test_group_sharded_over_devices_equals_one_device(tmp_path):
             "algo=btd3,td3", "progress=off", "tensorboard=false"]
     one, four = tmp_path / "one", tmp_path / "four"
     assert cli(*args, f"out={one}").returncode == 0
-    env = {**os.environ, "JAX_PLATFORMS": "cpu",
-           "XLA_FLAGS": "--xla_force_host_platform_device_count=4"}
-    r = subprocess.run([sys.executable, "-m", "jbtd3.run", *args, f"out={four}"],
-                       capture_output=True, text=True, env=env, timeout=600)
+    r = cli(*args, f"out={four}", env={"XLA_FLAGS": "--xla_force_host_platform_device_count=4"})
     assert r.returncode == 0, r.stderr
     assert "on 4 x cpu (8 members run, padded)" in r.stdout
     for algo in ("btd3", "td3"):

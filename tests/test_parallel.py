@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import cli
 
 HERE = Path(__file__).parent
 
@@ -73,9 +74,7 @@ def test_cli_pads_and_drops_seeds(tmp_path):
 
 
 def test_devices_count_checked(tmp_path):
-    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
-    r = subprocess.run([sys.executable, "-m", "jbtd3.run", "env=point", "devices=3",
-                        f"out={tmp_path / 'r'}"], capture_output=True, text=True, env=env)
+    r = cli("env=point", "devices=3", f"out={tmp_path / 'r'}")
     assert r.returncode == 2 and "devices=3: must be between 1 and 1" in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
 

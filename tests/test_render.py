@@ -16,9 +16,9 @@ import math
 import os
 import shutil
 import subprocess
-import sys
 import threading
 
+import helpers
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -93,8 +93,7 @@ def test_write_mp4(tmp_path):
 
 
 def cli(*args):
-    return subprocess.run([sys.executable, "-m", "jbtd3.render", *map(str, args)],
-                          capture_output=True, text=True, timeout=300)
+    return helpers.cli(*args, module="jbtd3.render", timeout=300)
 
 
 def test_cli_errors(tmp_path, capsys):

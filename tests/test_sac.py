@@ -1,12 +1,9 @@
-import os
-import subprocess
-import sys
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import agent_and_batch
+from helpers import agent_and_batch, cli
 
 from jbtd3 import beta as beta_lib
 from jbtd3 import networks, resolve, sac
@@ -244,10 +241,8 @@ def test_sac_learns_point_env():
 
 
 def test_cli_runs_sac(tmp_path):
-    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
     out = tmp_path / "run"
-    r = subprocess.run([sys.executable, "-m", "jbtd3.run", "env=point", "algo=sac", "seeds=2",
-                        "total_steps=2000", "eval_every=1000", "warmup_steps=500",
-                        f"out={out}"], capture_output=True, text=True, env=env, timeout=600)
+    r = cli("env=point", "algo=sac", "seeds=2", "total_steps=2000", "eval_every=1000",
+            "warmup_steps=500", f"out={out}")
     assert r.returncode == 0, r.stderr
     assert "sac on point" in r.stdout and (out / "summary.json").is_file()
