@@ -71,6 +71,13 @@ class Trainer(NamedTuple):
     train: Callable  # key -> (TrainState, metrics), the whole run in one program
 
 
+def start_keys(key):
+    """The keys of a run's fresh start: (agent, envs, unused, the loop's). The third
+    is kept so that the others, and every run's numbers, stay those of earlier
+    versions."""
+    return jax.random.split(key, 4)
+
+
 def make_train(cfg, env: envs_lib.Env | None = None, init: Callable | None = None) -> Trainer:
     """The run of cfg as pure functions. `init` replaces the fresh start from a key
     (make_group_train's member init); `train` starts from it."""
@@ -84,8 +91,7 @@ def make_train(cfg, env: envs_lib.Env | None = None, init: Callable | None = Non
     keep_bonus = learn_beta and cfg.algo == "sac"
 
     def fresh(key) -> TrainState:
-        k_agent, k_env, _, k_key = jax.random.split(key, 4)  # (the third: unused, kept
-        # so that the other keys, and every run's numbers, stay those of earlier versions)
+        k_agent, k_env, _, k_key = start_keys(key)
         agent = algo.init(k_agent, env.obs_size, env.action_size, cfg, env.grid)
         env_carry = envs_lib.vector_reset(env, k_env, n_env, cfg.reset_pool)
         zeros = jnp.zeros((n_env,), jnp.float32)
@@ -280,12 +286,14 @@ def make_group_train(cfgs: list, env: envs_lib.Env | None = None) -> Trainer:
     from jbtd3 import config
 
     env = env or envs_lib.make_env(cfgs[0].env, cfgs[0].physics)
-    inits = [make_train(c, env).init for c in cfgs]
+    first = make_train(cfgs[0], env).init
 
     def init(member) -> TrainState:
         key, index = member
-        state = inits[0](key)
-        agents = [i(key).agent for i in inits]  # the rest of each init: dead code
+        state = first(key)
+        k_agent = start_keys(key)[0]  # each algorithm's agent, as its own run makes it
+        agents = [update.algorithm(c).init(k_agent, env.obs_size, env.action_size, c, env.grid)
+                  for c in cfgs]
         agent = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs)[index], *agents)
         return state._replace(agent=agent)
 
