@@ -208,13 +208,16 @@ def make_train(cfg, env: envs_lib.Env | None = None, init: Callable | None = Non
 
     def train_iterations(state: TrainState, index):
         first, n, size = firsts[index], lengths[index], cfg.iters_per_chunk
-        shapes = jax.eval_shape(iteration, state, first)[1]
+        # One trace of the iteration serves both the metrics' shapes and the loop
+        # body (a nested jit's trace is cached; XLA inlines the call; NOTES.md 15).
+        step = jax.jit(iteration)
+        shapes = jax.eval_shape(step, state, first)[1]
         m = {k: jnp.full((size,) + x.shape, jnp.nan if k == "beta_g" else 0, x.dtype)
              for k, x in shapes.items()}
 
         def body(j, carry):
             state, m = carry
-            state, out = iteration(state, first + j)
+            state, out = step(state, first + j)
             return state, {k: m[k].at[j].set(out[k]) for k in m}
 
         state, m = jax.lax.fori_loop(0, n, body, (state, m))
