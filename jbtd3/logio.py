@@ -91,6 +91,10 @@ def write_summary(folder: Path, summary: dict) -> None:
     write_json(Path(folder) / SUMMARY, summary)
 
 
+def has_summary(folder) -> bool:
+    return (Path(folder) / SUMMARY).is_file()
+
+
 def read_summary(folder) -> dict:
     """<folder>/summary.json as written by write_summary."""
     return _read_object(Path(folder) / SUMMARY, "no summary (the run has not ended)")

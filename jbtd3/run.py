@@ -421,6 +421,7 @@ def run_training(cfgs, argv, resume, folder, env, layout, main_process,
                 "compile_s": [compile_s]}
     steps, curves = [], []
     saved = {"at": None}  # next_call of the checkpoint on disk
+    summaries_only = False  # a finished run killed before all its summaries were written
     if resume is not None:
         try:
             state, progress, steps, curves = restore(cfgs, resume, state)
@@ -433,9 +434,17 @@ def run_training(cfgs, argv, resume, folder, env, layout, main_process,
         progress["compile_s"].append(compile_s)
         saved["at"] = progress.pop("saved_at")
         if is_complete(cfg, progress["next_call"], len(steps)):
-            print(f"jbtd3: {folder} is already complete; nothing to resume")
-            return 0, {}
-        print(f"jbtd3: resuming at call {progress['next_call']} of {cfg.num_calls}", flush=True)
+            missing = [f for f in folders if not logio.has_summary(f)]
+            if not missing:
+                print(f"jbtd3: {folder} is already complete; nothing to resume")
+                return 0, {}
+            summaries_only = True
+            print(f"jbtd3: {folder} finished training but has no summary in "
+                  f"{', '.join(map(str, missing))}; writing it from the checkpoint and "
+                  "metrics.jsonl", flush=True)
+        else:
+            print(f"jbtd3: resuming at call {progress['next_call']} of {cfg.num_calls}",
+                  flush=True)
     written = len(steps)  # evaluations already in metrics.jsonl
 
     def checkpoint():
@@ -444,7 +453,8 @@ def run_training(cfgs, argv, resume, folder, env, layout, main_process,
             logio.save_checkpoint(folder, state, progress)
             saved["at"] = progress["next_call"]
 
-    checkpoint()  # a new run's initial state: a finite checkpoint exists from the start
+    if not summaries_only:
+        checkpoint()  # a new run's initial state: a finite checkpoint exists from the start
 
     process = jax.process_index() if jax.process_count() > 1 else None
     writers = [logio.MetricsWriter(f, process, tensorboard=cfg.tensorboard) for f in folders]
@@ -453,7 +463,7 @@ def run_training(cfgs, argv, resume, folder, env, layout, main_process,
     evals_since_ckpt, t_train = 0, time.perf_counter()
     interrupted = stopped = False
     latest = {}
-    first_call = progress["next_call"]
+    first_call = cfg.num_calls if summaries_only else progress["next_call"]
 
     def steps_trained(calls: int) -> int:
         return cfg.eval_steps[min(calls, cfg.num_chunks)]
@@ -572,9 +582,12 @@ def run_training(cfgs, argv, resume, folder, env, layout, main_process,
             final_beta=final_beta[own.start:own.stop].tolist(), call_s=progress["call_s"],
             interrupted=interrupted, stopped_by_time_limit=stopped, **group,
             command="python -m jbtd3.run " + " ".join(argv))
-        if main_process:
-            logio.write_summary(f, summary)
-        print_summary(c, summary, f, wall, compile_s)
+        if summaries_only and logio.has_summary(f):
+            summary = logio.read_summary(f)  # written before the kill: kept as it is
+        else:
+            if main_process:
+                logio.write_summary(f, summary)
+            print_summary(c, summary, f, wall, compile_s)
         summaries.append(summary)
     return (130 if interrupted else 0), summaries[0]
 

@@ -50,6 +50,15 @@ def test_stopped_and_resumed_equals_straight(tmp_path):
     # a finished run has nothing to resume
     r = cli(f"resume={split}")
     assert r.returncode == 0 and "already complete" in r.stdout
+    # one killed after its last evaluation, before its summary: resuming writes the summary
+    (split / "summary.json").unlink()
+    r = cli(f"resume={split}")
+    assert r.returncode == 0 and "has no summary" in r.stdout, r.stderr
+    a, b = logio.read_summary(straight), logio.read_summary(split)
+    for k in ("per_seed_max", "per_seed_final", "table1_mean", "final_beta", "complete",
+              "env_steps_per_seed"):
+        assert a[k] == b[k], k
+    same_runs(straight, split)  # metrics and checkpoint untouched
 
 
 def test_ctrl_c_checkpoints_and_resumes(tmp_path):

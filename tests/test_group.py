@@ -90,6 +90,17 @@ def test_group_extended_equals_straight_and_refusals(tmp_path):
         assert logio.read_config(ext / algo)["extended_from"] == [1500]
     r = cli(f"resume={ext}")
     assert r.returncode == 0 and "already complete" in r.stdout
+    # killed between the two summaries: resuming writes the missing one and keeps the other
+    kept = (ext / "btd3" / "summary.json").read_bytes()
+    lost = logio.read_summary(ext / "td3")
+    (ext / "td3" / "summary.json").unlink()
+    r = cli(f"resume={ext}", "progress=off")
+    assert r.returncode == 0 and "has no summary in" in r.stdout, r.stderr
+    assert (ext / "btd3" / "summary.json").read_bytes() == kept
+    back = logio.read_summary(ext / "td3")
+    for k in ("per_seed_max", "per_seed_final", "table1_mean", "final_beta", "complete"):
+        assert back[k] == lost[k], k
+    assert "already complete" in cli(f"resume={ext}").stdout
     r = cli(f"resume={ext}", "beta=0.3")
     assert r.returncode == 2 and "only resume" in r.stderr.strip().splitlines()[0]
     r = cli(*ARGS, "algo=btd3,td3", "wandb=true", f"out={tmp_path / 'w'}")
