@@ -9,7 +9,8 @@
 #       then experiments/kernels.py on the device: the raw profile stays there) at num_envs 16,
 #       and the timing of this code beside the baseline packages in .base (make_base.sh)
 #   bash experiments/gpu/stage2.sh profile2  this code and the btd3,td3 group program at num_envs
-#       32, unsafe_rbg keys, the overlapped compile (NOTES 13), MinAtar's and num_envs=1's profiles
+#       32, unsafe_rbg keys, the overlapped compile (NOTES 13), GEMM autotuning off (NOTES 16),
+#       MinAtar's and num_envs=1's profiles
 # Each bench row is one compile (~1 min on an H100) and 4 timed chunks. Packs
 # /tmp/res into $OUT/results.tgz after every row, so a time-out keeps what finished.
 source "$(dirname "$0")/common.sh"
@@ -75,6 +76,8 @@ if [ "$mode" = profile2 ]; then  # the rest: the group program (NOTES 9) beside 
   JAX_DEFAULT_PRNG_IMPL=unsafe_rbg $B $P num_envs=16 --out $R/rbg_e16.json 2>&1 | quiet | tail -2 | tee $R/rbg_e16.log
   pack
   $B $P num_envs=16 --overlap --out $R/overlap_e16.json 2>&1 | quiet | tail -2 | tee $R/overlap_e16.log; pack
+  # XLA's GEMM autotuning off (NOTES 16): compile time against step time
+  XLA_FLAGS=--xla_gpu_autotune_level=0 $B $P num_envs=16 --out $R/noautotune_e16.json 2>&1 | quiet | tail -2 | tee $R/noautotune_e16.log; pack
   # MinAtar (issue 13): gymnax 1.1.0 replaces rejax's 0.0.9 (.whl/alt; seaborn and pandas in .whl)
   python3 -m pip install -q --no-index --no-deps --upgrade --target /tmp/site .whl/alt/gymnax-1.1.0-py3-none-any.whl
   B="python3 experiments/bench.py env=breakout_minatar algo=bdqn --seeds 10 --chunks 2"
