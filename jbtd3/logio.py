@@ -116,11 +116,22 @@ def _read_object(path: Path, missing: str) -> dict:
 
 class MetricsWriter:
     """Appends metrics rows as JSON lines, and optionally TensorBoard scalars
-    (`tb/seed<k>/<metric>` against env step); flushed after every chunk."""
+    (`tb/seed<k>/<metric>` against env step); flushed after every chunk. A row
+    whose (seed, env_step) the file already holds is not written again (a resumed
+    run repeats the calls after its checkpoint), and a last line cut by an
+    interrupted write is removed before anything is appended."""
 
     def __init__(self, folder: Path, process: int | None = None, tensorboard: bool = False):
         name = "metrics.jsonl" if process is None else f"metrics.process{process}.jsonl"
-        self.file = open(folder / name, "a")
+        path = Path(folder) / name
+        self.seen = set()
+        if path.is_file():
+            self.seen = {(r["seed"], r["env_step"]) for r in read_metrics_file(path)}
+            with open(path, "rb+") as f:
+                data = f.read()
+                if data and not data.endswith(b"\n"):
+                    f.truncate(data.rfind(b"\n") + 1)
+        self.file = open(path, "a")
         self.tb = None
         if tensorboard:
             from tensorboardX import SummaryWriter
@@ -129,6 +140,9 @@ class MetricsWriter:
 
     def write(self, rows: list[dict]) -> None:
         for row in rows:
+            if (row["seed"], row["env_step"]) in self.seen:
+                continue
+            self.seen.add((row["seed"], row["env_step"]))
             self.file.write(json.dumps(row, default=_plain) + "\n")
             if self.tb is not None:
                 for k, v in scalars([row]).items():

@@ -59,6 +59,17 @@ def test_stopped_and_resumed_equals_straight(tmp_path):
               "env_steps_per_seed"):
         assert a[k] == b[k], k
     same_runs(straight, split)  # metrics and checkpoint untouched
+    # killed while writing its last evaluation: one row cut mid-line, the other missing;
+    # the resume removes the cut line and writes each missing row once
+    metrics = split / "metrics.jsonl"
+    lines = metrics.read_text().splitlines()
+    metrics.write_text("\n".join(lines[:-2]) + "\n" + lines[-2][:40])
+    (split / "summary.json").unlink()
+    r = cli(f"resume={split}")
+    assert r.returncode == 0, r.stderr
+    assert metrics.read_text().count("\n") == len(lines)
+    same_runs(straight, split)
+    assert logio.read_summary(split)["per_seed_max"] == a["per_seed_max"]
 
 
 def test_ctrl_c_checkpoints_and_resumes(tmp_path):

@@ -101,6 +101,14 @@ def test_group_extended_equals_straight_and_refusals(tmp_path):
     for k in ("per_seed_max", "per_seed_final", "table1_mean", "final_beta", "complete"):
         assert back[k] == lost[k], k
     assert "already complete" in cli(f"resume={ext}").stdout
+    # killed between the algorithms' rows of the last evaluation: td3 lacks them, btd3
+    # has them; the resume writes td3's and no second copy of btd3's
+    td3 = ext / "td3" / "metrics.jsonl"
+    td3.write_text("".join(td3.read_text().splitlines(keepends=True)[:-2]))
+    r = cli(f"resume={ext}", "progress=off")
+    assert r.returncode == 0, r.stderr
+    for algo in ("btd3", "td3"):
+        assert json.dumps(rows(ext / algo)) == json.dumps(rows(straight / algo))
     r = cli(f"resume={ext}", "beta=0.3")
     assert r.returncode == 2 and "only resume" in r.stderr.strip().splitlines()[0]
     r = cli(*ARGS, "algo=btd3,td3", "wandb=true", f"out={tmp_path / 'w'}")
