@@ -515,6 +515,10 @@ def from_record(rec: dict, overrides: dict | None = None) -> Config:
 
 
 def validate(cfg: Config) -> None:
+    for f in dataclasses.fields(cfg):
+        value = getattr(cfg, f.name)
+        if isinstance(value, float) and not math.isfinite(value):
+            raise ConfigError(f"{f.name}={value}: must be a finite number")
     for name in _POSITIVE:
         if getattr(cfg, name) <= 0:
             raise ConfigError(f"{name}={getattr(cfg, name)}: must be positive")

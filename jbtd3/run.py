@@ -110,6 +110,8 @@ def load_config(argv):
     from jbtd3 import config, logio
 
     overrides = config.parse_overrides(argv)
+    if "resume" in overrides and not str(overrides["resume"]).strip():
+        raise config.ConfigError("resume= needs a run folder: resume=<the out of an earlier run>")
     if not overrides.get("resume"):
         return config.resolve_group(overrides), None
     folder = Path(overrides["resume"])
@@ -225,7 +227,10 @@ def main(argv: list[str] | None = None) -> int:
     existed = folder.exists()
     group = group_record(cfgs)
     if resume is None and main_process:
-        folder.mkdir(parents=True, exist_ok=True)
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            return fail(f"out={str(folder)!r}: cannot make the folder ({e.strerror or e})")
         write_configs(folder, cfg, cfgs)
 
     steps = cfg.eval_steps[-1]

@@ -12,6 +12,8 @@ from jbtd3 import ConfigError, parse_overrides, resolve
     (["colour=red"], "unknown key 'colour'"),
     (["seeds=three"], "seeds='three': expected int"),
     (["seeds=0"], "seeds=0: must be positive"),
+    (["lr=inf"], "lr=inf: must be a finite number"),
+    (["resume="], "resume= needs a run folder"),
     (["num_envs=-2"], "num_envs=-2: must be positive"),
     (["total_steps=1.5"], "expected int"),
     (["batch_size=5000", "buffer_size=4000"], "batch_size=5000 is larger than buffer_size"),
@@ -28,6 +30,13 @@ def test_bad_input_one_line_exit_2_no_folder(tmp_path, args, needle):
     assert len(lines) == 1 and needle in lines[0], r.stderr
     assert "Traceback" not in r.stderr
     assert not out.exists()
+
+
+def test_out_that_cannot_be_made_one_line(tmp_path):
+    (tmp_path / "afile").write_text("x")
+    r = cli("env=point", f"out={tmp_path / 'afile' / 'run'}")
+    assert r.returncode == 2 and "cannot make the folder" in r.stderr, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and (tmp_path / "afile").read_text() == "x"
 
 
 def test_existing_folder_is_not_overwritten(tmp_path):
