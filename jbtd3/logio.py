@@ -287,20 +287,28 @@ def load_checkpoint(folder: Path, like_state, name: str = CHECKPOINT) -> tuple[o
     import jax
     import orbax.checkpoint as ocp
 
+    progress = _read_object(folder / name / "progress.json",
+                            "no progress.json (an incomplete or damaged checkpoint)")
     like = _storable(like_state)
     abstract = jax.tree_util.tree_map(ocp.utils.to_shape_dtype_struct, like)
+    checkpointer = ocp.StandardCheckpointer()
     try:
-        stored = ocp.StandardCheckpointer().restore((folder / name / "state").absolute(),
-                                                    abstract)
+        stored = checkpointer.restore((folder / name / "state").absolute(), abstract)
     except (ValueError, KeyError, TypeError) as e:
         first = (str(e).strip().splitlines() or [type(e).__name__])[0]
         raise RunFolderError(
             f"{folder / name}: its train state does not fit this program (written by "
-            f"another jbtd3 version, or for another device count): {first}") from None
+            f"another jbtd3 version, or for another device count) or is damaged: "
+            f"{first[:200]}") from None
+    except Exception as e:  # orbax / tensorstore: missing or unreadable files
+        first = (str(e).strip().splitlines() or [type(e).__name__])[0]
+        raise RunFolderError(f"{folder / name}: its train state cannot be read (damaged or "
+                             f"incomplete checkpoint): {first[:200]}") from None
+    finally:
+        checkpointer.close()  # its threads done before exit (else 'Event loop is closed')
     leaves, treedef = jax.tree_util.tree_flatten(like_state)
     leaves = [stored.get(str(i), x) for i, x in enumerate(leaves)]
-    return jax.tree_util.tree_unflatten(treedef, leaves), read_json(
-        folder / name / "progress.json")
+    return jax.tree_util.tree_unflatten(treedef, leaves), progress
 
 
 def _storable(state) -> dict:
@@ -440,4 +448,9 @@ def cli_exit(main) -> None:
     except BrokenPipeError:
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         code = 0
+    if code == 2:  # refused input: nothing of the run is left to write. Skip the
+        # interpreter's teardown, in which orbax's threads left by a failed restore
+        # print an 'Event loop is closed' traceback after the one-line error.
+        sys.stderr.flush()
+        os._exit(2)
     sys.exit(code)

@@ -218,3 +218,23 @@ def test_resume_of_a_run_older_than_a_key(tmp_path):
             "optimizer=adam", "progress=off")
     assert r.returncode == 0, r.stderr
     assert max(x["env_step"] for x in logio.read_metrics(run)) == 360
+
+
+def test_damaged_checkpoint_one_line_and_folder_kept(tmp_path):
+    import shutil
+
+    run = tmp_path / "run"
+    assert cli(*ARGS, "total_steps=2000", f"out={run}").returncode == 0
+    config_before = (run / "config.json").read_bytes()
+    for damage in ("state", "progress"):
+        bad = tmp_path / damage
+        shutil.copytree(run, bad)
+        if damage == "state":  # the arrays' data gone, the metadata left
+            shutil.rmtree(bad / "checkpoint" / "state" / "d")
+        else:
+            (bad / "checkpoint" / "progress.json").write_text("{not json")
+        r = cli(f"resume={bad}", "total_steps=3000")
+        lines = r.stderr.strip().splitlines()
+        assert r.returncode == 2 and len(lines) == 1, r.stderr
+        assert "checkpoint" in lines[0] and "Traceback" not in r.stderr
+        assert (bad / "config.json").read_bytes() == config_before  # not extended
