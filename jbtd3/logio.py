@@ -295,20 +295,38 @@ def load_checkpoint(folder: Path, like_state, name: str = CHECKPOINT) -> tuple[o
     try:
         stored = checkpointer.restore((folder / name / "state").absolute(), abstract)
     except (ValueError, KeyError, TypeError) as e:
+        _quiet_after_failed_restore()
         first = (str(e).strip().splitlines() or [type(e).__name__])[0]
         raise RunFolderError(
             f"{folder / name}: its train state does not fit this program (written by "
             f"another jbtd3 version, or for another device count) or is damaged: "
             f"{first[:200]}") from None
     except Exception as e:  # orbax / tensorstore: missing or unreadable files
+        _quiet_after_failed_restore()
         first = (str(e).strip().splitlines() or [type(e).__name__])[0]
         raise RunFolderError(f"{folder / name}: its train state cannot be read (damaged or "
                              f"incomplete checkpoint): {first[:200]}") from None
     finally:
-        checkpointer.close()  # its threads done before exit (else 'Event loop is closed')
+        checkpointer.close()
     leaves, treedef = jax.tree_util.tree_flatten(like_state)
     leaves = [stored.get(str(i), x) for i, x in enumerate(leaves)]
     return jax.tree_util.tree_unflatten(treedef, leaves), progress
+
+
+def _quiet_after_failed_restore() -> None:
+    """After a failed restore, tensorstore's pending reads report into orbax's closed
+    asyncio loop ('Event loop is closed', as unraisable exceptions, until exit):
+    those, and only those, are not printed after the one-line error."""
+    import sys
+
+    previous = sys.unraisablehook
+
+    def hook(unraisable):
+        if not (isinstance(unraisable.exc_value, RuntimeError)
+                and "Event loop is closed" in str(unraisable.exc_value)):
+            previous(unraisable)
+
+    sys.unraisablehook = hook
 
 
 def _storable(state) -> dict:
@@ -448,9 +466,4 @@ def cli_exit(main) -> None:
     except BrokenPipeError:
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         code = 0
-    if code == 2:  # refused input: nothing of the run is left to write. Skip the
-        # interpreter's teardown, in which orbax's threads left by a failed restore
-        # print an 'Event loop is closed' traceback after the one-line error.
-        sys.stderr.flush()
-        os._exit(2)
     sys.exit(code)
