@@ -292,17 +292,16 @@ def load_checkpoint(folder: Path, like_state, name: str = CHECKPOINT) -> tuple[o
     like = _storable(like_state)
     abstract = jax.tree_util.tree_map(ocp.utils.to_shape_dtype_struct, like)
     checkpointer = ocp.StandardCheckpointer()
+    _quiet_closed_loop()
     try:
         stored = checkpointer.restore((folder / name / "state").absolute(), abstract)
     except (ValueError, KeyError, TypeError) as e:
-        _quiet_after_failed_restore()
         first = (str(e).strip().splitlines() or [type(e).__name__])[0]
         raise RunFolderError(
             f"{folder / name}: its train state does not fit this program (written by "
             f"another jbtd3 version, or for another device count) or is damaged: "
             f"{first[:200]}") from None
     except Exception as e:  # orbax / tensorstore: missing or unreadable files
-        _quiet_after_failed_restore()
         first = (str(e).strip().splitlines() or [type(e).__name__])[0]
         raise RunFolderError(f"{folder / name}: its train state cannot be read (damaged or "
                              f"incomplete checkpoint): {first[:200]}") from None
@@ -313,19 +312,24 @@ def load_checkpoint(folder: Path, like_state, name: str = CHECKPOINT) -> tuple[o
     return jax.tree_util.tree_unflatten(treedef, leaves), progress
 
 
-def _quiet_after_failed_restore() -> None:
-    """After a failed restore, tensorstore's pending reads report into orbax's closed
-    asyncio loop ('Event loop is closed', as unraisable exceptions, until exit):
-    those, and only those, are not printed after the one-line error."""
+def _quiet_closed_loop() -> None:
+    """When a restore fails, tensorstore's pending reads report into orbax's closed
+    asyncio loop from other threads ('Event loop is closed', unraisable exceptions,
+    from then until exit): those, and only those, are not printed beside the
+    one-line error. Installed before the restore (the threads start reporting
+    before the error reaches the caller); once per process."""
     import sys
 
     previous = sys.unraisablehook
+    if getattr(previous, "jbtd3_quiet", False):
+        return
 
     def hook(unraisable):
         if not (isinstance(unraisable.exc_value, RuntimeError)
                 and "Event loop is closed" in str(unraisable.exc_value)):
             previous(unraisable)
 
+    hook.jbtd3_quiet = True
     sys.unraisablehook = hook
 
 
