@@ -32,7 +32,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from jbtd3 import logio, plot
+from jbtd3 import config, logio, plot
 
 ENVS = ["hopper", "walker2d", "halfcheetah", "ant", "humanoid", "reacher"]
 ALGOS = ["btd3", "td3", "ddpg", "sac"]
@@ -72,8 +72,10 @@ def run_cell(folder: Path, env: str, algo: str, extra: list[str]) -> int:
             return 0
     except logio.RunFolderError:  # not run yet, or stopped before its summary
         pass
-    if (folder / "checkpoint").is_dir():
-        cmd = [sys.executable, "-m", "jbtd3.run", f"resume={folder}"]
+    if (folder / "checkpoint").is_dir():  # with the keys a resume may take
+        keep = [x for x in extra if x.split("=")[0] in config.RESUME_KEYS
+                and not x.startswith(("resume=", "total_steps="))]
+        cmd = [sys.executable, "-m", "jbtd3.run", f"resume={folder}", *keep]
     else:
         cmd = [sys.executable, "-m", "jbtd3.run", f"env={env}", f"algo={algo}", *extra,
                f"out={folder}"]
@@ -217,6 +219,23 @@ def figures(out: Path, envs, algos, width: int = 15) -> list[Path]:
     return written
 
 
+def check(envs, algos, together: str, extra: list[str]) -> None:
+    """ConfigError (one line) for an env, algorithm, --together name or jbtd3.run
+    key that a cell would refuse, before any cell runs."""
+    unknown = [a for a in together.split(",") if a and a not in config.ALGOS]
+    if together != "auto" and unknown:
+        raise config.ConfigError(f"--together {together!r}: unknown algorithm "
+                                 f"{unknown[0]!r} (allowed: auto, '' or names of "
+                                 f"{', '.join(config.ALGOS)})")
+    overrides = config.parse_overrides(extra)
+    for key in ("env", "algo", "out", "resume"):
+        if key in overrides:
+            raise config.ConfigError(f"{key}= is set by table1.py (use --envs, --algos, --out)")
+    for env in envs:
+        for algo in algos:
+            config.resolve({**overrides, "env": env, "algo": algo})
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser()
     p.add_argument("--envs", default=",".join(ENVS))
@@ -228,6 +247,11 @@ def main(argv=None) -> int:
     p.add_argument("--aggregate-only", action="store_true")
     args, extra = p.parse_known_args(argv)
     envs, algos, out = args.envs.split(","), args.algos.split(","), Path(args.out)
+    try:
+        check(envs, algos, args.together, extra)
+    except config.ConfigError as e:
+        print(f"table1.py: error: {e}", file=sys.stderr)
+        return 2
     failed = []
     if not args.aggregate_only:
         if args.together == "auto":

@@ -7,6 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from jbtd3 import logio
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
 
 import bench  # noqa: E402
@@ -197,3 +199,35 @@ def test_bench_dump_feeds_the_kernel_split(tmp_path):
     total = sum(v[0] for v in res["computations"].values())
     assert total > 0 and abs(sum(v[0] for v in res["buckets"].values()) - total) < 1e-6 * total
     assert kernels.main([str(tmp_path)]) == 2  # no dump there: one-line error
+
+
+@pytest.mark.parametrize("args,msg", [
+    (["--envs", "pendulm"], "env='pendulm': unknown"),
+    (["--algos", "btd4"], "algo='btd4': unknown"),
+    (["--bogus"], "'--bogus': expected key=value"),
+    (["--together", "xyz"], "unknown algorithm 'xyz'"),
+    (["seeds=0"], "seeds=0: must be positive"),
+    (["out=elsewhere"], "out= is set by table1.py"),
+])
+def test_table1_refuses_bad_input_before_any_cell(tmp_path, capsys, args, msg):
+    import table1
+
+    assert table1.main(["--envs", "pendulum", "--algos", "btd3", "--out",
+                        str(tmp_path / "t"), *args]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and msg in err[0], err
+    assert not (tmp_path / "t").exists()
+
+
+def test_table1_resumes_a_stopped_cell_with_the_resume_keys(tmp_path, capsys):
+    import table1
+
+    args = ["--envs", "point", "--algos", "btd3", "--out", str(tmp_path / "t"), "seeds=2",
+            "total_steps=4000", "eval_every=1000", "warmup_steps=500", "progress=off",
+            "time_limit=0.001"]
+    assert table1.main(args) == 0
+    assert not logio.read_summary(tmp_path / "t" / "point-btd3")["complete"]
+    assert table1.main(args) == 0  # resumed, and stopped again by the same time_limit
+    out = capsys.readouterr().out
+    assert "resume=" in out and "time_limit=0.001" in out.split("resume=")[1].splitlines()[0]
+    assert not logio.read_summary(tmp_path / "t" / "point-btd3")["complete"]
