@@ -35,6 +35,9 @@ class CompareError(ValueError):
 def load(folder) -> dict:
     """A run folder's env, algo and evaluation curves [seeds, evals] (logio)."""
     folder = Path(folder)
+    hint = logio.group_folder_hint(folder)
+    if hint:
+        raise CompareError(hint)
     try:
         cfg = logio.read_config(folder)
         ev = logio.read_evals(folder)

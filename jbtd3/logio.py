@@ -276,6 +276,21 @@ def checkpoint_home(folder) -> tuple[Path, int]:
     return folder, 0
 
 
+def group_folder_hint(folder) -> str | None:
+    """For the own folder of a group run (<out> of `algo=btd3,td3`: config "group",
+    no metrics of its own), the one-line hint to name one of its algorithms' folders;
+    else None."""
+    folder = Path(folder)
+    try:
+        group = read_config(folder).get("group") or []
+    except RunFolderError:
+        return None
+    if group and (folder / group[0] / CONFIG).is_file():
+        return (f"{str(folder)!r} holds a group run ({', '.join(group)}): name one of its "
+                f"algorithms, e.g. {str(folder / group[0])!r}")
+    return None
+
+
 def has_checkpoint(folder, name: str = CHECKPOINT) -> bool:
     """Whether <folder>/<name> holds a train state written by save_checkpoint."""
     return (Path(folder) / name / "state").is_dir()

@@ -41,6 +41,9 @@ def load_run(folder) -> dict:
     folder = Path(folder)
     if not folder.is_dir():
         raise PlotError(f"{str(folder)!r} is not a folder")
+    hint = logio.group_folder_hint(folder)
+    if hint:
+        raise PlotError(hint)
     if not logio.metrics_files(folder):
         raise PlotError(f"{str(folder)!r} has no metrics.jsonl")
     try:

@@ -115,10 +115,9 @@ def read_config(folder: Path):
         rec = logio.read_config(folder)
     except logio.RunFolderError as e:
         raise RenderError(str(e)) from None
-    group = rec.get("group") or []
-    if group and (folder / group[0] / logio.CONFIG).is_file():  # the group's own folder
-        raise RenderError(f"{str(folder)!r} holds a group run ({', '.join(group)}): render "
-                          f"one of its algorithms, e.g. {str(folder / group[0])!r}")
+    hint = logio.group_folder_hint(folder)
+    if hint:
+        raise RenderError(hint)
     try:
         cfg = config.from_record(rec)
     except (ValueError, KeyError, TypeError) as e:

@@ -115,6 +115,10 @@ def load_config(argv):
     if not overrides.get("resume"):
         return config.resolve_group(overrides), None
     folder = Path(overrides["resume"])
+    home, _ = logio.checkpoint_home(folder)
+    if home != folder:
+        raise config.ConfigError(f"resume={str(folder)!r}: one algorithm of the group run in "
+                                 f"{str(home)!r}; resume the group: resume={home}")
     if not (folder / "config.json").is_file() or not (folder / "checkpoint").is_dir():
         raise config.ConfigError(f"resume={str(folder)!r}: no run folder with a checkpoint")
     try:

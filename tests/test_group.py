@@ -109,6 +109,15 @@ def test_group_extended_equals_straight_and_refusals(tmp_path):
     assert r.returncode == 0, r.stderr
     for algo in ("btd3", "td3"):
         assert json.dumps(rows(ext / algo)) == json.dumps(rows(straight / algo))
+    # the group's own folder, where an algorithm's is wanted, and the reverse: a hint
+    from jbtd3 import compare, plot
+
+    with pytest.raises(compare.CompareError, match="holds a group run .*btd3"):
+        compare.load(ext)
+    with pytest.raises(plot.PlotError, match="holds a group run"):
+        plot.load_run(ext)
+    r = cli(f"resume={ext / 'td3'}")
+    assert r.returncode == 2 and f"resume the group: resume={ext}" in r.stderr, r.stderr
     r = cli(f"resume={ext}", "beta=0.3")
     assert r.returncode == 2 and "only resume" in r.stderr.strip().splitlines()[0]
     r = cli(*ARGS, "algo=btd3,td3", "wandb=true", f"out={tmp_path / 'w'}")
