@@ -555,10 +555,12 @@ def run_training(cfgs, argv, resume, folder, env, layout, main_process,
             left_drain = cfg.num_calls - max(c + 1, cfg.num_chunks)
             eta = (left_steps * members / rate if rate > 0 else 0.0) + per_call * left_drain
             good = bad.shown(members)
+            # beta: over the members that learn it (a group's td3 holds a fixed 0)
+            learners = [j for j in good if cfgs[j // seeds].beta_lr > 0] or good
             report.chunk(
                 steps_trained(c + 1), rate, eta,
                 None if step is None else (step, curves[-1][good].mean(), curves[-1][good].std()),
-                float(np.mean(latest["beta"][good])), last=c == cfg.num_calls - 1 or stopped)
+                float(np.mean(latest["beta"][learners])), last=c == cfg.num_calls - 1 or stopped)
             if stopped:
                 report.note(f"jbtd3: time_limit={cfg.time_limit:g} s reached; stopping "
                             f"(resume={folder})")
