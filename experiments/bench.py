@@ -31,7 +31,7 @@ import jax
 import kernels
 import numpy as np
 
-from jbtd3 import config, parallel
+from jbtd3 import config, logio, parallel
 from jbtd3.train import make_train
 
 
@@ -159,11 +159,17 @@ def seed_counts(text: str) -> list[int]:
     return counts
 
 
+def positive_int(text: str) -> int:
+    if not text.isdigit() or int(text) <= 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a positive count")
+    return int(text)
+
+
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser()
+    p = logio.OneLineParser()
     p.add_argument("--seeds", default="1,10", type=seed_counts,
                    help="comma list of positive seed counts")
-    p.add_argument("--chunks", type=int, default=3)
+    p.add_argument("--chunks", type=positive_int, default=3)
     p.add_argument("--out", default="")
     p.add_argument("--overlap", action="store_true",
                    help="compile the chunk program while the init program compiles and runs")
@@ -177,8 +183,11 @@ def main(argv=None) -> int:
         cfgs = (config.resolve_group(over) if "," in str(over.get("algo", ""))
                 else [config.resolve(over)])
         parallel.resolve_devices(cfgs[0].devices)
+        if args.out and (not args.out.endswith(".json") or os.path.isdir(args.out)
+                         or not os.path.isdir(os.path.dirname(os.path.abspath(args.out)))):
+            raise ValueError(f"--out {args.out!r}: expected a .json file in an existing folder")
     except (config.ConfigError, ValueError) as e:
-        print(f"bench: error: {e}", file=sys.stderr)
+        print(f"bench.py: error: {e}", file=sys.stderr)
         return 2
     dev = jax.devices()[0].device_kind
     rows = []
@@ -204,7 +213,7 @@ def main(argv=None) -> int:
         md += [f"| {r['seeds']} | {r['compile_s']:.1f} | {r['env_steps_per_s_per_seed']:,.0f} | "
                f"{r['env_steps_per_s_total']:,.0f} | {r['us_per_update_step']:.1f} | "
                f"{r['est_1M_steps_s']:.0f} |" for r in rows]
-        with open(args.out.replace(".json", ".md"), "w") as f:
+        with open(args.out[:-len(".json")] + ".md", "w") as f:
             head = f"{dev}, jax {jax.__version__}: `{' '.join(sys.argv)}`\n\n"
             f.write(head + "\n".join(md) + "\n")
     return 0

@@ -7,7 +7,6 @@ random actions at a large batch and check that states stay finite.
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from pathlib import Path
@@ -36,7 +35,7 @@ def random_rollout_finite(env, batch: int, steps: int, key) -> dict:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser()
+    p = logio.OneLineParser()
     p.add_argument("run")
     p.add_argument("--batch", type=int, default=4096)
     p.add_argument("--steps", type=int, default=1000)

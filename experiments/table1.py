@@ -26,7 +26,6 @@ mean over seeds, per env).
 
 from __future__ import annotations
 
-import argparse
 import json
 import subprocess
 import sys
@@ -237,7 +236,7 @@ def check(envs, algos, together: str, extra: list[str]) -> None:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser()
+    p = logio.OneLineParser()
     p.add_argument("--envs", default=",".join(ENVS))
     p.add_argument("--algos", default=",".join(ALGOS))
     p.add_argument("--out", default="experiments/results/table1")

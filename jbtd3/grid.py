@@ -10,7 +10,6 @@ beta are the same program with different data: the grid is one wider vmap axis.
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
@@ -33,7 +32,7 @@ def parse(argv, description: str, default_out: str, **extra):
     discrete env; beta,
     beta_lr and beta_step come from the settings), or a non-empty --out
     without --force (results already written are never mixed with new ones)."""
-    p = argparse.ArgumentParser(description=description)
+    p = logio.OneLineParser(description=description)
     p.add_argument("--out", default=default_out)
     p.add_argument("--envs", default="", help="comma list; default: env= or hopper")
     p.add_argument("--force", action="store_true", help="write into a non-empty --out")

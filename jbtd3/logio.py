@@ -27,9 +27,11 @@ RunFolderError with a one-line message.
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import json
 import os
+import sys
 from pathlib import Path
 from typing import NamedTuple
 
@@ -472,6 +474,14 @@ def _key_name(key):
         if hasattr(key, attr):
             return getattr(key, attr)
     return key
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """argparse whose usage errors are one line ('<prog>: error: ...'), exit 2."""
+
+    def error(self, message):
+        print(f"{self.prog}: error: {message}", file=sys.stderr)
+        raise SystemExit(2)
 
 
 def cli_exit(main) -> None:

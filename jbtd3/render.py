@@ -432,7 +432,9 @@ def page_html(scene: str, title: str, local: bool) -> str:
 
 # ------------------------------------------------------------------ CLI
 def parse_args(argv):
-    p = argparse.ArgumentParser(
+    from jbtd3 import logio
+
+    p = logio.OneLineParser(
         prog="python -m jbtd3.render", epilog=USAGE_EXAMPLES,
         formatter_class=argparse.RawDescriptionHelpFormatter,
         description="Roll out a run's trained policy; write a video and Brax's HTML viewer.")

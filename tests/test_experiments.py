@@ -231,3 +231,19 @@ def test_table1_resumes_a_stopped_cell_with_the_resume_keys(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "resume=" in out and "time_limit=0.001" in out.split("resume=")[1].splitlines()[0]
     assert not logio.read_summary(tmp_path / "t" / "point-btd3")["complete"]
+
+
+@pytest.mark.parametrize("args, msg", [
+    (["--chunks", "0"], "--chunks: '0': expected a positive count"),
+    (["--seeds", "x"], "expected positive counts"),
+    (["--out", "results"], "expected a .json file in an existing folder"),
+    (["--nope"], "expected key=value"),
+])
+def test_bench_refuses_bad_input_in_one_line(tmp_path, capsys, args, msg):
+    try:
+        code = bench.main(["env=point", *args])
+    except SystemExit as e:  # argparse's usage errors
+        code = e.code
+    assert code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and msg in err[0], err
