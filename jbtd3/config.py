@@ -181,7 +181,7 @@ class Config:
     the end, at time_limit and on Ctrl-C); 0: only those."""
     resume: str = ""
     """A run folder to continue from its checkpoint; with total_steps=N, to extend
-    it to N steps (other keys: only time_limit, checkpoint_every, progress)."""
+    it to N steps (other keys: only time_limit, checkpoint_every, progress, compile_cache)."""
     tensorboard: bool = True
     """Also write TensorBoard event files under <out>/tb (tensorboardX)."""
     progress: str = "auto"
