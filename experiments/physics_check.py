@@ -42,10 +42,20 @@ def main(argv=None) -> int:
     p.add_argument("--out", default="")
     args = p.parse_args(argv)
     folder = Path(args.run)
-    cfg = config.from_record(logio.read_config(folder))
-    trainer = make_train(cfg)
-    like = jax.jit(jax.vmap(trainer.init))(parallel.seed_keys(cfg.seed, cfg.seeds))
-    state, _ = logio.load_checkpoint(folder, like)
+    try:
+        cfg = config.from_record(logio.read_config(folder))
+        if cfg.env not in config.BRAX_ENVS:
+            raise logio.RunFolderError(f"{str(folder)!r}: env={cfg.env!r} has no MJX physics "
+                                       "presets to compare (Brax envs only)")
+        if logio.checkpoint_home(folder)[0] != folder or logio.group_folder_hint(folder):
+            raise logio.RunFolderError(f"{str(folder)!r}: part of a group run; physics_check "
+                                       "reads runs of one algorithm")
+        trainer = make_train(cfg)
+        like = jax.jit(jax.vmap(trainer.init))(parallel.seed_keys(cfg.seed, cfg.seeds))
+        state, _ = logio.load_checkpoint(folder, like)
+    except logio.RunFolderError as e:
+        print(f"physics_check.py: error: {e}", file=sys.stderr)
+        return 2
     result = {"run": str(folder), "env": cfg.env, "device": jax.devices()[0].device_kind}
     keys = jax.random.split(jax.random.PRNGKey(123), cfg.seeds)
     for physics in ("fast", "accurate"):

@@ -247,3 +247,17 @@ def test_bench_refuses_bad_input_in_one_line(tmp_path, capsys, args, msg):
     assert code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and msg in err[0], err
+
+
+def test_physics_check_refuses_what_it_cannot_check_in_one_line(tmp_path, capsys):
+    import physics_check
+
+    from jbtd3 import resolve
+
+    toy = tmp_path / "toy"
+    toy.mkdir()
+    logio.write_config(toy, resolve({"env": "point"}))
+    for folder, msg in ((tmp_path / "nope", "not a run folder"), (toy, "Brax envs only")):
+        assert physics_check.main([str(folder)]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and msg in err[0], err
