@@ -312,16 +312,12 @@ def load_checkpoint(folder: Path, like_state, name: str = CHECKPOINT) -> tuple[o
     _quiet_closed_loop()
     try:
         stored = checkpointer.restore((folder / name / "state").absolute(), abstract)
-    except (ValueError, KeyError, TypeError) as e:
-        first = (str(e).strip().splitlines() or [type(e).__name__])[0]
-        raise RunFolderError(
-            f"{folder / name}: its train state does not fit this program (written by "
-            f"another jbtd3 version, or for another device count) or is damaged: "
-            f"{first[:200]}") from None
-    except Exception as e:  # orbax / tensorstore: missing or unreadable files
-        first = (str(e).strip().splitlines() or [type(e).__name__])[0]
-        raise RunFolderError(f"{folder / name}: its train state cannot be read (damaged or "
-                             f"incomplete checkpoint): {first[:200]}") from None
+    except Exception as e:  # orbax / tensorstore: another layout, missing or unreadable files
+        first = (str(e).strip().splitlines() or [type(e).__name__])[0][:200]
+        why = ("does not fit this program (written by another jbtd3 version, or for another "
+               "device count) or is damaged" if isinstance(e, (ValueError, KeyError, TypeError))
+               else "cannot be read (damaged or incomplete checkpoint)")
+        raise RunFolderError(f"{folder / name}: its train state {why}: {first}") from None
     finally:
         checkpointer.close()
     leaves, treedef = jax.tree_util.tree_flatten(like_state)
@@ -335,8 +331,6 @@ def _quiet_closed_loop() -> None:
     from then until exit): those, and only those, are not printed beside the
     one-line error. Installed before the restore (the threads start reporting
     before the error reaches the caller); once per process."""
-    import sys
-
     previous = sys.unraisablehook
     if getattr(previous, "jbtd3_quiet", False):
         return
@@ -487,8 +481,6 @@ class OneLineParser(argparse.ArgumentParser):
 def cli_exit(main) -> None:
     """Exit with `main()`'s status; output piped into a reader that stops early
     (`| head`) ends quietly with status 0 instead of a BrokenPipeError traceback."""
-    import sys
-
     try:
         code = main()
         sys.stdout.flush()
