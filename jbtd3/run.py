@@ -581,6 +581,9 @@ def run_training(cfgs, argv, resume, folder, env, layout, main_process,
         group["group_folder"] = ".."
     summaries = []
     for a, (c, f) in enumerate(zip(cfgs, folders)):
+        if summaries_only and logio.has_summary(f):  # written before the kill: kept
+            summaries.append(logio.read_summary(f))
+            continue
         own = range(a * seeds, (a + 1) * seeds)  # this algorithm's members
         bad_own = {str(int(k) - own.start): v for k, v in progress["bad_seeds"].items()
                    if int(k) in own}
@@ -593,12 +596,9 @@ def run_training(cfgs, argv, resume, folder, env, layout, main_process,
             final_beta=final_beta[own.start:own.stop].tolist(), call_s=progress["call_s"],
             interrupted=interrupted, stopped_by_time_limit=stopped, **group,
             command="python -m jbtd3.run " + " ".join(argv))
-        if summaries_only and logio.has_summary(f):
-            summary = logio.read_summary(f)  # written before the kill: kept as it is
-        else:
-            if main_process:
-                logio.write_summary(f, summary)
-            print_summary(c, summary, f, wall, compile_s)
+        if main_process:
+            logio.write_summary(f, summary)
+        print_summary(c, summary, f, wall, compile_s)
         summaries.append(summary)
     return (130 if interrupted else 0), summaries[0]
 
