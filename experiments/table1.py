@@ -61,11 +61,34 @@ def accelerator() -> bool:
     return r.returncode == 0 and r.stdout.split()[-1:] not in (["cpu"], [])
 
 
+def differences(folders: list[Path], env: str, names: list[str], extra: list[str]) -> str:
+    """'' when the run folders (one per algorithm) were started, or not yet, with the
+    config asked for now (keys that change what is learned: config.learning_differences);
+    else the first difference, as 'key=value (asked: value)'."""
+    overrides = config.parse_overrides(extra)
+    for f, algo in zip(folders, names):
+        try:
+            ran = config.from_record(logio.read_config(f))
+        except (logio.RunFolderError, config.ConfigError, KeyError, TypeError):
+            continue  # not started (or no readable config.json): nothing to compare
+        differ = config.learning_differences(
+            config.resolve({**overrides, "env": env, "algo": algo}), ran)
+        if differ:
+            return differ[0]
+    return ""
+
+
 def run_cell(folder: Path, env: str, algo: str, extra: list[str]) -> int:
     """One `jbtd3.run` into folder (algo may be a comma list: one program, one
     subfolder per algorithm); skipped when finished, resumed when stopped."""
     names = algo.split(",")
     done = [folder] if len(names) == 1 else [folder / a for a in names]
+    differ = differences(done, env, names, extra)
+    if differ:
+        print(f"table1: {folder} was run with {differ}: its results would not be the "
+              "table asked for; use another --out (or remove that folder to rerun it)",
+              file=sys.stderr)
+        return 2
     try:
         if all(logio.read_summary(f).get("complete") for f in done):
             return 0
@@ -250,6 +273,11 @@ def main(argv=None) -> int:
         check(envs, algos, args.together, extra)
     except config.ConfigError as e:
         print(f"table1.py: error: {e}", file=sys.stderr)
+        return 2
+    if args.aggregate_only and not any(cell_folder(out, e, a).exists()
+                                       for e in envs for a in algos):
+        print(f"table1.py: error: --aggregate-only: no cells of these envs and algorithms "
+              f"under {out}", file=sys.stderr)
         return 2
     failed = []
     if not args.aggregate_only:

@@ -338,6 +338,19 @@ class Config:
 # must keep the run's recorded value.
 RESUME_KEYS = ("resume", "total_steps", "time_limit", "checkpoint_every", "progress",
                "compile_cache")
+# Keys that change where and how a run reports or is stopped, never what it learns.
+BOOKKEEPING_KEYS = ("out", "resume", "devices", "checkpoint_every", "tensorboard", "progress",
+                    "compile_cache", "wandb", "wandb_project", "wandb_entity", "wandb_name",
+                    "time_limit", "store_sim_state")
+
+
+def learning_differences(asked: "Config", ran: "Config") -> list[str]:
+    """The keys, outside BOOKKEEPING_KEYS, in which a run's config (ran) differs from
+    the one asked for, each as 'key=ran (asked: value)'."""
+    a, r = dataclasses.asdict(asked), dataclasses.asdict(ran)
+    return [f"{k}={r[k]!r} (asked: {a[k]!r})" for k in a
+            if k not in BOOKKEEPING_KEYS and a[k] != r[k]]
+
 
 _DISCRETE = dict(policy_noise=0.0, policy_delay=1, actor_q="mean")
 ALGO_SETTINGS = {
@@ -360,9 +373,11 @@ ALGO_SETTINGS = {
 }
 _FIELDS = {f.name: f for f in dataclasses.fields(Config)}
 _HINTS = typing.get_type_hints(Config)
+# Checked in this order: a key whose default comes from another (beta_update_every
+# from episode_length) comes after it, so the error names the key that was given.
 _POSITIVE = ("seeds", "total_steps", "num_envs", "batch_size", "buffer_size", "train_frequency",
-             "policy_delay", "beta_update_every", "beta_check_every", "eval_every",
-             "eval_episodes", "episode_length", "alpha", "target_every")
+             "policy_delay", "episode_length", "beta_update_every", "beta_check_every",
+             "eval_every", "eval_episodes", "alpha", "target_every")
 _NONNEG = ("checkpoint_every", "time_limit", "warmup_steps", "lr", "beta_lr", "tau",
            "expl_noise", "policy_noise", "noise_clip", "conv", "reset_pool")
 
@@ -387,7 +402,8 @@ def _convert(name: str, text: str):
             return tuple(int(x) for x in text.replace("-", ",").split(",") if x)
         return text
     except ValueError:
-        tname = getattr(kind, "__name__", str(kind))
+        tname = ("layer sizes, e.g. 400,300" if typing.get_origin(kind) is tuple
+                 else getattr(kind, "__name__", str(kind)))
         raise ConfigError(f"{name}={text!r}: expected {tname}") from None
 
 
@@ -402,7 +418,8 @@ def keys() -> list[str]:
 
 def parse_overrides(args: list[str]) -> dict:
     """`["env=hopper", "seeds=10"]` -> typed dict; ConfigError on bad input (an
-    unknown key names the closest valid one)."""
+    unknown key names the closest valid one; a key given twice is refused, not
+    silently the last)."""
     import difflib
 
     out = {}
@@ -416,7 +433,11 @@ def parse_overrides(args: list[str]) -> dict:
             raise ConfigError(f"unknown key {key!r}; "
                               + (f"did you mean {close[0]!r}?" if close else
                                  "python -m jbtd3.run --help lists the keys"))
-        out[key] = _convert(key, text)
+        value = _convert(key, text)
+        if key in out and out[key] != value:
+            raise ConfigError(f"{key} given twice ({key}={out[key]!r} and {key}={value!r}); "
+                              "keep one")
+        out[key] = value
     return out
 
 

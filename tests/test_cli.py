@@ -21,6 +21,9 @@ from jbtd3 import ConfigError, parse_overrides, resolve
     (["seeds"], "expected key=value"),
     (["beta=1.5"], "beta=1.5"),
     (["progress=fancy"], "progress='fancy': allowed: auto, bar, lines, off"),
+    (["episode_length=0"], "episode_length=0: must be positive"),
+    (["hidden=abc"], "hidden='abc': expected layer sizes, e.g. 400,300"),
+    (["seeds=2", "seeds=3"], "seeds given twice (seeds=2 and seeds=3)"),
 ])
 def test_bad_input_one_line_exit_2_no_folder(tmp_path, args, needle):
     out = tmp_path / "run"
@@ -215,3 +218,15 @@ def test_compile_cache_folder_off_and_bad_path(tmp_path):
             unset=["JAX_COMPILATION_CACHE_DIR"])
     assert r.returncode == 0 and "note: no compilation cache" in r.stderr, r.stderr
     assert (tmp_path / "e" / "metrics.jsonl").read_text() == rows["a"]
+
+
+def test_learning_differences_ignore_bookkeeping_keys():
+    from jbtd3 import config
+
+    asked = resolve({"env": "point", "seeds": 3})
+    same = resolve({"env": "point", "seeds": 3, "progress": "off", "time_limit": 5.0,
+                    "checkpoint_every": 0, "out": "x", "tensorboard": False})
+    assert config.learning_differences(asked, same) == []
+    assert config.learning_differences(asked, resolve({"env": "point"})) == [
+        "seeds=10 (asked: 3)"]
+    assert parse_overrides(["seeds=2", "seeds=2"]) == {"seeds": 2}  # the same twice: fine
