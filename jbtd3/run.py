@@ -161,6 +161,13 @@ def load_config(argv):
                 f"total_steps={cfg.total_steps}: the run's last chunk ended at {trained:,} "
                 f"env steps, between evaluations every {old.eval_every:,}; only a run that "
                 f"ended on that schedule can be extended")
+        on_grid = -(-cfg.total_steps // cfg.eval_every) * cfg.eval_every + cfg.eval_every
+        if dataclasses.replace(cfg, total_steps=on_grid).eval_steps[: len(cfg.eval_steps)] \
+                != cfg.eval_steps:
+            raise config.ConfigError(
+                f"total_steps={cfg.total_steps}: an extension must end on the run's "
+                f"evaluation schedule (a multiple of eval_every={cfg.eval_every:,}), or the "
+                f"run could not be extended again")
         if cfg.eval_slots != old.eval_slots:
             raise config.ConfigError(
                 f"total_steps={cfg.total_steps}: the longer run would keep {cfg.eval_slots} "

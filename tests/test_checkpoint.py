@@ -152,6 +152,8 @@ def test_extend_refusals(tmp_path):
         (["seeds=3"], "seeds: only resume, total_steps, time_limit, checkpoint_every, "
                       "progress, compile_cache go with resume= (the run has seeds=2)"),
         (["total_steps=600", "eval_every=60"], "eval_every: only resume"),
+        (["total_steps=620"], "total_steps=620: an extension must end on the run's "
+                              "evaluation schedule (a multiple of eval_every=30)"),
     ]:
         r = cli(f"resume={run}", *args)
         assert r.returncode == 2 and r.stderr.strip() == f"jbtd3: error: {needle}" or (
