@@ -380,11 +380,19 @@ def restore(cfgs, resume, like_state):
     index of the checkpoint loaded (None if the state is not that checkpoint's)."""
     import numpy as np
 
-    from jbtd3 import logio
+    from jbtd3 import config, logio
 
     state, progress = logio.load_checkpoint(resume.folder, like_state)
-    parts = [logio.read_curves(f, c.seeds)
-             for c, f in zip(cfgs, algo_folders(resume.folder, cfgs))]
+    folders = algo_folders(resume.folder, cfgs)
+    parts = [logio.read_curves(f, c.seeds) for c, f in zip(cfgs, folders)]
+    # the evaluations the calls before the checkpoint returned: never recomputed
+    need = max(0, progress["next_call"] - config.program_config(cfgs).eval_slots + 1)
+    for f, p in zip(folders, parts):
+        if len(p[0]) < need:
+            raise logio.RunFolderError(
+                f"{f}: metrics.jsonl holds {len(p[0])} of the {need} evaluations written "
+                "before the checkpoint, and those are not recomputed: restore the file "
+                "from a copy, or start the run again")
     n = min(len(p[0]) for p in parts)  # evaluations every algorithm has on disk
     steps = parts[0][0][:n]
     curves = [np.concatenate([p[1][j] for p in parts]) for j in range(n)]

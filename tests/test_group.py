@@ -109,6 +109,16 @@ def test_group_extended_equals_straight_and_refusals(tmp_path):
     assert r.returncode == 0, r.stderr
     for algo in ("btd3", "td3"):
         assert json.dumps(rows(ext / algo)) == json.dumps(rows(straight / algo))
+    # td3's metrics lost: evaluations the calls cannot recompute; refused, nothing touched
+    before = {p: p.read_bytes() for p in ext.rglob("*") if p.is_file()}
+    saved = td3.read_bytes()
+    td3.unlink()
+    r = cli(f"resume={ext}", "progress=off")
+    assert r.returncode == 2 and "metrics.jsonl holds 0 of the" in r.stderr, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+    assert {p: p.read_bytes() for p in ext.rglob("*") if p.is_file()} == {
+        p: b for p, b in before.items() if p != td3}
+    td3.write_bytes(saved)
     # the group's own folder, where an algorithm's is wanted, and the reverse: a hint
     from jbtd3 import compare, plot
 
