@@ -204,7 +204,8 @@ def main(argv=None) -> int:
               flush=True)
     result = {"device": dev, "jax": jax.__version__, "command": " ".join(sys.argv),
               "xla_flags": os.environ.get("XLA_FLAGS", ""),
-              "config": {k: v for k, v in vars(cfg).items()}, "rows": rows}
+              # the seed counts are the rows' (--seeds), not the config's default
+              "config": {**vars(cfg), "seeds": list(args.seeds)}, "rows": rows}
     if args.out:
         with open(args.out, "w") as f:
             json.dump(result, f, indent=2, default=str)

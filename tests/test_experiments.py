@@ -122,6 +122,7 @@ def test_bench_keeps_its_output_format(tmp_path):
     assert set(rec) == {"device", "jax", "command", "xla_flags", "config", "rows"}
     (row,) = rec["rows"]
     assert row["seeds"] == 2 and row["finite"] and len(row["chunk_s"]) == 2
+    assert rec["config"]["seeds"] == [2] and rec["config"]["env"] == "point"
     assert {"compile_s", "lower_s", "xla_compile_s", "env_steps_per_s_per_seed",
             "env_steps_per_s_total", "updates_per_s_total", "us_per_update_step",
             "est_1M_steps_s"} <= set(row)
