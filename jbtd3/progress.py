@@ -48,10 +48,12 @@ class Reporter:
         self.bar.stats = "eval -  beta -"
         self.bar.start()
 
-    def chunk(self, done_steps: int, rate: float, eta_s: float, evaluation, beta: float,
-              last: bool) -> None:
-        """After every chunk call; `evaluation`: (step, mean, std) of the latest
-        evaluation over the finite seeds, or None (lines are printed only then)."""
+    def chunk(self, done_steps: int, rate: float | None, eta_s: float, evaluation,
+              beta: float, last: bool) -> None:
+        """After every chunk call; `rate`: env steps per second, None while no call of
+        this session trained (shown as -); `evaluation`: (step, mean, std) of the
+        latest evaluation over the finite seeds, or None (lines are printed only then)."""
+        shown = "-" if rate is None else f"{rate:,.0f}"
         if self.bar is not None:
             if evaluation is not None:
                 step, mean, std = evaluation
@@ -59,7 +61,7 @@ class Reporter:
             self.bar.stats = (f"{self.eval}  beta {beta:.3f}  "
                               f"elapsed {clock(time.perf_counter() - self.t0)}")
             self.bar.update(self.task, completed=done_steps,
-                            info=f"{done_steps:,}/{self.total:,} steps  {rate:,.0f} steps/s  "
+                            info=f"{done_steps:,}/{self.total:,} steps  {shown} steps/s  "
                                  f"eta {clock(eta_s)}")
             self.bar.refresh()
             return
@@ -70,7 +72,7 @@ class Reporter:
         self.last_line = now
         step, mean, std = evaluation
         print(f"step {step:>9,}  eval {mean:9.2f} +- {std:7.2f}  beta {beta:.3f}  "
-              f"{rate:9,.0f} steps/s  eta {eta_s:6.0f} s", flush=True)
+              f"{shown:>9} steps/s  eta {eta_s:6.0f} s", flush=True)
 
     def warn(self, msg: str) -> None:
         """A warning: on stderr, or above the bar while it is shown."""

@@ -564,11 +564,12 @@ def run_training(cfgs, argv, resume, folder, env, layout, main_process,
             # evaluation-only call left at the mean call time (an upper bound)
             elapsed = now - t_train
             done = steps_trained(c + 1) - steps_trained(first_call)
-            rate = done * members / max(elapsed, 1e-9)
+            # (None while only evaluation calls ran: a resume after training)
+            rate = done * members / max(elapsed, 1e-9) if done else None
             per_call = elapsed / (c + 1 - first_call)
             left_steps = steps_trained(cfg.num_calls) - steps_trained(c + 1)
             left_drain = cfg.num_calls - max(c + 1, cfg.num_chunks)
-            eta = (left_steps * members / rate if rate > 0 else 0.0) + per_call * left_drain
+            eta = (left_steps * members / rate if rate else 0.0) + per_call * left_drain
             good = bad.shown(members)
             # beta: over the members that learn it (a group's td3 holds a fixed 0)
             learners = [j for j in good if cfgs[j // seeds].beta_lr > 0] or good
