@@ -14,7 +14,8 @@ the experiments use:
 
   config.json     write_config / read_config
   metrics*.jsonl  MetricsWriter / read_metrics (every process's file; a cut last line
-                  is skipped)
+                  is skipped; strict JSON: a non-finite value is written null and read
+                  back as NaN)
   eval curves     the metrics rows by env step: eval_table (pure), read_evals,
                   read_curves
   summary.json    write_summary / read_summary
@@ -145,7 +146,8 @@ class MetricsWriter:
             if (row["seed"], row["env_step"]) in self.seen:
                 continue
             self.seen.add((row["seed"], row["env_step"]))
-            self.file.write(json.dumps(row, default=_plain) + "\n")
+            self.file.write(json.dumps({k: _finite_or_none(v) for k, v in row.items()},
+                                       allow_nan=False) + "\n")
             if self.tb is not None:
                 for k, v in scalars([row]).items():
                     self.tb.add_scalar(k, v, row["env_step"])
@@ -157,6 +159,13 @@ class MetricsWriter:
         self.file.close()
         if self.tb is not None:
             self.tb.close()
+
+
+def _finite_or_none(v):
+    """A metrics value as strict JSON: numpy scalars as Python numbers, NaN and
+    infinities as None (null: diverged, or not measured this chunk)."""
+    v = v.item() if isinstance(v, np.generic) else v
+    return None if isinstance(v, float) and not np.isfinite(v) else v
 
 
 def scalars(rows: list[dict]) -> dict[str, float]:
@@ -382,7 +391,7 @@ def read_metrics_file(path) -> list[dict]:
             raise RunFolderError(f"{str(path)!r} line {i + 1} is not JSON") from None
         if not isinstance(row, dict) or "seed" not in row or "env_step" not in row:
             raise RunFolderError(f"{str(path)!r}: a row lacks seed or env_step")
-        rows.append(row)
+        rows.append({k: float("nan") if v is None else v for k, v in row.items()})
     return rows
 
 

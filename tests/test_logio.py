@@ -35,8 +35,12 @@ def test_metrics_written_and_read_back(tmp_path):
     w.write(rows_of(2, (0, 1000)))
     w.close()
     w = logio.MetricsWriter(tmp_path, process=0)
-    w.write([{"seed": 2, "env_step": 0, "eval_return": float("nan")}])
+    w.write([{"seed": 2, "env_step": 0, "eval_return": float("nan"),
+              "q_mean": np.float32("inf"), "beta": np.float32(0.25)}])
     w.close()
+    line = (tmp_path / "metrics.process0.jsonl").read_text()
+    assert json.loads(line, parse_constant=lambda c: pytest.fail(f"bare {c}")) == {
+        "seed": 2, "env_step": 0, "eval_return": None, "q_mean": None, "beta": 0.25}
     with open(tmp_path / "metrics.process0.jsonl", "a") as f:
         f.write('{"seed": 2, "env_st')  # cut by an interrupted write: skipped
     assert [p.name for p in logio.metrics_files(tmp_path)] == [
