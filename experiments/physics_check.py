@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jbtd3 import config, envs, logio, parallel
+from jbtd3 import config, envs, logio
 from jbtd3.evaluate import evaluate
 from jbtd3.train import make_train
 
@@ -47,12 +47,11 @@ def main(argv=None) -> int:
         if cfg.env not in config.BRAX_ENVS:
             raise logio.RunFolderError(f"{str(folder)!r}: env={cfg.env!r} has no MJX physics "
                                        "presets to compare (Brax envs only)")
-        if logio.checkpoint_home(folder)[0] != folder or logio.group_folder_hint(folder):
-            raise logio.RunFolderError(f"{str(folder)!r}: part of a group run; physics_check "
-                                       "reads runs of one algorithm")
-        trainer = make_train(cfg)
-        like = jax.jit(jax.vmap(trainer.init))(parallel.seed_keys(cfg.seed, cfg.seeds))
-        state, _ = logio.load_checkpoint(folder, like)
+        hint = logio.group_folder_hint(folder)
+        if hint:
+            raise logio.RunFolderError(hint)
+        abstract = jax.eval_shape(make_train(cfg).init, jax.random.PRNGKey(0))
+        actors = logio.load_actors(folder, abstract, cfg.seeds)  # a group's algorithm too
     except logio.RunFolderError as e:
         print(f"physics_check.py: error: {e}", file=sys.stderr)
         return 2
@@ -61,7 +60,7 @@ def main(argv=None) -> int:
     for physics in ("fast", "accurate"):
         env = envs.make_env(cfg.env, physics)
         ev = jax.jit(jax.vmap(lambda a, k, env=env: evaluate(env, a, k, 10, cfg.episode_length)))
-        result[f"returns_{physics}"] = np.asarray(ev(state.agent.actor, keys)).mean(-1).tolist()
+        result[f"returns_{physics}"] = np.asarray(ev(actors, keys)).mean(-1).tolist()
         result[f"random_{physics}"] = random_rollout_finite(env, args.batch, args.steps,
                                                             jax.random.PRNGKey(7))
     f, a = np.array(result["returns_fast"]), np.array(result["returns_accurate"])

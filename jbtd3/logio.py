@@ -20,7 +20,8 @@ the experiments use:
                   read_curves
   summary.json    write_summary / read_summary
   checkpoint/     save_checkpoint / load_checkpoint (the whole state),
-                  load_checkpoint_part (one subtree as host arrays, e.g. the actor)
+                  load_checkpoint_part (one subtree as host arrays, e.g. the actor),
+                  load_actors (a run's or a group algorithm's actors)
 
 Bad input (a missing file, unreadable JSON, a checkpoint that does not fit) raises
 RunFolderError with a one-line message.
@@ -469,6 +470,28 @@ def load_checkpoint_part(folder: Path, like_state, part: tuple[str, ...],
         raise RunFolderError(f"{path}: checkpoint not readable ({reason})") from None
     leaves = [np.asarray(stored[str(i)]) for i in ids]
     return jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(sub), leaves)
+
+
+def load_actors(folder: Path, abstract_state, seeds: int):
+    """The actor parameters of a run's `seeds` seeds ([seeds, ...] numpy leaves),
+    from its checkpoint, or for an algorithm of a group run from the group's
+    (checkpoint_home); only the actor's leaves are read. `abstract_state`: the
+    trainer's unbatched init state (eval_shape is fine). RunFolderError if the
+    checkpoint is unreadable or its actor does not fit."""
+    import jax
+
+    home, first = checkpoint_home(folder)
+    stored = load_checkpoint_part(home, abstract_state, ("agent", "actor"))
+    like = jax.tree_util.tree_leaves(abstract_state.agent.actor)
+    out = []
+    for arr, x in zip(jax.tree_util.tree_leaves(stored), like):
+        if arr.shape[1:] != x.shape or arr.shape[0] < first + seeds:
+            raise RunFolderError(
+                f"{str(folder)!r}: a checkpoint leaf of the actor has shape {arr.shape}, "
+                f"expected [{first + seeds}+ seeds, {', '.join(map(str, x.shape))}]: not "
+                "this config's run")
+        out.append(arr[first:first + seeds])
+    return jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(stored), out)
 
 
 def _key_name(key):

@@ -162,28 +162,19 @@ def pick_seed(folder: Path, seeds: int, choice: str) -> int:
 
 def load_actor(folder: Path, cfg, env, seed_index: int):
     """Seed `seed_index`'s actor parameters (numpy) from the run's checkpoint (a
-    group run's, for one of its algorithms: logio.checkpoint_home),
-    restoring only the actor's leaves (not the replay buffers), as host arrays
-    whatever devices the run was sharded over."""
+    group run's, for one of its algorithms), restoring only the actor's leaves
+    (not the replay buffers), whatever devices the run was sharded over."""
     import jax
 
     from jbtd3 import logio
     from jbtd3.train import make_train
 
     abstract = jax.eval_shape(make_train(cfg, env).init, jax.random.PRNGKey(0))
-    home, first = logio.checkpoint_home(folder)  # a group run's algorithm: its members
     try:
-        stored = logio.load_checkpoint_part(home, abstract, ("agent", "actor"))
+        actors = logio.load_actors(folder, abstract, cfg.seeds)
     except logio.RunFolderError as e:
         raise RenderError(str(e)) from None
-    out = []
-    for arr, x in zip(jax.tree_util.tree_leaves(stored),
-                      jax.tree_util.tree_leaves(abstract.agent.actor)):
-        if arr.shape[1:] != x.shape:
-            raise RenderError(f"a checkpoint leaf of the actor has shape {arr.shape}, expected "
-                              f"[seeds, {', '.join(map(str, x.shape))}]: not this config's run")
-        out.append(arr[first + seed_index])
-    return jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(stored), out)
+    return jax.tree_util.tree_map(lambda a: a[seed_index], actors)
 
 
 # ------------------------------------------------------------------ rollout

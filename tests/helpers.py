@@ -1,5 +1,6 @@
 """Shared test fixtures: an agent and a random batch on the point env's shapes; the
-CLI in a subprocess on the CPU, and a run folder's metrics rows in a fixed order."""
+CLI in a subprocess on the CPU, a run folder's metrics rows in a fixed order, and a
+group run's folders around a checkpoint of known actors."""
 
 import os
 import subprocess
@@ -41,3 +42,26 @@ def cli(*args, module="jbtd3.run", env=None, unset=(), timeout=600):
 def sorted_rows(folder) -> list[dict]:
     """The folder's metrics rows ordered by (seed, env step)."""
     return sorted(logio.read_metrics(folder), key=lambda r: (r["seed"], r["env_step"]))
+
+
+def fake_group_run(folder, cfgs: dict, env, hidden=(64, 64)):
+    """A group run's folders (algo=<a>,<b>: <folder>/<algo> with their configs, the
+    checkpoint in <folder>) around a zero state whose actors are random and known;
+    returns those actors, [members, ...] (algorithm-major)."""
+    from jbtd3 import networks
+    from jbtd3.train import make_train
+
+    names, seeds = list(cfgs), next(iter(cfgs.values())).seeds
+    keys = jax.random.split(jax.random.PRNGKey(0), len(names) * seeds)
+    abstract = jax.eval_shape(jax.vmap(make_train(cfgs[names[0]], env).init), keys)
+    state = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), abstract)
+    actors = jax.vmap(lambda k: networks.actor_init(k, env.obs_size, env.action_size, hidden))(
+        jax.random.split(jax.random.PRNGKey(3), len(names) * seeds))
+    state = state._replace(agent=state.agent._replace(actor=actors))
+    folder.mkdir()
+    logio.write_config(folder, cfgs[names[0]], group=names)
+    logio.save_checkpoint(folder, state, {"next_call": 1})
+    for a, c in cfgs.items():
+        (folder / a).mkdir()
+        logio.write_config(folder / a, c, group=names)
+    return actors

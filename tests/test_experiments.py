@@ -264,7 +264,33 @@ def test_physics_check_refuses_what_it_cannot_check_in_one_line(tmp_path, capsys
     toy = tmp_path / "toy"
     toy.mkdir()
     logio.write_config(toy, resolve({"env": "point"}))
-    for folder, msg in ((tmp_path / "nope", "not a run folder"), (toy, "Brax envs only")):
+    group = tmp_path / "group"
+    (group / "btd3").mkdir(parents=True)
+    for f in (group, group / "btd3"):
+        logio.write_config(f, resolve({"env": "hopper"}), group=["btd3"])
+    for folder, msg in ((tmp_path / "nope", "not a run folder"), (toy, "Brax envs only"),
+                        (group, "holds a group run (btd3): name one of")):
         assert physics_check.main([str(folder)]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and msg in err[0], err
+
+
+@pytest.mark.slow
+def test_physics_check_of_a_group_runs_algorithm(tmp_path, capsys):
+    """physics_check reads an algorithm's actors from its group's checkpoint."""
+    import physics_check
+    from helpers import fake_group_run
+
+    from jbtd3 import envs, resolve
+
+    over = {"env": "hopper", "seeds": 2, "arch": "tiny", "buffer_size": 5000,
+            "warmup_steps": 1000, "episode_length": 20}
+    cfgs = {a: resolve({**over, "algo": a}) for a in ("btd3", "td3")}
+    fake_group_run(tmp_path / "g", cfgs, envs.make_env("hopper", "fast"))
+    out = tmp_path / "check.json"
+    assert physics_check.main([str(tmp_path / "g" / "td3"), "--batch", "4", "--steps", "5",
+                               "--out", str(out)]) == 0
+    res = json.loads(out.read_text())
+    assert len(res["returns_fast"]) == len(res["returns_accurate"]) == 2
+    assert np.all(np.isfinite(res["returns_fast"] + res["returns_accurate"]))
+    assert res["random_fast"]["all_finite"] and res["random_accurate"]["all_finite"]

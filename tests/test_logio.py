@@ -108,3 +108,26 @@ def test_checkpoint_part_reads_one_subtree(tmp_path):
         np.testing.assert_array_equal(a, b)
     with pytest.raises(logio.RunFolderError, match="checkpoint not readable"):
         logio.load_checkpoint_part(tmp_path, like, ("agent", "actor"), name="other")
+
+
+def test_load_actors_of_a_run_and_of_a_group_algorithm(tmp_path):
+    """A group's algorithm gets its own members' actors (algorithm-major), read from
+    the group folder's checkpoint; a run with more seeds than stored is refused."""
+    import jax
+    from helpers import fake_group_run
+
+    from jbtd3 import envs
+    from jbtd3.train import make_train
+
+    env = envs.make_env("point")
+    cfgs = {a: resolve({"env": "point", "seeds": 2, "algo": a}) for a in ("btd3", "td3")}
+    actors = fake_group_run(tmp_path / "g", cfgs, env)
+    abstract = jax.eval_shape(make_train(cfgs["td3"], env).init, jax.random.PRNGKey(0))
+    for algo, first in (("btd3", 0), ("td3", 2)):
+        got = logio.load_actors(tmp_path / "g" / algo, abstract, 2)
+        for a, b in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(actors)):
+            np.testing.assert_array_equal(a, np.asarray(b)[first:first + 2])
+    got = logio.load_actors(tmp_path / "g", abstract, 4)  # the group's checkpoint: all members
+    assert jax.tree_util.tree_leaves(got)[0].shape[0] == 4
+    with pytest.raises(logio.RunFolderError, match="not this config's run"):
+        logio.load_actors(tmp_path / "g" / "td3", abstract, 3)

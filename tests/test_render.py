@@ -307,18 +307,7 @@ def test_load_actor_of_a_group_runs_algorithm(hopper_env, tmp_path):
     over = {"env": "hopper", "seeds": 2, "arch": "tiny", "buffer_size": 5000,
             "warmup_steps": 1000, "episode_length": EPISODE}
     cfgs = {a: resolve({**over, "algo": a}) for a in ("btd3", "td3")}
-    keys = jax.random.split(jax.random.PRNGKey(0), 4)
-    abstract = jax.eval_shape(jax.vmap(make_train(cfgs["btd3"], env).init), keys)
-    state = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), abstract)
-    actors = jax.vmap(lambda k: networks.actor_init(
-        k, env.obs_size, env.action_size, (64, 64)))(jax.random.split(jax.random.PRNGKey(3), 4))
-    state = state._replace(agent=state.agent._replace(actor=actors))
-    folder.mkdir()
-    logio.write_config(folder, cfgs["btd3"], group=["btd3", "td3"])
-    logio.save_checkpoint(folder, state, {"next_call": 1})
-    for a, c in cfgs.items():
-        (folder / a).mkdir()
-        logio.write_config(folder / a, c, group=["btd3", "td3"])
+    actors = helpers.fake_group_run(folder, cfgs, env)
     assert logio.checkpoint_home(folder / "td3") == (folder, 2)
     with pytest.raises(render.RenderError, match="holds a group run"):
         render.read_config(folder)
