@@ -130,9 +130,9 @@ class MetricsWriter:
         path = Path(folder) / name
         self.seen = set()
         if path.is_file():
-            self.seen = {(r["seed"], r["env_step"]) for r in read_metrics_file(path)}
             with open(path, "rb+") as f:
                 data = f.read()
+                self.seen = {(r["seed"], r["env_step"]) for r in parse_metrics(data, path)}
                 if data and not data.endswith(b"\n"):
                     f.truncate(data.rfind(b"\n") + 1)
         self.file = open(path, "a")
@@ -378,9 +378,18 @@ def read_metrics_file(path) -> list[dict]:
     interrupted write: it is skipped; any other bad line, or a row without
     seed and env_step, raises RunFolderError."""
     try:
-        with open(path) as f:
-            lines = [x for x in f.read().splitlines() if x.strip()]
-    except (OSError, UnicodeDecodeError) as e:
+        with open(path, "rb") as f:
+            data = f.read()
+    except OSError as e:
+        raise RunFolderError(f"{str(path)!r}: unreadable ({e})") from None
+    return parse_metrics(data, path)
+
+
+def parse_metrics(data: bytes, path) -> list[dict]:
+    """read_metrics_file's rows of a metrics file's bytes (path: for the messages)."""
+    try:
+        lines = [x for x in data.decode().splitlines() if x.strip()]
+    except UnicodeDecodeError as e:
         raise RunFolderError(f"{str(path)!r}: unreadable ({e})") from None
     rows = []
     for i, line in enumerate(lines):
