@@ -96,6 +96,10 @@ def brax_env(name: str, physics: str = "fast") -> Env:
     if physics == "fast" and name in FAST_PHYSICS:
         env.unwrapped.sys = env.unwrapped.sys.tree_replace(FAST_PHYSICS[name])
 
+    # One jit object: the chunk resets finished training envs and the evaluation
+    # slots' envs (batches of other sizes); the MJX reset is traced from Python once
+    # and only batched again (a nested jit's trace is cached; XLA inlines the call).
+    @jax.jit
     def reset(key):
         s = env.reset(key)
         return s, s.obs
