@@ -11,7 +11,9 @@ writing <out>/<env>-btd3+td3/<algo> (the same numbers as separate runs). The
 default, auto, is btd3,td3 on a GPU or TPU, where the second algorithm rides in
 the first one's small kernels, and "" (every cell alone) on a CPU, where the
 group was measured slower than two runs (NOTES.md 9). A finished folder is
-skipped, a stopped one is resumed. The table (table1.md, table1.json) reports
+skipped, a stopped one is resumed; one started with other learning keys than
+those asked for now (config.learning_differences) is refused with a line and
+counted as failed, never put in the table as if it were the cell asked for. The table (table1.md, table1.json) reports
 per cell the paper's statistic (mean +- std over seeds of each seed's max evaluation), the TD3
 paper's (max over time of the seed-mean curve) and the final evaluation; the
 best mean per env is bold. Beside them (Agarwal et al. 2021, jbtd3.stats): the
