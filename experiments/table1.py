@@ -12,10 +12,12 @@ default, auto, is btd3,td3 on a GPU or TPU, where the second algorithm rides in
 the first one's small kernels, and "" (every cell alone) on a CPU, where the
 group was measured slower than two runs (NOTES.md 9). A finished folder is
 skipped, a stopped one is resumed; one started with other learning keys than
-those asked for now (config.learning_differences) is refused with a line and
-counted as failed, never put in the table as if it were the cell asked for. The table (table1.md, table1.json) reports
-per cell the paper's statistic (mean +- std over seeds of each seed's max evaluation), the TD3
-paper's (max over time of the seed-mean curve) and the final evaluation; the
+those asked for now (config.learning_differences) is refused in one line before
+any cell runs, and no table is written (never a table of other settings than
+those asked for). --aggregate-only rebuilds the table from whatever is there.
+The table (table1.md, table1.json) reports per cell the paper's statistic
+(mean +- std over seeds of each seed's max evaluation), the TD3 paper's (max
+over time of the seed-mean curve) and the final evaluation; the
 best mean per env is bold. Beside them (Agarwal et al. 2021, jbtd3.stats): the
 interquartile mean of the max and of the final returns with 95% bootstrap
 intervals per cell, and P(BTD3 > baseline) per env and over all envs (seeds
@@ -63,18 +65,24 @@ def accelerator() -> bool:
     return r.returncode == 0 and r.stdout.split()[-1:] not in (["cpu"], [])
 
 
-def differences(folders: list[Path], env: str, names: list[str], extra: list[str]) -> str:
-    """'' when the run folders (one per algorithm) were started, or not yet, with the
-    config asked for now (keys that change what is learned: config.learning_differences);
-    else the first difference, as 'key=value (asked: value)'."""
+def cell_runs(folder: Path, algo: str) -> list[Path]:
+    """The run folders of a cell folder: itself, or one per algorithm of a group."""
+    names = algo.split(",")
+    return [folder] if len(names) == 1 else [folder / a for a in names]
+
+
+def differences(folder: Path, env: str, algo: str, extra: list[str]) -> str:
+    """'' when the cell's run folders were started, or not yet, with the config asked
+    for now (keys that change what is learned: config.learning_differences); else the
+    first difference, as 'key=value (asked: value)'."""
     overrides = config.parse_overrides(extra)
-    for f, algo in zip(folders, names):
+    for f, name in zip(cell_runs(folder, algo), algo.split(",")):
         try:
             ran = config.from_record(logio.read_config(f))
         except (logio.RunFolderError, config.ConfigError, KeyError, TypeError):
             continue  # not started (or no readable config.json): nothing to compare
         differ = config.learning_differences(
-            config.resolve({**overrides, "env": env, "algo": algo}), ran)
+            config.resolve({**overrides, "env": env, "algo": name}), ran)
         if differ:
             return differ[0]
     return ""
@@ -83,14 +91,7 @@ def differences(folders: list[Path], env: str, names: list[str], extra: list[str
 def run_cell(folder: Path, env: str, algo: str, extra: list[str]) -> int:
     """One `jbtd3.run` into folder (algo may be a comma list: one program, one
     subfolder per algorithm); skipped when finished, resumed when stopped."""
-    names = algo.split(",")
-    done = [folder] if len(names) == 1 else [folder / a for a in names]
-    differ = differences(done, env, names, extra)
-    if differ:
-        print(f"table1: {folder} was run with {differ}: its results would not be the "
-              "table asked for; use another --out (or remove that folder to rerun it)",
-              file=sys.stderr)
-        return 2
+    done = cell_runs(folder, algo)
     try:
         if all(logio.read_summary(f).get("complete") for f in done):
             return 0
@@ -243,6 +244,21 @@ def figures(out: Path, envs, algos, width: int = 15) -> list[Path]:
     return written
 
 
+def plan(out: Path, env: str, algos: list[str], together: list[str]) -> list[tuple[str, str]]:
+    """The cells of env to run, as (folder name, algorithm or comma list): group
+    folders already there are finished or resumed as they are, whatever --together
+    says now; then a new group, unless one of its cells was started alone (then all
+    alone); then the other cells alone."""
+    cells = [(g, ",".join(a)) for g, a in groups(out, env).items() if set(a) & set(algos)]
+    done = {a for _, names in cells for a in names.split(",")}
+    group = [a for a in together if a not in done]
+    if len(group) < 2 or any((out / f"{env}-{a}").exists() for a in group):
+        group = []
+    if group:
+        cells.append((f"{env}-{'+'.join(group)}", ",".join(group)))
+    return cells + [(f"{env}-{a}", a) for a in algos if a not in done and a not in group]
+
+
 def check(envs, algos, together: str, extra: list[str]) -> None:
     """ConfigError (one line) for an env, algorithm, --together name or jbtd3.run
     key that a cell would refuse, before any cell runs."""
@@ -286,22 +302,18 @@ def main(argv=None) -> int:
         if args.together == "auto":
             args.together = "btd3,td3" if accelerator() else ""
         together = [a for a in args.together.split(",") if a in algos]
-        for env in envs:
-            # group folders already there are finished or resumed as they are, whatever
-            # --together says now; then a new group, unless one of its cells was
-            # started alone (then all alone); then the other cells alone
-            cells = [(g, ",".join(a)) for g, a in groups(out, env).items()
-                     if set(a) & set(algos)]
-            done = {a for _, names in cells for a in names.split(",")}
-            group = [a for a in together if a not in done]
-            if len(group) < 2 or any((out / f"{env}-{a}").exists() for a in group):
-                group = []
-            if group:
-                cells.append((f"{env}-{'+'.join(group)}", ",".join(group)))
-            cells += [(f"{env}-{a}", a) for a in algos if a not in done and a not in group]
-            for name, algo in cells:
-                if run_cell(out / name, env, algo, extra) != 0:
-                    failed.append(name)
+        cells = [(env, name, algo) for env in envs
+                 for name, algo in plan(out, env, algos, together)]
+        for env, name, algo in cells:  # all checked before any runs
+            differ = differences(out / name, env, algo, extra)
+            if differ:
+                print(f"table1.py: error: {out / name} was run with {differ}; its results "
+                      "are not the table asked for: use another --out, or remove that "
+                      "folder to rerun it", file=sys.stderr)
+                return 2
+        for env, name, algo in cells:
+            if run_cell(out / name, env, algo, extra) != 0:
+                failed.append(name)
     md, data = table(out, envs, algos)
     out.mkdir(parents=True, exist_ok=True)
     (out / "table1.md").write_text(md)

@@ -233,7 +233,7 @@ def test_table1_resumes_a_stopped_cell_with_the_resume_keys(tmp_path, capsys):
     assert "resume=" in out and "time_limit=0.001" in out.split("resume=")[1].splitlines()[0]
     assert not logio.read_summary(tmp_path / "t" / "point-btd3")["complete"]
     # other learning keys: refused, the stopped cell left as it is
-    assert table1.main([*args, "eval_episodes=3"]) == 1
+    assert table1.main([*args, "eval_episodes=3"]) == 2
     assert "eval_episodes=10 (asked: 3)" in capsys.readouterr().err
     assert table1.main(["--aggregate-only", *args[:-6]]) == 0  # the cell is there
     assert table1.main(["--aggregate-only", "--out", str(tmp_path / "none")]) == 2

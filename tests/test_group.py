@@ -162,12 +162,15 @@ def test_table1_runs_btd3_and_td3_together(tmp_path, capsys):
     assert not [x for x in capsys.readouterr().out.splitlines() if x.startswith("+ ")]
     assert sorted(p.name for p in out.iterdir() if p.is_dir()) == ["point-btd3+td3",
                                                                   "point-ddpg"]
-    # a finished cell run with other keys is not passed off as the table asked for
-    assert table1.main([a if a != "seeds=2" else "seeds=3" for a in args]) == 1
+    # a finished cell run with other keys is not passed off as the table asked for:
+    # refused before any cell runs, the table left as it was
+    table = (out / "table1.json").read_bytes()
+    assert table1.main([a if a != "seeds=2" else "seeds=3" for a in args]) == 2
     captured = capsys.readouterr()
     assert not [x for x in captured.out.splitlines() if x.startswith("+ ")]
-    err = [x for x in captured.err.splitlines() if "was run with" in x]
-    assert len(err) == 2 and "seeds=2 (asked: 3)" in err[0], captured.err
+    err = captured.err.strip().splitlines()
+    assert len(err) == 1 and "point-btd3+td3 was run with seeds=2 (asked: 3)" in err[0], err
+    assert (out / "table1.json").read_bytes() == table
 
 
 def test_group_sharded_over_devices_equals_one_device(tmp_path):
