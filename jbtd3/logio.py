@@ -385,6 +385,11 @@ def read_metrics_file(path) -> list[dict]:
     return parse_metrics(data, path)
 
 
+# One NaN object, as json's own for a bare NaN: rows read twice compare equal
+# (Python's == on containers takes the same object as equal, NaN or not).
+_NAN = float("nan")
+
+
 def parse_metrics(data: bytes, path) -> list[dict]:
     """read_metrics_file's rows of a metrics file's bytes (path: for the messages)."""
     try:
@@ -401,7 +406,7 @@ def parse_metrics(data: bytes, path) -> list[dict]:
             raise RunFolderError(f"{str(path)!r} line {i + 1} is not JSON") from None
         if not isinstance(row, dict) or "seed" not in row or "env_step" not in row:
             raise RunFolderError(f"{str(path)!r}: a row lacks seed or env_step")
-        rows.append({k: float("nan") if v is None else v for k, v in row.items()})
+        rows.append({k: _NAN if v is None else v for k, v in row.items()})
     return rows
 
 

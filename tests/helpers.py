@@ -39,6 +39,13 @@ def cli(*args, module="jbtd3.run", env=None, unset=(), timeout=600):
                           capture_output=True, text=True, env=full, timeout=timeout)
 
 
+def with_keys(base: list[str], *over: str) -> list[str]:
+    """base's key=value arguments with those of `over` replacing the same keys (the
+    CLI refuses a key given twice), the others appended."""
+    keys = {o.split("=")[0] for o in over}
+    return [a for a in base if a.split("=")[0] not in keys] + list(over)
+
+
 def sorted_rows(folder) -> list[dict]:
     """The folder's metrics rows ordered by (seed, env step)."""
     return sorted(logio.read_metrics(folder), key=lambda r: (r["seed"], r["env_step"]))

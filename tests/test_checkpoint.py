@@ -8,7 +8,7 @@ import time
 import jax
 import numpy as np
 import pytest
-from helpers import cli, sorted_rows
+from helpers import cli, sorted_rows, with_keys
 
 from jbtd3 import logio, resolve
 from jbtd3.train import make_train
@@ -74,11 +74,11 @@ def test_stopped_and_resumed_equals_straight(tmp_path):
 
 def test_ctrl_c_checkpoints_and_resumes(tmp_path):
     straight, cut = tmp_path / "straight", tmp_path / "cut"
-    assert cli(*ARGS, "total_steps=30000", f"out={straight}").returncode == 0
+    assert cli(*with_keys(ARGS, "total_steps=30000"), f"out={straight}").returncode == 0
     env = {**os.environ, "JAX_PLATFORMS": "cpu", "PYTHONUNBUFFERED": "1"}
-    p = subprocess.Popen([sys.executable, "-m", "jbtd3.run", *ARGS, "total_steps=30000",
-                          f"out={cut}"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                         text=True, env=env)
+    p = subprocess.Popen([sys.executable, "-m", "jbtd3.run",
+                          *with_keys(ARGS, "total_steps=30000"), f"out={cut}"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     for line in p.stdout:
         if line.startswith("step"):  # training is under way
             break
@@ -226,7 +226,7 @@ def test_damaged_checkpoint_one_line_and_folder_kept(tmp_path):
     import shutil
 
     run = tmp_path / "run"
-    assert cli(*ARGS, "total_steps=2000", f"out={run}").returncode == 0
+    assert cli(*with_keys(ARGS, "total_steps=2000"), f"out={run}").returncode == 0
     config_before = (run / "config.json").read_bytes()
     for damage in ("state", "progress"):
         bad = tmp_path / damage
