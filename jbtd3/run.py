@@ -380,13 +380,14 @@ def restore(cfgs, resume, like_state):
     index of the checkpoint loaded (None if the state is not that checkpoint's)."""
     import numpy as np
 
-    from jbtd3 import config, logio
+    from jbtd3 import config, logio, parallel
 
     state, progress = logio.load_checkpoint(resume.folder, like_state)
     folders = algo_folders(resume.folder, cfgs)
     parts = [logio.read_curves(f, c.seeds) for c, f in zip(cfgs, folders)]
     # the evaluations the calls before the checkpoint returned: never recomputed
-    need = max(0, progress["next_call"] - config.program_config(cfgs).eval_slots + 1)
+    last = parallel.eval_index(config.program_config(cfgs), progress["next_call"] - 1)
+    need = 0 if last is None else last + 1
     for f, p in zip(folders, parts):
         if len(p[0]) < need:
             raise logio.RunFolderError(
