@@ -191,7 +191,8 @@ class Config:
     """Folder of JAX's persistent compilation cache: a rerun of the same program
     (same env, algo, schedule and shapes; any seed) loads its compiled XLA
     instead of compiling it again. auto: $JAX_COMPILATION_CACHE_DIR, else
-    ~/.cache/jbtd3/xla; off: no cache. Results do not depend on it."""
+    ~/.cache/jbtd3/xla; off: no cache (none, no, false, 0 are refused, not taken
+    as folder names). Results do not depend on it."""
     wandb: bool = False
     """Also log the TensorBoard scalars to Weights & Biases (needs the wandb
     package; WANDB_MODE=offline/disabled as usual)."""
@@ -584,6 +585,9 @@ def validate(cfg: Config) -> None:
         raise ConfigError(f"physics={cfg.physics!r}: allowed: fast, accurate")
     if cfg.progress not in ("auto", "bar", "lines", "off"):
         raise ConfigError(f"progress={cfg.progress!r}: allowed: auto, bar, lines, off")
+    if cfg.compile_cache.lower() in ("", "none", "no", "false", "0"):
+        raise ConfigError(f"compile_cache={cfg.compile_cache!r}: write compile_cache=off for no "
+                          "cache, or a path (e.g. ./none) for a folder of that name")
     if cfg.batch_size > cfg.buffer_size:
         raise ConfigError(
             f"batch_size={cfg.batch_size} is larger than buffer_size={cfg.buffer_size}"

@@ -24,6 +24,8 @@ from jbtd3 import ConfigError, parse_overrides, resolve
     (["episode_length=0"], "episode_length=0: must be positive"),
     (["hidden=abc"], "hidden='abc': expected layer sizes, e.g. 400,300"),
     (["seeds=2", "seeds=3"], "seeds given twice (seeds=2 and seeds=3)"),
+    (["compile_cache=none"], "compile_cache='none': write compile_cache=off for no cache"),
+    (["compile_cache=False"], "compile_cache='False': write compile_cache=off"),
 ])
 def test_bad_input_one_line_exit_2_no_folder(tmp_path, args, needle):
     out = tmp_path / "run"
