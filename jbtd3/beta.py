@@ -14,10 +14,11 @@ pairs of the episodes finished since the last update,
 with Q the mean of the online critics and R_t the observed discounted return to
 the episode's end (no bootstrap; `beta_returns=bootstrap` adds, where a time
 limit cut the episode, the discounted critics' value of its final state:
-`truncation_values`). Over-estimation (g > 0) lowers beta, moving
-the targets towards the min. The paper updates "every time the sum over all
-time steps in the episodes since the last update exceeds a fixed threshold"
-(the max episode length): here an update fires when the pairs of episodes
+`truncation_values`; `beta_returns=greedy` takes the pairs of extra envs that
+follow the greedy policy, whose values the critics estimate). Over-estimation
+(g > 0) lowers beta, moving the targets towards the min. The paper updates
+"every time the sum over all time steps in the episodes since the last update
+exceeds a fixed threshold" (the max episode length): here an update fires when the pairs of episodes
 finished since the last update number at least `beta_update_every`, tested
 every `beta_check_iters` iterations (train.py). For BSAC (algo=sac, learned
 beta) the critics estimate soft values, so R_t is the soft return (below).
@@ -111,8 +112,9 @@ def maybe_update(agent, buffer: replay.ReplayState, cfg) -> tuple[BetaState, jax
     """Eq. 5 over all pairs of the episodes finished since the last update, if
     they are at least `cfg.beta_update_every` pairs (else nothing changes).
 
-    Pairs come from the last `cfg.beta_window_rows` rows of the replay buffer,
-    which hold every such pair (config.Config.beta_window_rows). R_t is the
+    Pairs come from the last `cfg.beta_window_rows` rows of `buffer`, which hold
+    every such pair (config.Config.beta_window_rows): the replay buffer, or with
+    beta_returns=greedy the greedy envs' ring (train.Probe). R_t is the
     observed discounted return to the episode's end (no bootstrap); the soft
     return where the buffer stores SAC's entropy bonus (`Transition.bonus`).
     Returns the agent's new BetaState and g (NaN where no update was made).

@@ -144,8 +144,13 @@ class Config:
     beta_returns: str = "observed"
     """R_t of eq. 5: observed (the paper: discounted rewards to the episode's end,
     cut at a time limit, so near it R_t lacks the tail the critics' untruncated
-    value includes) or bootstrap (at a time limit, plus the discounted mean critic value of
-    the final state, as the critic targets bootstrap; not for sac)."""
+    value includes), bootstrap (at a time limit, plus the discounted mean critic value of
+    the final state, as the critic targets bootstrap; not for sac) or greedy (the
+    pairs and returns of `beta_envs` extra envs per seed that follow the current
+    greedy / deterministic policy, neither stored nor counted in total_steps: eq. 5
+    then compares the critics with returns of the policy they estimate; not for sac)."""
+    beta_envs: int = 1
+    """Envs per seed that run the current greedy policy for beta_returns=greedy."""
     beta_check_every: int = 100
     """Env steps (per env) between checks whether a beta update is due."""
     alpha: float = 1.0
@@ -286,13 +291,19 @@ class Config:
         return max(1, self.beta_check_every // self.steps_per_iter)
 
     @property
+    def beta_pair_envs(self) -> int:
+        """Envs per seed whose episodes eq. 5 reads: the training envs, or the
+        greedy envs (beta_returns=greedy)."""
+        return self.beta_envs if self.beta_returns == "greedy" else self.num_envs
+
+    @property
     def beta_window_rows(self) -> int:
         """Rows that surely hold every pair of the episodes finished since the
         last beta update: while fewer than U = beta_update_every pairs have
         finished, fewer than U / E + episode_length rows passed (every env ends an
         episode at least every episode_length steps); one check later it is due;
         the oldest pair is up to one episode older than the last update."""
-        rows_due = -(-self.beta_update_every // self.num_envs)
+        rows_due = -(-self.beta_update_every // self.beta_pair_envs)
         check = self.beta_check_iters * self.steps_per_iter
         return rows_due + 2 * self.episode_length + check
 
@@ -378,7 +389,7 @@ _HINTS = typing.get_type_hints(Config)
 # from episode_length) comes after it, so the error names the key that was given.
 _POSITIVE = ("seeds", "total_steps", "num_envs", "batch_size", "buffer_size", "train_frequency",
              "policy_delay", "episode_length", "beta_update_every", "beta_check_every",
-             "eval_every", "eval_episodes", "alpha", "target_every")
+             "beta_envs", "eval_every", "eval_episodes", "alpha", "target_every")
 _NONNEG = ("checkpoint_every", "time_limit", "warmup_steps", "lr", "beta_lr", "tau",
            "expl_noise", "policy_noise", "noise_clip", "conv", "reset_pool")
 
@@ -471,6 +482,9 @@ def resolve(overrides: dict | None = None) -> Config:
     merged.setdefault("beta_update_every", merged.get("episode_length", 1_000))
     if algo in DISCRETE_ALGOS:
         merged.setdefault("eps_decay_steps", max(1, merged["total_steps"] // 2))
+    if "beta_envs" in overrides and merged.get("beta_returns", Config.beta_returns) != "greedy":
+        raise ConfigError(f"beta_envs={overrides['beta_envs']}: only used with "
+                          "beta_returns=greedy")
     cfg = Config(**merged)
     validate(cfg)
     return cfg
@@ -490,7 +504,9 @@ def resolve_group(overrides: dict | None = None) -> list[Config]:
     overrides = dict(overrides or {})
     names = str(overrides.get("algo", Config.algo)).split(",")
     if len(names) == 1:
-        return [resolve(overrides)]
+        cfgs = [resolve(overrides)]
+        _greedy_needs_learned_beta(cfgs)
+        return cfgs
     if "" in names or len(set(names)) != len(names):
         raise ConfigError(f"algo={overrides['algo']!r}: expected distinct algorithms, "
                           "comma-separated (e.g. algo=btd3,td3)")
@@ -514,7 +530,14 @@ def resolve_group(overrides: dict | None = None) -> list[Config]:
                 f"algo={overrides['algo']}: {cfgs[0].algo} and {cfg.algo} cannot share one "
                 f"program: they differ in {shown}; only algorithms of one code path "
                 "(e.g. btd3,td3) run together")
+    _greedy_needs_learned_beta(cfgs)
     return cfgs
+
+
+def _greedy_needs_learned_beta(cfgs: list[Config]) -> None:
+    if cfgs[0].beta_returns == "greedy" and all(c.beta_lr == 0 for c in cfgs):
+        raise ConfigError(f"beta_returns=greedy with a fixed beta (algo={cfgs[0].algo}, "
+                          "beta_lr=0): nothing would read the greedy envs' episodes")
 
 
 def program_config(cfgs: list[Config]) -> Config:
@@ -572,11 +595,15 @@ def validate(cfg: Config) -> None:
         raise ConfigError(f"reset_pool={cfg.reset_pool} with env={cfg.env!r}: a gymnax state "
                           "carries its PRNG key, so pooled restarts would replay the same "
                           "random stream; reset_pool is for Brax and the toy envs")
-    if cfg.beta_returns not in ("observed", "bootstrap"):
-        raise ConfigError(f"beta_returns={cfg.beta_returns!r}: allowed: observed, bootstrap")
+    if cfg.beta_returns not in ("observed", "bootstrap", "greedy"):
+        raise ConfigError(f"beta_returns={cfg.beta_returns!r}: allowed: observed, bootstrap, "
+                          "greedy")
     if cfg.beta_returns == "bootstrap" and cfg.algo == "sac":
         raise ConfigError("beta_returns=bootstrap with algo=sac: the soft value of the final "
                           "state is not defined here; use observed")
+    if cfg.beta_returns == "greedy" and cfg.algo == "sac":
+        raise ConfigError("beta_returns=greedy with algo=sac: its critics estimate the soft "
+                          "values of the stochastic policy, not of tanh(mean); use observed")
     if cfg.beta_step not in ("literal", "normalized"):
         raise ConfigError(f"beta_step={cfg.beta_step!r}: allowed: literal, normalized")
     if cfg.devices != "auto" and not (cfg.devices.isdigit() and int(cfg.devices) > 0):
@@ -592,7 +619,7 @@ def validate(cfg: Config) -> None:
         raise ConfigError(
             f"batch_size={cfg.batch_size} is larger than buffer_size={cfg.buffer_size}"
         )
-    if cfg.buffer_rows < cfg.beta_window_rows:
+    if cfg.beta_returns != "greedy" and cfg.buffer_rows < cfg.beta_window_rows:
         raise ConfigError(
             f"buffer_size={cfg.buffer_size}: must hold the beta window of "
             f"{cfg.beta_window_rows * cfg.num_envs} transitions"

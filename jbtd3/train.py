@@ -8,7 +8,10 @@ One iteration (static shapes, no per-seed conds):
      `policy_delay` critic steps + 1 actor/target step (with `train_frequency`
      f > 1 only on every f-th iteration after the warm-up: UTD 1 / f);
   3. every `beta_check_iters` iterations, the beta update of eq. 5 if due
-     (beta.py; left out of the program when cfg.beta_lr is 0).
+     (beta.py; left out of the program when cfg.beta_lr is 0). With
+     beta_returns=greedy its pairs come from `beta_envs` more envs per seed that
+     follow the current greedy policy, stepped in the same batched call, kept in
+     a ring of their own (`Probe`) and never in the replay buffer.
 The phase predicates depend on the iteration number only, which is the same for
 every seed and is never batched, so under `vmap` each `lax.cond` stays a real
 branch.
@@ -36,8 +39,17 @@ import jax.numpy as jnp
 from jbtd3 import beta as beta_lib
 from jbtd3 import envs as envs_lib
 from jbtd3 import evaluate as ev
-from jbtd3 import replay, update
+from jbtd3 import networks, replay, update
 from jbtd3.types import Transition
+
+
+class Probe(NamedTuple):
+    """beta_returns=greedy: envs that follow the current greedy / deterministic
+    policy, and the ring of their transitions that eq. 5 reads (as many rows as
+    the replay buffer has been given, so row numbers mean the same env step)."""
+
+    env: envs_lib.EnvCarry  # leaves [beta_envs, ...]
+    buffer: replay.ReplayState  # cfg.beta_window_rows rows of beta_envs transitions
 
 
 class TrainState(NamedTuple):
@@ -48,6 +60,7 @@ class TrainState(NamedTuple):
     env: envs_lib.EnvCarry
     eval: ev.EvalSlots
     key: jax.Array
+    probe: Probe | None = None  # beta_returns=greedy only
 
 
 class ChunkMetrics(NamedTuple):
@@ -89,9 +102,17 @@ def make_train(cfg, env: envs_lib.Env | None = None, init: Callable | None = Non
     learn_beta = cfg.beta_lr > 0
     # BSAC's beta compares soft values with soft returns: keep the entropy bonus.
     keep_bonus = learn_beta and cfg.algo == "sac"
+    greedy = cfg.beta_returns == "greedy"
+
+    def probe_init(key) -> Probe:
+        carry = envs_lib.vector_reset(env, key, cfg.beta_envs, cfg.reset_pool)
+        zeros = jnp.zeros((cfg.beta_envs,), jnp.float32)
+        row = Transition(carry.obs, jnp.zeros((cfg.beta_envs, env.action_size)), zeros,
+                         carry.obs, zeros, zeros)
+        return Probe(carry, replay.init(row, cfg.beta_window_rows))
 
     def fresh(key) -> TrainState:
-        k_agent, k_env, _, k_key = start_keys(key)
+        k_agent, k_env, k_probe, k_key = start_keys(key)
         agent = algo.init(k_agent, env.obs_size, env.action_size, cfg, env.grid)
         env_carry = envs_lib.vector_reset(env, k_env, n_env, cfg.reset_pool)
         zeros = jnp.zeros((n_env,), jnp.float32)
@@ -106,6 +127,7 @@ def make_train(cfg, env: envs_lib.Env | None = None, init: Callable | None = Non
                                jax.tree_util.tree_map(lambda x: x[0], env_carry.state),
                                env_carry.obs[0]),
             key=k_key,
+            probe=probe_init(k_probe) if greedy else None,
         )
 
     init = init or fresh
@@ -119,34 +141,49 @@ def make_train(cfg, env: envs_lib.Env | None = None, init: Callable | None = Non
         bonus = jnp.where(warm, 0.0, bonus) if keep_bonus else None
         return jnp.where(warm, random, explore), bonus
 
+    def keep_unless(drain, old: envs_lib.EnvCarry, new: envs_lib.EnvCarry):
+        # (the reset pool never changes: kept out of the select, which would
+        # copy it at every step)
+        kept = jax.tree_util.tree_map(lambda o, n: jnp.where(drain, o, n),
+                                      old._replace(pool=None), new._replace(pool=None))
+        return kept._replace(pool=old.pool)
+
+    def probe_step(probe: Probe, action, stepped, key, drain) -> Probe:
+        carry, tr, _ = envs_lib.auto_reset(env, cfg.episode_length, probe.env, action,
+                                           stepped, key)
+        return Probe(keep_unless(drain, probe.env, carry),
+                     replay.add(probe.buffer, tr, skip=drain))
+
     def collect(state: TrainState, key, warm, drain):
-        """spi env steps of the training envs and the evaluation slots in one
-        batched call each. While draining (after the last training chunk) only
-        the evaluations advance: training envs and buffer are left as they are."""
+        """spi env steps of the training envs and the evaluation slots (and the
+        greedy envs) in one batched call each. While draining (after the last
+        training chunk) only the evaluations advance: training envs and buffers
+        are left as they are."""
         episodes, ret_sum = jnp.float32(0.0), jnp.float32(0.0)
         for k in jax.random.split(key, spi):
             k_act, k_env = jax.random.split(k)
             action, bonus = act(state, k_act, warm)
-            train_out, eval_out = envs_lib.step_together(
-                env,
-                [state.env.state, ev.flat_states(state.eval)],
-                [action, ev.slots_actions(state.eval)],
-            )
+            states = [state.env.state, ev.flat_states(state.eval)]
+            actions = [action, ev.slots_actions(state.eval)]
+            if greedy:
+                probe_action = networks.actor_apply(state.agent.actor, state.probe.env.obs)
+                states.append(state.probe.env.state)
+                actions.append(probe_action)
+            train_out, eval_out, *probe_out = envs_lib.step_together(env, states, actions)
             env_carry, tr, finished = envs_lib.auto_reset(
                 env, cfg.episode_length, state.env, action, train_out, k_env,
                 cfg.store_sim_state,
             )
             buffer = replay.add(state.buffer, tr._replace(bonus=bonus), skip=drain)
-            # (the reset pool never changes: kept out of the select, which would
-            # copy it at every step)
-            kept = jax.tree_util.tree_map(lambda o, n: jnp.where(drain, o, n),
-                                          state.env._replace(pool=None),
-                                          env_carry._replace(pool=None))
             state = state._replace(
-                env=kept._replace(pool=state.env.pool),
+                env=keep_unless(drain, state.env, env_carry),
                 buffer=buffer,
                 eval=ev.slots_absorb(state.eval, eval_out, cfg.episode_length),
             )
+            if greedy:  # (its own reset key: the others stay those of observed runs)
+                state = state._replace(probe=probe_step(
+                    state.probe, probe_action, probe_out[0], jax.random.fold_in(k_env, 1),
+                    drain))
             live = jnp.where(drain, 0.0, 1.0)
             episodes += live * jnp.sum(tr.done)
             ret_sum += live * jnp.sum(finished)
@@ -190,7 +227,8 @@ def make_train(cfg, env: envs_lib.Env | None = None, init: Callable | None = Non
             # outputs (the buffer must never be copied per step; see NOTES.md 2).
             beta, g = jax.lax.cond(
                 check,
-                lambda s: beta_lib.maybe_update(s.agent, s.buffer, cfg),
+                lambda s: beta_lib.maybe_update(
+                    s.agent, s.probe.buffer if greedy else s.buffer, cfg),
                 lambda s: (s.agent.beta, jnp.float32(jnp.nan)),
                 state,
             )
