@@ -14,7 +14,7 @@ pairs of the episodes finished since the last update,
 with Q the mean of the online critics and R_t the observed discounted return to
 the episode's end (no bootstrap; `beta_returns=bootstrap` adds, where a time
 limit cut the episode, the discounted critics' value of its final state:
-`truncation_values`; `beta_returns=greedy` takes the pairs of extra envs that
+`truncation_values`; `beta_pairs=greedy` takes the pairs of extra envs that
 follow the greedy policy, whose values the critics estimate). Over-estimation
 (g > 0) lowers beta, moving the targets towards the min. The paper updates
 "every time the sum over all time steps in the episodes since the last update
@@ -114,7 +114,7 @@ def maybe_update(agent, buffer: replay.ReplayState, cfg) -> tuple[BetaState, jax
 
     Pairs come from the last `cfg.beta_window_rows` rows of `buffer`, which hold
     every such pair (config.Config.beta_window_rows): the replay buffer, or with
-    beta_returns=greedy the greedy envs' ring (train.Probe). R_t is the
+    beta_pairs=greedy the greedy envs' ring (train.Probe). R_t is the
     observed discounted return to the episode's end (no bootstrap); the soft
     return where the buffer stores SAC's entropy bonus (`Transition.bonus`).
     Returns the agent's new BetaState and g (NaN where no update was made).

@@ -144,13 +144,16 @@ class Config:
     beta_returns: str = "observed"
     """R_t of eq. 5: observed (the paper: discounted rewards to the episode's end,
     cut at a time limit, so near it R_t lacks the tail the critics' untruncated
-    value includes), bootstrap (at a time limit, plus the discounted mean critic value of
-    the final state, as the critic targets bootstrap; not for sac) or greedy (the
-    pairs and returns of `beta_envs` extra envs per seed that follow the current
-    greedy / deterministic policy, neither stored nor counted in total_steps: eq. 5
-    then compares the critics with returns of the policy they estimate; not for sac)."""
+    value includes) or bootstrap (at a time limit, plus the discounted mean critic value of
+    the final state, as the critic targets bootstrap; not for sac)."""
+    beta_pairs: str = "replay"
+    """Whose episodes eq. 5 reads: replay (the paper: the training envs' recent
+    episodes, from the replay buffer) or greedy (the episodes of `beta_envs` extra
+    envs per seed that follow the current greedy / deterministic policy, neither
+    stored nor counted in total_steps: the critics are compared with returns of the
+    policy they estimate, not of the exploring one; not for sac)."""
     beta_envs: int = 1
-    """Envs per seed that run the current greedy policy for beta_returns=greedy."""
+    """Envs per seed that run the current greedy policy (beta_pairs=greedy)."""
     beta_check_every: int = 100
     """Env steps (per env) between checks whether a beta update is due."""
     alpha: float = 1.0
@@ -293,8 +296,8 @@ class Config:
     @property
     def beta_pair_envs(self) -> int:
         """Envs per seed whose episodes eq. 5 reads: the training envs, or the
-        greedy envs (beta_returns=greedy)."""
-        return self.beta_envs if self.beta_returns == "greedy" else self.num_envs
+        greedy envs (beta_pairs=greedy)."""
+        return self.beta_envs if self.beta_pairs == "greedy" else self.num_envs
 
     @property
     def beta_window_rows(self) -> int:
@@ -482,9 +485,9 @@ def resolve(overrides: dict | None = None) -> Config:
     merged.setdefault("beta_update_every", merged.get("episode_length", 1_000))
     if algo in DISCRETE_ALGOS:
         merged.setdefault("eps_decay_steps", max(1, merged["total_steps"] // 2))
-    if "beta_envs" in overrides and merged.get("beta_returns", Config.beta_returns) != "greedy":
+    if "beta_envs" in overrides and merged.get("beta_pairs", Config.beta_pairs) != "greedy":
         raise ConfigError(f"beta_envs={overrides['beta_envs']}: only used with "
-                          "beta_returns=greedy")
+                          "beta_pairs=greedy")
     cfg = Config(**merged)
     validate(cfg)
     return cfg
@@ -535,8 +538,8 @@ def resolve_group(overrides: dict | None = None) -> list[Config]:
 
 
 def _greedy_needs_learned_beta(cfgs: list[Config]) -> None:
-    if cfgs[0].beta_returns == "greedy" and all(c.beta_lr == 0 for c in cfgs):
-        raise ConfigError(f"beta_returns=greedy with a fixed beta (algo={cfgs[0].algo}, "
+    if cfgs[0].beta_pairs == "greedy" and all(c.beta_lr == 0 for c in cfgs):
+        raise ConfigError(f"beta_pairs=greedy with a fixed beta (algo={cfgs[0].algo}, "
                           "beta_lr=0): nothing would read the greedy envs' episodes")
 
 
@@ -595,14 +598,15 @@ def validate(cfg: Config) -> None:
         raise ConfigError(f"reset_pool={cfg.reset_pool} with env={cfg.env!r}: a gymnax state "
                           "carries its PRNG key, so pooled restarts would replay the same "
                           "random stream; reset_pool is for Brax and the toy envs")
-    if cfg.beta_returns not in ("observed", "bootstrap", "greedy"):
-        raise ConfigError(f"beta_returns={cfg.beta_returns!r}: allowed: observed, bootstrap, "
-                          "greedy")
+    if cfg.beta_returns not in ("observed", "bootstrap"):
+        raise ConfigError(f"beta_returns={cfg.beta_returns!r}: allowed: observed, bootstrap")
+    if cfg.beta_pairs not in ("replay", "greedy"):
+        raise ConfigError(f"beta_pairs={cfg.beta_pairs!r}: allowed: replay, greedy")
     if cfg.beta_returns == "bootstrap" and cfg.algo == "sac":
         raise ConfigError("beta_returns=bootstrap with algo=sac: the soft value of the final "
                           "state is not defined here; use observed")
-    if cfg.beta_returns == "greedy" and cfg.algo == "sac":
-        raise ConfigError("beta_returns=greedy with algo=sac: its critics estimate the soft "
+    if cfg.beta_pairs == "greedy" and cfg.algo == "sac":
+        raise ConfigError("beta_pairs=greedy with algo=sac: its critics estimate the soft "
                           "values of the stochastic policy, not of tanh(mean); use observed")
     if cfg.beta_step not in ("literal", "normalized"):
         raise ConfigError(f"beta_step={cfg.beta_step!r}: allowed: literal, normalized")
@@ -619,7 +623,7 @@ def validate(cfg: Config) -> None:
         raise ConfigError(
             f"batch_size={cfg.batch_size} is larger than buffer_size={cfg.buffer_size}"
         )
-    if cfg.beta_returns != "greedy" and cfg.buffer_rows < cfg.beta_window_rows:
+    if cfg.beta_pairs == "replay" and cfg.buffer_rows < cfg.beta_window_rows:
         raise ConfigError(
             f"buffer_size={cfg.buffer_size}: must hold the beta window of "
             f"{cfg.beta_window_rows * cfg.num_envs} transitions"

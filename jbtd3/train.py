@@ -9,7 +9,7 @@ One iteration (static shapes, no per-seed conds):
      f > 1 only on every f-th iteration after the warm-up: UTD 1 / f);
   3. every `beta_check_iters` iterations, the beta update of eq. 5 if due
      (beta.py; left out of the program when cfg.beta_lr is 0). With
-     beta_returns=greedy its pairs come from `beta_envs` more envs per seed that
+     beta_pairs=greedy its pairs come from `beta_envs` more envs per seed that
      follow the current greedy policy, stepped in the same batched call, kept in
      a ring of their own (`Probe`) and never in the replay buffer.
 The phase predicates depend on the iteration number only, which is the same for
@@ -44,7 +44,7 @@ from jbtd3.types import Transition
 
 
 class Probe(NamedTuple):
-    """beta_returns=greedy: envs that follow the current greedy / deterministic
+    """beta_pairs=greedy: envs that follow the current greedy / deterministic
     policy, and the ring of their transitions that eq. 5 reads (as many rows as
     the replay buffer has been given, so row numbers mean the same env step)."""
 
@@ -60,7 +60,7 @@ class TrainState(NamedTuple):
     env: envs_lib.EnvCarry
     eval: ev.EvalSlots
     key: jax.Array
-    probe: Probe | None = None  # beta_returns=greedy only
+    probe: Probe | None = None  # beta_pairs=greedy only
 
 
 class ChunkMetrics(NamedTuple):
@@ -102,7 +102,7 @@ def make_train(cfg, env: envs_lib.Env | None = None, init: Callable | None = Non
     learn_beta = cfg.beta_lr > 0
     # BSAC's beta compares soft values with soft returns: keep the entropy bonus.
     keep_bonus = learn_beta and cfg.algo == "sac"
-    greedy = cfg.beta_returns == "greedy"
+    greedy = cfg.beta_pairs == "greedy"
 
     def probe_init(key) -> Probe:
         carry = envs_lib.vector_reset(env, key, cfg.beta_envs, cfg.reset_pool)

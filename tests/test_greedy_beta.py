@@ -1,4 +1,4 @@
-"""beta_returns=greedy: eq. 5 over the episodes of extra envs that follow the
+"""beta_pairs=greedy: eq. 5 over the episodes of extra envs that follow the
 current greedy / deterministic policy (train.Probe), never stored in the replay
 buffer. Oracles: the policy applied by hand, and g by plain loops."""
 
@@ -14,7 +14,7 @@ from jbtd3 import ConfigError, logio, networks, resolve
 from jbtd3.config import resolve_group
 from jbtd3.train import make_train
 
-POINT = {"env": "point", "buffer_size": 20_000, "beta_returns": "greedy"}
+POINT = {"env": "point", "buffer_size": 20_000, "beta_pairs": "greedy"}
 
 
 def ordered(buf):
@@ -35,7 +35,7 @@ def test_greedy_envs_follow_the_policy_and_stay_out_of_the_replay_buffer():
     cfg = resolve(over)
     trainer = make_train(cfg)
     plain = make_train(resolve({k: v for k, v in over.items()
-                                if k not in ("beta_returns", "beta_envs")}))
+                                if k not in ("beta_pairs", "beta_envs")}))
     state = trainer.init(jax.random.PRNGKey(3))
     other = plain.init(jax.random.PRNGKey(3))
     assert other.probe is None and state.probe.env.obs.shape[0] == 3
@@ -59,9 +59,10 @@ def test_greedy_envs_follow_the_policy_and_stay_out_of_the_replay_buffer():
     assert not np.array_equal(act, np.asarray(state.buffer.data.action[: act.shape[0]]))
 
 
-def plain_g(agent, buf, last_row, gamma):
+def plain_g(agent, buf, last_row, gamma, bootstrap=False):
     """Eq. 5 by loops: over the ring's rows in time order, every pair of each
-    episode that ended at or after row `last_row`; Q the critics' mean."""
+    episode that ended at or after row `last_row`; Q the critics' mean; with
+    `bootstrap`, R_t gains gamma^(T-t+1) V(s'_T) where a time limit cut it."""
     d, rows = ordered(buf)
     diffs = []
     for e in range(d.reward.shape[1]):
@@ -75,6 +76,11 @@ def plain_g(agent, buf, last_row, gamma):
             if rows[t] >= last_row:
                 for s in range(start, t + 1):
                     ret = sum(gamma**k * d.reward[s + k, e] for k in range(t - s + 1))
+                    if bootstrap and not d.terminal[t, e]:
+                        nxt = d.next_obs[t, e][None]
+                        v = networks.critic_apply(agent.critic, nxt,
+                                                  networks.actor_apply(agent.actor, nxt))
+                        ret += gamma ** (t - s + 1) * float(jnp.mean(v))
                     q = networks.critic_apply(agent.critic, d.obs[s, e][None],
                                               d.action[s, e][None])
                     diffs.append(float(jnp.mean(q)) - ret)
@@ -82,12 +88,14 @@ def plain_g(agent, buf, last_row, gamma):
     return np.mean(diffs) if diffs else np.nan
 
 
-def test_beta_updates_read_the_greedy_envs_oracle():
+@pytest.mark.parametrize("returns", ["observed", "bootstrap"])
+def test_beta_updates_read_the_greedy_envs_oracle(returns):
     """One iteration per chunk call, a check at every iteration: each update's g
     is eq. 5 over the greedy ring (plain loops) with the critics after that
-    iteration's gradient steps, and not the same sum over the replay buffer."""
-    cfg = resolve({**POINT, "beta_envs": 2, "warmup_steps": 64, "total_steps": 200,
-                   "eval_every": 2, "eval_episodes": 1, "beta_update_every": 40,
+    iteration's gradient steps, and not the same sum over the replay buffer;
+    beta_returns applies to the greedy episodes as to the replay's."""
+    cfg = resolve({**POINT, "beta_returns": returns, "beta_envs": 2, "warmup_steps": 64,
+                   "total_steps": 200, "eval_every": 2, "eval_episodes": 1, "beta_update_every": 40,
                    "beta_check_every": 1})
     assert cfg.iters_per_chunk == 1 and cfg.beta_window_rows == 20 + 100 + 2
     trainer = make_train(cfg)
@@ -100,20 +108,25 @@ def test_beta_updates_read_the_greedy_envs_oracle():
         if np.isnan(float(m.beta_g)) or checked >= 3:
             continue
         agent = state.agent._replace(beta=before)
-        want = plain_g(agent, state.probe.buffer, int(before.last_row), cfg.gamma)
+        boot = returns == "bootstrap"
+        want = plain_g(agent, state.probe.buffer, int(before.last_row), cfg.gamma, boot)
         assert float(m.beta_g) == pytest.approx(want, rel=1e-4, abs=1e-5)
         # the replay buffer's episodes would give another g
         assert float(m.beta_g) != pytest.approx(
-            plain_g(agent, state.buffer, int(before.last_row), cfg.gamma), rel=1e-3)
+            plain_g(agent, state.buffer, int(before.last_row), cfg.gamma, boot), rel=1e-3)
+        if boot:  # point's episodes end at the time limit: the tail counts
+            assert want != pytest.approx(
+                plain_g(agent, state.probe.buffer, int(before.last_row), cfg.gamma), rel=1e-3)
         checked += 1
     assert checked == 3 and int(state.agent.beta.updates) >= 3
 
 
 @pytest.mark.parametrize("over,needle", [
-    ({"algo": "sac"}, "beta_returns=greedy with algo=sac"),
-    ({"algo": "td3"}, "beta_returns=greedy with a fixed beta (algo=td3, beta_lr=0)"),
-    ({"beta_returns": "observed", "beta_envs": 2}, "beta_envs=2: only used with "
-                                                   "beta_returns=greedy"),
+    ({"algo": "sac"}, "beta_pairs=greedy with algo=sac"),
+    ({"algo": "td3"}, "beta_pairs=greedy with a fixed beta (algo=td3, beta_lr=0)"),
+    ({"beta_pairs": "replay", "beta_envs": 2}, "beta_envs=2: only used with "
+                                               "beta_pairs=greedy"),
+    ({"beta_pairs": "exploring"}, "beta_pairs='exploring': allowed: replay, greedy"),
     ({"beta_envs": 0}, "beta_envs=0: must be positive"),
 ])
 def test_greedy_refusals(over, needle):
@@ -128,14 +141,14 @@ def test_greedy_window_and_groups():
     cfg = resolve({**POINT, "num_envs": 8, "beta_envs": 2, "buffer_size": 100})
     assert cfg.beta_pair_envs == 2 and cfg.beta_window_rows == 25 + 100 + 100
     assert [c.algo for c in resolve_group({**POINT, "algo": "btd3,td3"})] == ["btd3", "td3"]
-    assert resolve({"env": "cartpole", "algo": "bdqn", "beta_returns": "greedy"}).beta_envs == 1
+    assert resolve({"env": "cartpole", "algo": "bdqn", "beta_pairs": "greedy"}).beta_envs == 1
 
 
 def test_cli_greedy_run_group_and_resume(tmp_path):
     """A two-algorithm greedy run stopped by its time limit and resumed writes the
     rows of the same run done straight (the greedy envs are in the checkpoint)."""
     args = ["env=point", "algo=btd3,td3", "seeds=2", "total_steps=1200", "eval_every=300",
-            "warmup_steps=300", "buffer_size=5000", "beta_returns=greedy", "beta_envs=2",
+            "warmup_steps=300", "buffer_size=5000", "beta_pairs=greedy", "beta_envs=2",
             "checkpoint_every=1", "tensorboard=false", "progress=off"]
     straight, split = tmp_path / "straight", tmp_path / "split"
     r = cli(*args, f"out={straight}")
@@ -152,4 +165,4 @@ def test_cli_greedy_run_group_and_resume(tmp_path):
     td3 = logio.read_summary(straight / "td3")
     assert td3["final_beta"] == [0.0, 0.0] and btd3["final_beta"] != [0.5, 0.5]
     rec = logio.read_json(straight / "btd3" / "config.json")
-    assert rec["beta_returns"] == "greedy" and rec["beta_envs"] == 2
+    assert rec["beta_pairs"] == "greedy" and rec["beta_envs"] == 2
