@@ -45,8 +45,8 @@ from jbtd3.types import Transition
 
 class Probe(NamedTuple):
     """beta_pairs=greedy: envs that follow the current greedy / deterministic
-    policy, and the ring of their transitions that eq. 5 reads (as many rows as
-    the replay buffer has been given, so row numbers mean the same env step)."""
+    policy, and the ring of their transitions that eq. 5 reads (a row added
+    whenever the replay buffer gets one, so row numbers mean the same env step)."""
 
     env: envs_lib.EnvCarry  # leaves [beta_envs, ...]
     buffer: replay.ReplayState  # cfg.beta_window_rows rows of beta_envs transitions
@@ -180,7 +180,7 @@ def make_train(cfg, env: envs_lib.Env | None = None, init: Callable | None = Non
                 buffer=buffer,
                 eval=ev.slots_absorb(state.eval, eval_out, cfg.episode_length),
             )
-            if greedy:  # (its own reset key: the others stay those of observed runs)
+            if greedy:  # (its own reset key: the others stay a replay-pair run's)
                 state = state._replace(probe=probe_step(
                     state.probe, probe_action, probe_out[0], jax.random.fold_in(k_env, 1),
                     drain))
