@@ -272,8 +272,8 @@ def check(envs, algos, together: str, extra: list[str]) -> None:
         if key in overrides:
             raise config.ConfigError(f"{key}= is set by table1.py (use --envs, --algos, --out)")
     for env in envs:
-        for algo in algos:
-            config.resolve({**overrides, "env": env, "algo": algo})
+        for algo in algos:  # as jbtd3.run would resolve the cell (refusals of a whole run too)
+            config.resolve_group({**overrides, "env": env, "algo": algo})
 
 
 def main(argv=None) -> int:

@@ -152,8 +152,9 @@ class Config:
     envs per seed that follow the current greedy / deterministic policy, neither
     stored nor counted in total_steps: the critics are compared with returns of the
     policy they estimate, not of the exploring one; not for sac)."""
-    beta_envs: int = 1
-    """Envs per seed that run the current greedy policy (beta_pairs=greedy)."""
+    beta_envs: int | None = None
+    """Envs per seed that run the current greedy policy (beta_pairs=greedy;
+    default num_envs, so that eq. 5 gets its pairs as often as from the replay)."""
     beta_check_every: int = 100
     """Env steps (per env) between checks whether a beta update is due."""
     alpha: float = 1.0
@@ -485,9 +486,10 @@ def resolve(overrides: dict | None = None) -> Config:
     merged.setdefault("beta_update_every", merged.get("episode_length", 1_000))
     if algo in DISCRETE_ALGOS:
         merged.setdefault("eps_decay_steps", max(1, merged["total_steps"] // 2))
-    if "beta_envs" in overrides and merged.get("beta_pairs", Config.beta_pairs) != "greedy":
+    if "beta_envs" in overrides and merged.get("beta_pairs", Config.beta_pairs) == "replay":
         raise ConfigError(f"beta_envs={overrides['beta_envs']}: only used with "
                           "beta_pairs=greedy")
+    merged.setdefault("beta_envs", merged.get("num_envs", Config.num_envs))
     cfg = Config(**merged)
     validate(cfg)
     return cfg
@@ -539,7 +541,8 @@ def resolve_group(overrides: dict | None = None) -> list[Config]:
 
 def _greedy_needs_learned_beta(cfgs: list[Config]) -> None:
     if cfgs[0].beta_pairs == "greedy" and all(c.beta_lr == 0 for c in cfgs):
-        raise ConfigError(f"beta_pairs=greedy with a fixed beta (algo={cfgs[0].algo}, "
+        algos = ",".join(c.algo for c in cfgs)
+        raise ConfigError(f"beta_pairs=greedy with a fixed beta (algo={algos}, "
                           "beta_lr=0): nothing would read the greedy envs' episodes")
 
 
@@ -556,6 +559,7 @@ def from_record(rec: dict, overrides: dict | None = None) -> Config:
     values["hidden"] = tuple(values["hidden"])
     values.setdefault("conv", 0)  # runs written before these keys existed
     values.setdefault("optimizer", "adam")
+    values.setdefault("beta_envs", values.get("num_envs", Config.num_envs))
     values["time_limit"] = 0.0  # a limit applies to the session that set it
     cfg = Config(**{**values, **(overrides or {})})
     validate(cfg)

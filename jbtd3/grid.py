@@ -73,7 +73,8 @@ def config_for(args, env: str, algo: str):
     """The Config of `env` with the command line's overrides and another code path
     `algo` (a figure script that compares algorithms, not only beta settings).
     Raises config.ConfigError."""
-    return config.resolve({**args.overrides, "env": env, "algo": algo, **extra_overrides(args)})
+    over = {**args.overrides, "env": env, "algo": algo, **extra_overrides(args)}
+    return config.resolve_group(over)[0]  # with jbtd3.run's refusals of a whole run
 
 
 def family(env: str) -> dict:

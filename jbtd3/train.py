@@ -105,7 +105,9 @@ def make_train(cfg, env: envs_lib.Env | None = None, init: Callable | None = Non
     greedy = cfg.beta_pairs == "greedy"
 
     def probe_init(key) -> Probe:
-        carry = envs_lib.vector_reset(env, key, cfg.beta_envs, cfg.reset_pool)
+        # (no reset pool of its own: with reset_pool, finished greedy episodes
+        # restart from the training envs' pool, probe_step)
+        carry = envs_lib.vector_reset(env, key, cfg.beta_envs)
         zeros = jnp.zeros((cfg.beta_envs,), jnp.float32)
         row = Transition(carry.obs, jnp.zeros((cfg.beta_envs, env.action_size)), zeros,
                          carry.obs, zeros, zeros)
@@ -148,10 +150,10 @@ def make_train(cfg, env: envs_lib.Env | None = None, init: Callable | None = Non
                                       old._replace(pool=None), new._replace(pool=None))
         return kept._replace(pool=old.pool)
 
-    def probe_step(probe: Probe, action, stepped, key, drain) -> Probe:
-        carry, tr, _ = envs_lib.auto_reset(env, cfg.episode_length, probe.env, action,
-                                           stepped, key)
-        return Probe(keep_unless(drain, probe.env, carry),
+    def probe_step(probe: Probe, action, stepped, key, drain, pool) -> Probe:
+        carry, tr, _ = envs_lib.auto_reset(env, cfg.episode_length,
+                                           probe.env._replace(pool=pool), action, stepped, key)
+        return Probe(keep_unless(drain, probe.env, carry._replace(pool=None)),
                      replay.add(probe.buffer, tr, skip=drain))
 
     def collect(state: TrainState, key, warm, drain):
@@ -180,10 +182,10 @@ def make_train(cfg, env: envs_lib.Env | None = None, init: Callable | None = Non
                 buffer=buffer,
                 eval=ev.slots_absorb(state.eval, eval_out, cfg.episode_length),
             )
-            if greedy:  # (its own reset key: the others stay a replay-pair run's)
+            if greedy:  # k's third key, its own (k_env's subkeys are the training envs')
                 state = state._replace(probe=probe_step(
-                    state.probe, probe_action, probe_out[0], jax.random.fold_in(k_env, 1),
-                    drain))
+                    state.probe, probe_action, probe_out[0], jax.random.fold_in(k, 2),
+                    drain, state.env.pool))
             live = jnp.where(drain, 0.0, 1.0)
             episodes += live * jnp.sum(tr.done)
             ret_sum += live * jnp.sum(finished)

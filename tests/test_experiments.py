@@ -209,6 +209,8 @@ def test_bench_dump_feeds_the_kernel_split(tmp_path):
     (["--together", "xyz"], "unknown algorithm 'xyz'"),
     (["seeds=0"], "seeds=0: must be positive"),
     (["out=elsewhere"], "out= is set by table1.py"),
+    (["--algos", "btd3,td3", "beta_pairs=greedy"], "beta_pairs=greedy with a fixed beta "
+                                                   "(algo=td3, beta_lr=0)"),
 ])
 def test_table1_refuses_bad_input_before_any_cell(tmp_path, capsys, args, msg):
     import table1

@@ -27,11 +27,12 @@ def ordered(buf):
 
 def test_greedy_envs_follow_the_policy_and_stay_out_of_the_replay_buffer():
     """Through the warm-up (actor fixed): every greedy-env action is the
-    deterministic policy at its observation, the env chains obs -> next obs
-    between episode ends, and the training envs and replay buffer are exactly
-    those of the same run with the paper's observed returns."""
-    over = {**POINT, "beta_envs": 3, "warmup_steps": 400, "total_steps": 800,
-            "eval_every": 200}
+    deterministic policy at its observation, each greedy env chains obs -> next
+    obs between episode ends, and the training envs and replay buffer are exactly
+    those of the same run with replay pairs. After the warm-up each chunk's first
+    greedy actions are the current actor's (not its target's)."""
+    over = {**POINT, "num_envs": 2, "beta_envs": 3, "warmup_steps": 400,
+            "total_steps": 800, "eval_every": 200}
     cfg = resolve(over)
     trainer = make_train(cfg)
     plain = make_train(resolve({k: v for k, v in over.items()
@@ -46,17 +47,44 @@ def test_greedy_envs_follow_the_policy_and_stay_out_of_the_replay_buffer():
     for x, y in zip(jax.tree_util.tree_leaves((state.buffer, state.env)),
                     jax.tree_util.tree_leaves((other.buffer, other.env))):
         np.testing.assert_array_equal(x, y)
-    assert int(state.probe.buffer.rows) == int(state.buffer.rows) == 400
+    assert int(state.probe.buffer.rows) == int(state.buffer.rows) == 400 // cfg.num_envs
     d, rows = ordered(state.probe.buffer)
     seen = rows >= 0
     obs, act = d.obs[seen], d.action[seen]
     want = networks.actor_apply(actor0, jnp.asarray(obs.reshape(-1, obs.shape[-1])))
     np.testing.assert_allclose(act.reshape(want.shape), want, rtol=1e-6, atol=1e-6)
     done = d.done[seen]
-    assert done.sum() >= 3  # point's 50-step episodes ended in every env
+    assert np.all(done.sum(axis=0) >= 2)  # point's 50-step episodes ended in every env
     cont = done[:-1] == 0
     np.testing.assert_array_equal(d.next_obs[seen][:-1][cont], obs[1:][cont])
-    assert not np.array_equal(act, np.asarray(state.buffer.data.action[: act.shape[0]]))
+    for c in range(2, 4):  # learning: the actor moves every iteration
+        actor, rows_before = state.agent.actor, int(state.probe.buffer.rows)
+        state, _, _ = jax.jit(trainer.chunk)(state, np.int32(c))
+        cap = state.probe.buffer.data.reward.shape[0] - 1
+        first = jax.tree_util.tree_map(lambda x: np.asarray(x)[rows_before % cap],
+                                       state.probe.buffer.data)
+        np.testing.assert_allclose(first.action, networks.actor_apply(actor, first.obs),
+                                   rtol=1e-6, atol=1e-6)
+        assert not np.allclose(first.action,
+                               networks.actor_apply(state.agent.actor_target, first.obs))
+
+
+def test_greedy_envs_restart_from_the_training_envs_reset_pool():
+    """reset_pool=P: the greedy envs keep no pool of their own; a finished greedy
+    episode restarts from one of the training envs' P reset states."""
+    cfg = resolve({**POINT, "beta_envs": 2, "reset_pool": 4, "warmup_steps": 200,
+                   "total_steps": 400, "eval_every": 200})
+    trainer = make_train(cfg)
+    state = trainer.init(jax.random.PRNGKey(1))
+    assert state.probe.env.pool is None and state.env.pool is not None
+    state, _, _ = jax.jit(trainer.chunk)(state, np.int32(0))
+    d, rows = ordered(state.probe.buffer)
+    pool_obs = np.asarray(state.env.pool[1])
+    ends = np.argwhere((d.done > 0) & (rows >= 0)[:, None])
+    assert len(ends) >= 2
+    for t, e in ends:
+        if t + 1 < len(rows):
+            assert np.any(np.all(np.isclose(pool_obs, d.obs[t + 1, e]), axis=-1))
 
 
 def plain_g(agent, buf, last_row, gamma, bootstrap=False):
@@ -128,6 +156,8 @@ def test_beta_updates_read_the_greedy_envs_oracle(returns):
                                                "beta_pairs=greedy"),
     ({"beta_pairs": "exploring"}, "beta_pairs='exploring': allowed: replay, greedy"),
     ({"beta_envs": 0}, "beta_envs=0: must be positive"),
+    ({"algo": "btd3,td3", "beta": 0.0, "beta_lr": 0.0},
+     "beta_pairs=greedy with a fixed beta (algo=btd3,td3, beta_lr=0)"),
 ])
 def test_greedy_refusals(over, needle):
     with pytest.raises(ConfigError, match=needle.replace("(", r"\(").replace(")", r"\)")):
@@ -140,6 +170,7 @@ def test_greedy_window_and_groups():
     fixed); bdqn on cartpole takes it."""
     cfg = resolve({**POINT, "num_envs": 8, "beta_envs": 2, "buffer_size": 100})
     assert cfg.beta_pair_envs == 2 and cfg.beta_window_rows == 25 + 100 + 100
+    assert resolve({**POINT, "num_envs": 8}).beta_envs == 8  # default: as many as train
     assert [c.algo for c in resolve_group({**POINT, "algo": "btd3,td3"})] == ["btd3", "td3"]
     assert resolve({"env": "cartpole", "algo": "bdqn", "beta_pairs": "greedy"}).beta_envs == 1
 
@@ -166,3 +197,14 @@ def test_cli_greedy_run_group_and_resume(tmp_path):
     assert td3["final_beta"] == [0.0, 0.0] and btd3["final_beta"] != [0.5, 0.5]
     rec = logio.read_json(straight / "btd3" / "config.json")
     assert rec["beta_pairs"] == "greedy" and rec["beta_envs"] == 2
+
+
+def test_greedy_ring_counts_in_the_memory_estimate():
+    from jbtd3 import envs
+    from jbtd3.run import replay_bytes_per_seed
+
+    env = envs.make_env("point")
+    base = resolve({"env": "point", "buffer_size": 20_000})
+    cfg = resolve({**POINT, "beta_envs": 3})
+    ring = cfg.beta_window_rows * 3 * (2 * env.obs_size + env.action_size + 3) * 4
+    assert replay_bytes_per_seed(cfg, env) == replay_bytes_per_seed(base, env) + ring
