@@ -611,7 +611,7 @@ def validate(cfg: Config) -> None:
                           "state is not defined here; use observed")
     if cfg.beta_pairs == "greedy" and cfg.algo == "sac":
         raise ConfigError("beta_pairs=greedy with algo=sac: its critics estimate the soft "
-                          "values of the stochastic policy, not of tanh(mean); use observed")
+                          "values of the stochastic policy, not of tanh(mean); use replay")
     if cfg.beta_step not in ("literal", "normalized"):
         raise ConfigError(f"beta_step={cfg.beta_step!r}: allowed: literal, normalized")
     if cfg.devices != "auto" and not (cfg.devices.isdigit() and int(cfg.devices) > 0):
