@@ -29,18 +29,17 @@ def fail(msg: str) -> int:
 
 
 def replay_bytes_per_seed(cfg, env) -> int:
-    floats_per_transition = 2 * env.obs_size + env.action_size + 3
+    plain = 2 * env.obs_size + env.action_size + 3  # floats of a transition without sim state
+    floats_per_transition = plain
     if cfg.store_sim_state:
         import jax
 
         state = jax.eval_shape(env.reset, jax.random.PRNGKey(0))[0]
         floats_per_transition += jax.eval_shape(env.sim_state, state).shape[-1]
-    rows = cfg.buffer_rows * cfg.num_envs
+    floats = cfg.buffer_rows * cfg.num_envs * floats_per_transition
     if cfg.beta_pairs == "greedy":  # the greedy envs' ring (train.Probe), no sim state
-        rows_greedy = cfg.beta_window_rows * cfg.beta_envs
-        return (rows * floats_per_transition
-                + rows_greedy * (2 * env.obs_size + env.action_size + 3)) * 4
-    return rows * floats_per_transition * 4
+        floats += cfg.beta_window_rows * cfg.beta_envs * plain
+    return floats * 4
 
 
 def device_memory_limit():

@@ -104,26 +104,28 @@ def make_train(cfg, env: envs_lib.Env | None = None, init: Callable | None = Non
     keep_bonus = learn_beta and cfg.algo == "sac"
     greedy = cfg.beta_pairs == "greedy"
 
+    def example_row(carry: envs_lib.EnvCarry, sim=None, bonus=False) -> Transition:
+        """A row of zeros shaped as the transitions of `carry`'s envs (the
+        buffers' storage template)."""
+        n = carry.obs.shape[0]
+        zeros = jnp.zeros((n,), jnp.float32)
+        return Transition(carry.obs, jnp.zeros((n, env.action_size)), zeros, carry.obs,
+                          zeros, zeros, sim, zeros if bonus else None)
+
     def probe_init(key) -> Probe:
         # (no reset pool of its own: with reset_pool, finished greedy episodes
         # restart from the training envs' pool, probe_step)
         carry = envs_lib.vector_reset(env, key, cfg.beta_envs)
-        zeros = jnp.zeros((cfg.beta_envs,), jnp.float32)
-        row = Transition(carry.obs, jnp.zeros((cfg.beta_envs, env.action_size)), zeros,
-                         carry.obs, zeros, zeros)
-        return Probe(carry, replay.init(row, cfg.beta_window_rows))
+        return Probe(carry, replay.init(example_row(carry), cfg.beta_window_rows))
 
     def fresh(key) -> TrainState:
         k_agent, k_env, k_probe, k_key = start_keys(key)
         agent = algo.init(k_agent, env.obs_size, env.action_size, cfg, env.grid)
         env_carry = envs_lib.vector_reset(env, k_env, n_env, cfg.reset_pool)
-        zeros = jnp.zeros((n_env,), jnp.float32)
         sim = jax.vmap(env.sim_state)(env_carry.state) if cfg.store_sim_state else None
-        row = Transition(env_carry.obs, jnp.zeros((n_env, env.action_size)), zeros,
-                         env_carry.obs, zeros, zeros, sim, zeros if keep_bonus else None)
         return TrainState(
             agent=agent,
-            buffer=replay.init(row, cfg.buffer_rows),
+            buffer=replay.init(example_row(env_carry, sim, keep_bonus), cfg.buffer_rows),
             env=env_carry,
             eval=ev.slots_init(agent.actor, cfg.eval_slots, cfg.eval_episodes,
                                jax.tree_util.tree_map(lambda x: x[0], env_carry.state),
@@ -153,7 +155,7 @@ def make_train(cfg, env: envs_lib.Env | None = None, init: Callable | None = Non
     def probe_step(probe: Probe, action, stepped, key, drain, pool) -> Probe:
         carry, tr, _ = envs_lib.auto_reset(env, cfg.episode_length,
                                            probe.env._replace(pool=pool), action, stepped, key)
-        return Probe(keep_unless(drain, probe.env, carry._replace(pool=None)),
+        return Probe(keep_unless(drain, probe.env, carry),  # (pool: the probe's None)
                      replay.add(probe.buffer, tr, skip=drain))
 
     def collect(state: TrainState, key, warm, drain):
