@@ -30,7 +30,6 @@ mean over seeds, per env).
 
 from __future__ import annotations
 
-import json
 import subprocess
 import sys
 from pathlib import Path
@@ -114,7 +113,7 @@ def table(out: Path, envs, algos, reps: int = 10_000, seed: int = 0) -> tuple[st
     and of the final returns with 95% bootstrap intervals; then
     P(BTD3 > baseline) per env and over all envs (seeds resampled within each env
     and algorithm), of the final and of the max returns (jbtd3.stats)."""
-    from jbtd3 import logio, stats
+    from jbtd3 import stats
 
     cells = {}
     for env in envs:
@@ -317,7 +316,7 @@ def main(argv=None) -> int:
     md, data = table(out, envs, algos)
     out.mkdir(parents=True, exist_ok=True)
     (out / "table1.md").write_text(md)
-    (out / "table1.json").write_text(json.dumps(data, indent=1) + "\n")
+    (out / "table1.json").write_text(logio.dumps(data, indent=1) + "\n")
     figures(out, envs, algos)
     print(md)
     if failed:

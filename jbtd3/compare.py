@@ -16,7 +16,6 @@ envs, no evaluation) gets one line on stderr and exit status 2.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 from pathlib import Path
@@ -124,16 +123,6 @@ def text(rec: dict) -> str:
     return "\n".join(lines)
 
 
-def _jsonable(x):
-    if isinstance(x, dict):
-        return {k: _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    return x
-
-
 class _Parser(argparse.ArgumentParser):
     def error(self, message):
         raise CompareError(message)
@@ -161,7 +150,7 @@ def main(argv: list[str] | None = None) -> int:
         msg = " ".join(str(e).split()) or type(e).__name__
         print(f"jbtd3.compare: error: {msg}", file=sys.stderr)
         return 2
-    print(json.dumps(_jsonable(rec), indent=1, allow_nan=False) if args.json else text(rec))
+    print(logio.dumps(rec, indent=1) if args.json else text(rec))
     return 0
 
 

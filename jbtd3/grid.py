@@ -10,7 +10,6 @@ beta are the same program with different data: the grid is one wider vmap axis.
 
 from __future__ import annotations
 
-import json
 import sys
 import time
 from pathlib import Path
@@ -195,7 +194,7 @@ def save(out: Path, env: str, records: dict, title: str, cmd: str, lines: list[s
     and the figure from every record so far, so a run cut short keeps what it
     finished. Records need members, env_steps and wall_s. Returns the summary."""
     (out / env).mkdir(parents=True, exist_ok=True)
-    (out / env / "results.json").write_text(json.dumps(records[env], indent=1) + "\n")
+    (out / env / "results.json").write_text(logio.dumps(records[env], indent=1) + "\n")
     head = ", ".join(f"{e}: {r['members']} members, {r['env_steps']:,} steps, "
                      f"{r['wall_s']:.0f} s" for e, r in records.items())
     text = f"{title} on {device_kind()} ({head}); `{cmd}`\n\n" + "\n".join(lines) + "\n"

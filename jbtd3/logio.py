@@ -18,7 +18,8 @@ the experiments use:
                   back as NaN)
   eval curves     the metrics rows by env step: eval_table (pure), read_evals,
                   read_curves
-  summary.json    write_summary / read_summary
+  summary.json    write_summary / read_summary (strict JSON as well: a seed's
+                  non-finite return is written null and read back as NaN)
   checkpoint/     save_checkpoint / load_checkpoint (the whole state),
                   load_checkpoint_part (one subtree as host arrays, e.g. the actor),
                   load_actors (a run's or a group algorithm's actors)
@@ -42,6 +43,10 @@ import numpy as np
 CONFIG, SUMMARY, CHECKPOINT = "config.json", "summary.json", "checkpoint"
 METRICS_GLOB = "metrics*.jsonl"
 
+# One NaN object, as json's own for a bare NaN: rows read twice compare equal
+# (Python's == on containers takes the same object as equal, NaN or not).
+_NAN = float("nan")
+
 
 class RunFolderError(ValueError):
     """A run folder's file is missing, unreadable or does not fit (one line)."""
@@ -54,16 +59,28 @@ def folder_taken(path: Path) -> bool:
 
 def write_json(path: Path, obj) -> None:
     tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=2, default=_plain) + "\n")
+    tmp.write_text(dumps(obj) + "\n")
     os.replace(tmp, path)
 
 
-def _plain(x):
-    if isinstance(x, (np.floating, np.integer, np.bool_)):
-        return x.item()
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    raise TypeError(type(x))
+def dumps(obj, indent: int | None = 2) -> str:
+    """obj as strict JSON text (what every JSON file of the project is): JSON has no
+    NaN or infinity, so they are written null (see strict)."""
+    return json.dumps(strict(obj), indent=indent, allow_nan=False)
+
+
+def strict(obj):
+    """obj with numpy scalars and arrays as Python numbers and lists, and NaN and
+    infinities as None (null: diverged, or not measured)."""
+    if isinstance(obj, dict):
+        return {k: strict(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [strict(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return strict(obj.tolist())
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    return None if isinstance(obj, float) and not np.isfinite(obj) else obj
 
 
 def config_record(cfg) -> dict:
@@ -100,8 +117,11 @@ def has_summary(folder) -> bool:
 
 
 def read_summary(folder) -> dict:
-    """<folder>/summary.json as written by write_summary."""
-    return _read_object(Path(folder) / SUMMARY, "no summary (the run has not ended)")
+    """<folder>/summary.json as written by write_summary, a null read back as NaN
+    (every null a summary holds is a non-finite number, at the top or in a list)."""
+    obj = _read_object(Path(folder) / SUMMARY, "no summary (the run has not ended)")
+    return {k: [_NAN if x is None else x for x in v] if isinstance(v, list)
+            else _NAN if v is None else v for k, v in obj.items()}
 
 
 def _read_object(path: Path, missing: str) -> dict:
@@ -147,8 +167,7 @@ class MetricsWriter:
             if (row["seed"], row["env_step"]) in self.seen:
                 continue
             self.seen.add((row["seed"], row["env_step"]))
-            self.file.write(json.dumps({k: _finite_or_none(v) for k, v in row.items()},
-                                       allow_nan=False) + "\n")
+            self.file.write(dumps(row, indent=None) + "\n")
             if self.tb is not None:
                 for k, v in scalars([row]).items():
                     self.tb.add_scalar(k, v, row["env_step"])
@@ -160,13 +179,6 @@ class MetricsWriter:
         self.file.close()
         if self.tb is not None:
             self.tb.close()
-
-
-def _finite_or_none(v):
-    """A metrics value as strict JSON: numpy scalars as Python numbers, NaN and
-    infinities as None (null: diverged, or not measured this chunk)."""
-    v = v.item() if isinstance(v, np.generic) else v
-    return None if isinstance(v, float) and not np.isfinite(v) else v
 
 
 def scalars(rows: list[dict]) -> dict[str, float]:
@@ -383,11 +395,6 @@ def read_metrics_file(path) -> list[dict]:
     except OSError as e:
         raise RunFolderError(f"{str(path)!r}: unreadable ({e})") from None
     return parse_metrics(data, path)
-
-
-# One NaN object, as json's own for a bare NaN: rows read twice compare equal
-# (Python's == on containers takes the same object as equal, NaN or not).
-_NAN = float("nan")
 
 
 def parse_metrics(data: bytes, path) -> list[dict]:

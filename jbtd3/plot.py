@@ -10,8 +10,6 @@ average of width N to the return curves (mean and std), like the paper's Fig. 3.
 from __future__ import annotations
 
 import argparse
-import json
-import math
 import sys
 import warnings
 from pathlib import Path
@@ -111,10 +109,6 @@ def curves(runs: list[dict], n: int = 1) -> list[dict]:
     return out
 
 
-def _jsonable(a) -> list:
-    return [None if not math.isfinite(v) else v for v in np.asarray(a, dtype=float).tolist()]
-
-
 def draw(data: list[dict], out: Path, n: int) -> list[Path]:
     import matplotlib
 
@@ -141,9 +135,9 @@ def draw(data: list[dict], out: Path, n: int) -> list[Path]:
     record = {"smooth": n, "runs": [
         {"label": d["label"], "folder": d["folder"], "seeds": d["seeds"],
          "steps": np.asarray(d["steps"]).tolist(),
-         **{k: {"mean": _jsonable(m), "std": _jsonable(s)} for k, (m, s) in d["stats"].items()}}
+         **{k: {"mean": m, "std": s} for k, (m, s) in d["stats"].items()}}
         for d in data]}
-    (out / "plot_data.json").write_text(json.dumps(record, indent=1) + "\n")
+    (out / "plot_data.json").write_text(logio.dumps(record, indent=1) + "\n")
     return written + [out / "plot_data.json"]
 
 

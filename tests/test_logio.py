@@ -1,6 +1,7 @@
 """logio's readers and writers of a run folder (the checkpoint ones: test_checkpoint.py)."""
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -67,6 +68,33 @@ def test_config_and_summary_round_trip(tmp_path):
     assert config.from_record(rec) == cfg
     logio.write_summary(tmp_path, {"table1_mean": np.float32(1.5), "per_seed_max": np.ones(2)})
     assert logio.read_summary(tmp_path) == {"table1_mean": 1.5, "per_seed_max": [1.0, 1.0]}
+
+
+def _no_constants(name):
+    raise ValueError(f"{name} is not strict JSON")
+
+
+def test_summary_is_strict_json_and_reads_back_nan(tmp_path):
+    nan, inf = float("nan"), np.float32("inf")
+    logio.write_summary(tmp_path, {
+        "table1_mean": nan, "per_seed_max": np.array([1.0, nan, -inf]),
+        "final_beta": [np.float32(0.5), np.nan], "non_finite_seeds": {"1": 2000},
+        "env": "point", "complete": True})
+    text = (tmp_path / "summary.json").read_text()
+    raw = json.loads(text, parse_constant=_no_constants)  # no bare NaN / Infinity
+    assert raw["per_seed_max"] == [1.0, None, None] and raw["table1_mean"] is None
+    back = logio.read_summary(tmp_path)
+    assert math.isnan(back["table1_mean"])
+    assert back["per_seed_max"][0] == 1.0 and all(map(math.isnan, back["per_seed_max"][1:]))
+    assert back["final_beta"][0] == 0.5 and math.isnan(back["final_beta"][1])
+    assert back["non_finite_seeds"] == {"1": 2000} and back["env"] == "point"
+    assert back["complete"] is True
+
+
+def test_dumps_is_strict_in_nested_records():
+    rec = {"a": [{"m": np.array([np.nan, 2.0])}], "b": (np.int64(3), float("-inf"))}
+    assert json.loads(logio.dumps(rec, indent=None), parse_constant=_no_constants) == {
+        "a": [{"m": [None, 2.0]}], "b": [3, None]}
 
 
 @pytest.mark.parametrize("case,needle", [

@@ -74,6 +74,10 @@ def seed_finite(tree, s):
                if jnp.issubdtype(x.dtype, jnp.floating))
 
 
+def float_constant(name):
+    raise AssertionError(f"summary.json holds a bare {name}: not strict JSON")
+
+
 @pytest.mark.parametrize("when,call,ckpt_every,seeds", [
     ("before", 3, 1, 3),   # losses of chunk 3 go NaN; checkpoints after every evaluation
     ("after", 2, 1, 2),    # chunk 2 ends with NaN parameters but finite losses
@@ -121,7 +125,10 @@ def test_one_seed_goes_nan(tmp_path, monkeypatch, capsys, when, call, ckpt_every
     assert not math.isfinite(failed["critic_loss"])
 
     # summary: the failure recorded, the Table 1 statistic over the finite seeds
-    summary = json.loads((out / "summary.json").read_text())
+    raw = json.loads((out / "summary.json").read_text(), parse_constant=float_constant)
+    assert raw["per_seed_final"][bad] is None  # strict JSON: the NaN is written null
+    summary = logio.read_summary(out)
+    assert math.isnan(summary["per_seed_final"][bad]) and math.isnan(summary["final_mean"])
     assert summary["non_finite_seeds"] == {str(bad): bad_step}
     good = [s for s in range(seeds) if s != bad]
     best = [max(r["eval_return"] for r in rows if r["seed"] == s) for s in good]
