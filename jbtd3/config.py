@@ -510,12 +510,20 @@ def resolve_group(overrides: dict | None = None) -> list[Config]:
     names = str(overrides.get("algo", Config.algo)).split(",")
     if len(names) == 1:
         cfgs = [resolve(overrides)]
-        _greedy_needs_learned_beta(cfgs)
-        return cfgs
-    if "" in names or len(set(names)) != len(names):
-        raise ConfigError(f"algo={overrides['algo']!r}: expected distinct algorithms, "
-                          "comma-separated (e.g. algo=btd3,td3)")
-    cfgs = [resolve({**overrides, "algo": a}) for a in names]
+    else:
+        if "" in names or len(set(names)) != len(names):
+            raise ConfigError(f"algo={overrides['algo']!r}: expected distinct algorithms, "
+                              "comma-separated (e.g. algo=btd3,td3)")
+        cfgs = [resolve({**overrides, "algo": a}) for a in names]
+        _one_code_path(cfgs, overrides["algo"])
+    if cfgs[0].beta_pairs == "greedy" and all(c.beta_lr == 0 for c in cfgs):
+        raise ConfigError(f"beta_pairs=greedy with a fixed beta (algo={','.join(names)}, "
+                          "beta_lr=0): nothing would read the greedy envs' episodes")
+    return cfgs
+
+
+def _one_code_path(cfgs: list[Config], algos: str) -> None:
+    """Raises ConfigError unless the algorithms' configs differ only in GROUP_FREE."""
     first = dataclasses.asdict(cfgs[0])
 
     def family(algo):  # update.algorithm's code paths
@@ -524,7 +532,7 @@ def resolve_group(overrides: dict | None = None) -> list[Config]:
     for cfg in cfgs[1:]:
         if family(cfg.algo) != family(cfgs[0].algo):
             raise ConfigError(
-                f"algo={overrides['algo']}: {cfgs[0].algo} and {cfg.algo} cannot share one "
+                f"algo={algos}: {cfgs[0].algo} and {cfg.algo} cannot share one "
                 f"program: different agents ({family(cfgs[0].algo)} and {family(cfg.algo)} "
                 "families); only algorithms of one code path (e.g. btd3,td3) run together")
         other = dataclasses.asdict(cfg)
@@ -532,18 +540,9 @@ def resolve_group(overrides: dict | None = None) -> list[Config]:
         if diff:
             shown = ", ".join(f"{k} ({first[k]!r} vs {other[k]!r})" for k in diff[:3])
             raise ConfigError(
-                f"algo={overrides['algo']}: {cfgs[0].algo} and {cfg.algo} cannot share one "
+                f"algo={algos}: {cfgs[0].algo} and {cfg.algo} cannot share one "
                 f"program: they differ in {shown}; only algorithms of one code path "
                 "(e.g. btd3,td3) run together")
-    _greedy_needs_learned_beta(cfgs)
-    return cfgs
-
-
-def _greedy_needs_learned_beta(cfgs: list[Config]) -> None:
-    if cfgs[0].beta_pairs == "greedy" and all(c.beta_lr == 0 for c in cfgs):
-        algos = ",".join(c.algo for c in cfgs)
-        raise ConfigError(f"beta_pairs=greedy with a fixed beta (algo={algos}, "
-                          "beta_lr=0): nothing would read the greedy envs' episodes")
 
 
 def program_config(cfgs: list[Config]) -> Config:

@@ -328,6 +328,13 @@ def load_checkpoint(folder: Path, like_state, name: str = CHECKPOINT) -> tuple[o
 
     progress = _read_object(folder / name / "progress.json",
                             "no progress.json (an incomplete or damaged checkpoint)")
+    # the metrics rows of evaluations not yet written: strict JSON too, null read as NaN
+    try:
+        progress["pending"] = {k: [_row_from_json(r) for r in rows]
+                               for k, rows in progress.get("pending", {}).items()}
+    except (AttributeError, TypeError):
+        raise RunFolderError(f"{folder / name / 'progress.json'}: its pending evaluations "
+                             "are not rows (a damaged checkpoint)") from None
     like = _storable(like_state)
     abstract = jax.tree_util.tree_map(ocp.utils.to_shape_dtype_struct, like)
     checkpointer = ocp.StandardCheckpointer()
@@ -413,8 +420,13 @@ def parse_metrics(data: bytes, path) -> list[dict]:
             raise RunFolderError(f"{str(path)!r} line {i + 1} is not JSON") from None
         if not isinstance(row, dict) or "seed" not in row or "env_step" not in row:
             raise RunFolderError(f"{str(path)!r}: a row lacks seed or env_step")
-        rows.append({k: _NAN if v is None else v for k, v in row.items()})
+        rows.append(_row_from_json(row))
     return rows
+
+
+def _row_from_json(row: dict) -> dict:
+    """A metrics row as read back: the nulls strict JSON wrote for NaN are NaN."""
+    return {k: _NAN if v is None else v for k, v in row.items()}
 
 
 class Evals(NamedTuple):
