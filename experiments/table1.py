@@ -270,20 +270,26 @@ def check(envs, algos, together: str, extra: list[str]) -> None:
     for key in ("env", "algo", "out", "resume"):
         if key in overrides:
             raise config.ConfigError(f"{key}= is set by table1.py (use --envs, --algos, --out)")
-    for env in envs:
-        for algo in algos:  # as jbtd3.run would resolve the cell (refusals of a whole run too)
+    group = [a for a in together.split(",") if a in algos] if together != "auto" else []
+    for env in envs:  # as jbtd3.run would resolve each cell (refusals of a whole run too)
+        for algo in algos + ([",".join(group)] if len(group) > 1 else []):
             config.resolve_group({**overrides, "env": env, "algo": algo})
 
 
 def main(argv=None) -> int:
-    p = logio.OneLineParser()
-    p.add_argument("--envs", default=",".join(ENVS))
-    p.add_argument("--algos", default=",".join(ALGOS))
-    p.add_argument("--out", default="experiments/results/table1")
+    p = logio.OneLineParser(
+        description="Table 1 (and figures 2, 3) from one jbtd3.run per cell; any other "
+                    "argument key=value goes to every cell's jbtd3.run (e.g. seeds=5 "
+                    "num_envs=16; python -m jbtd3.run --help lists the keys).")
+    p.add_argument("--envs", default=",".join(ENVS), help="comma-separated envs")
+    p.add_argument("--algos", default=",".join(ALGOS), help="comma-separated algorithms")
+    p.add_argument("--out", default="experiments/results/table1",
+                   help="the folder of the cells, table1.md/json and the figures")
     p.add_argument("--together", default="auto",
                    help="algorithms run as one program per env ('' for none; auto: "
                         "btd3,td3 on a GPU or TPU, none on a CPU)")
-    p.add_argument("--aggregate-only", action="store_true")
+    p.add_argument("--aggregate-only", action="store_true",
+                   help="run nothing: rebuild the table and figures from the cells there")
     args, extra = p.parse_known_args(argv)
     envs, algos, out = args.envs.split(","), args.algos.split(","), Path(args.out)
     try:
@@ -295,6 +301,12 @@ def main(argv=None) -> int:
                                        for e in envs for a in algos):
         print(f"table1.py: error: --aggregate-only: no cells of these envs and algorithms "
               f"under {out}", file=sys.stderr)
+        return 2
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        print(f"table1.py: error: --out {str(out)!r}: not a folder that can be made "
+              f"({e.strerror or e})", file=sys.stderr)
         return 2
     failed = []
     if not args.aggregate_only:
@@ -313,8 +325,11 @@ def main(argv=None) -> int:
         for env, name, algo in cells:
             if run_cell(out / name, env, algo, extra) != 0:
                 failed.append(name)
-    md, data = table(out, envs, algos)
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        md, data = table(out, envs, algos)
+    except logio.RunFolderError as e:  # a cell's summary.json damaged
+        print(f"table1.py: error: {e}", file=sys.stderr)
+        return 2
     (out / "table1.md").write_text(md)
     (out / "table1.json").write_text(logio.dumps(data, indent=1) + "\n")
     figures(out, envs, algos)

@@ -24,6 +24,7 @@ import numpy as np
 
 from jbtd3 import logio, stats
 
+MAX_REPS = 1_000_000
 USAGE = "python -m jbtd3.compare RUN_A RUN_B [--json] [--reps N] [--seed S]"
 
 
@@ -139,8 +140,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0, help="PRNG seed of the bootstrap")
     try:
         args = p.parse_args(argv)
-        if args.reps < 10:
-            raise CompareError(f"--reps {args.reps}: must be at least 10")
+        if not 10 <= args.reps <= MAX_REPS:
+            raise CompareError(f"--reps {args.reps}: must be from 10 to {MAX_REPS:,} (the "
+                               "resamples are held in memory at once)")
         if args.seed < 0:
             raise CompareError(f"--seed {args.seed}: must be >= 0")
         rec = compare(load(args.run_a), load(args.run_b), args.reps, args.seed)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import re
 import typing
 from dataclasses import dataclass, field
 
@@ -391,6 +392,7 @@ _FIELDS = {f.name: f for f in dataclasses.fields(Config)}
 _HINTS = typing.get_type_hints(Config)
 # Checked in this order: a key whose default comes from another (beta_update_every
 # from episode_length) comes after it, so the error names the key that was given.
+INT_MAX = 2**31 - 1
 _POSITIVE = ("seeds", "total_steps", "num_envs", "batch_size", "buffer_size", "train_frequency",
              "policy_delay", "episode_length", "beta_update_every", "beta_check_every",
              "beta_envs", "eval_every", "eval_episodes", "alpha", "target_every")
@@ -414,10 +416,12 @@ def _convert(name: str, text: str):
             return int(value)
         if kind is float:
             return float(text)
-        if typing.get_origin(kind) is tuple:
-            return tuple(int(x) for x in text.replace("-", ",").split(",") if x)
+        if typing.get_origin(kind) is tuple:  # 400,300 or 400-300
+            if not re.fullmatch(r"\d+([,-]\d+)*", text.replace(" ", "")):
+                raise ValueError
+            return tuple(int(x) for x in re.split("[,-]", text.replace(" ", "")))
         return text
-    except ValueError:
+    except (ValueError, OverflowError):  # OverflowError: int(inf), e.g. seeds=1e400
         tname = ("layer sizes, e.g. 400,300" if typing.get_origin(kind) is tuple
                  else getattr(kind, "__name__", str(kind)))
         raise ConfigError(f"{name}={text!r}: expected {tname}") from None
@@ -457,13 +461,9 @@ def parse_overrides(args: list[str]) -> dict:
     return out
 
 
-def resolve(overrides: dict | None = None) -> Config:
-    """Build a full Config from overrides, applying presets; validate it."""
-    overrides = dict(overrides or {})
-    env = overrides.get("env", Config.env)
+def _known(env, algo) -> None:
     if env not in ENVS:
         raise ConfigError(f"env={env!r}: unknown; allowed: {', '.join(ENVS)}")
-    algo = overrides.get("algo", Config.algo)
     if algo not in ALGOS:
         raise ConfigError(f"algo={algo!r}: unknown; allowed: {', '.join(ALGOS)}")
     if (env in DISCRETE_ENVS) != (algo in DISCRETE_ALGOS):
@@ -471,6 +471,14 @@ def resolve(overrides: dict | None = None) -> Config:
                          else ("continuous", CONTINUOUS_ALGOS))
         raise ConfigError(f"algo={algo!r} does not fit env={env!r} ({kind} actions); "
                           f"allowed: {', '.join(allowed)}")
+
+
+def resolve(overrides: dict | None = None) -> Config:
+    """Build a full Config from overrides, applying presets; validate it."""
+    overrides = dict(overrides or {})
+    env = overrides.get("env", Config.env)
+    algo = overrides.get("algo", Config.algo)
+    _known(env, algo)
     values = dict(ENV_PRESETS.get(env, {}))
     if algo == "sac":  # its authors' Adam 3e-4 on every env (humanoid's 1e-4 is TD3's)
         values.pop("lr", None)
@@ -553,26 +561,39 @@ def program_config(cfgs: list[Config]) -> Config:
 
 
 def from_record(rec: dict, overrides: dict | None = None) -> Config:
-    """The Config of a run folder's config.json, with resume-time overrides."""
+    """The Config of a run folder's config.json, with resume-time overrides;
+    ConfigError if the record is not a valid run's (a damaged file)."""
     values = {k: v for k, v in rec.items() if k in _FIELDS}
-    values["hidden"] = tuple(values["hidden"])
-    values.setdefault("conv", 0)  # runs written before these keys existed
-    values.setdefault("optimizer", "adam")
-    values.setdefault("beta_envs", values.get("num_envs", Config.num_envs))
-    values["time_limit"] = 0.0  # a limit applies to the session that set it
-    cfg = Config(**{**values, **(overrides or {})})
-    validate(cfg)
+    try:
+        values["hidden"] = tuple(values["hidden"])
+        values.setdefault("conv", 0)  # runs written before these keys existed
+        values.setdefault("optimizer", "adam")
+        values.setdefault("beta_envs", values.get("num_envs", Config.num_envs))
+        values["time_limit"] = 0.0  # a limit applies to the session that set it
+        cfg = Config(**{**values, **(overrides or {})})
+        validate(cfg)
+    except ConfigError:
+        raise
+    except (KeyError, TypeError, ValueError) as e:  # a key missing, a value of another type
+        raise ConfigError(f"not a run's config ({type(e).__name__}: {e})") from None
     return cfg
 
 
 def validate(cfg: Config) -> None:
+    _known(cfg.env, cfg.algo)  # (a config.json may name anything)
     for f in dataclasses.fields(cfg):
         value = getattr(cfg, f.name)
         if isinstance(value, float) and not math.isfinite(value):
             raise ConfigError(f"{f.name}={value}: must be a finite number")
+    for f in dataclasses.fields(cfg):  # counts index int32 arrays and step counters
+        value = getattr(cfg, f.name)
+        if type(value) is int and abs(value) > INT_MAX:
+            raise ConfigError(f"{f.name}={value}: too large (at most {INT_MAX:,})")
     for name in _POSITIVE:
         if getattr(cfg, name) <= 0:
             raise ConfigError(f"{name}={getattr(cfg, name)}: must be positive")
+    if cfg.eps_decay_steps is not None and cfg.eps_decay_steps <= 0:
+        raise ConfigError(f"eps_decay_steps={cfg.eps_decay_steps}: must be positive")
     for name in _NONNEG:
         if getattr(cfg, name) < 0:
             raise ConfigError(f"{name}={getattr(cfg, name)}: must be >= 0")
@@ -619,7 +640,8 @@ def validate(cfg: Config) -> None:
         raise ConfigError(f"physics={cfg.physics!r}: allowed: fast, accurate")
     if cfg.progress not in ("auto", "bar", "lines", "off"):
         raise ConfigError(f"progress={cfg.progress!r}: allowed: auto, bar, lines, off")
-    if cfg.compile_cache.lower() in ("", "none", "no", "false", "0"):
+    if cfg.compile_cache.lower() in ("", "none", "no", "false", "0") or (
+            cfg.compile_cache.lower() == "off" and cfg.compile_cache != "off"):
         raise ConfigError(f"compile_cache={cfg.compile_cache!r}: write compile_cache=off for no "
                           "cache, or a path (e.g. ./none) for a folder of that name")
     if cfg.batch_size > cfg.buffer_size:

@@ -31,8 +31,10 @@ def parse(argv, description: str, default_out: str, **extra):
     discrete env; beta,
     beta_lr and beta_step come from the settings), or a non-empty --out
     without --force (results already written are never mixed with new ones)."""
-    p = logio.OneLineParser(description=description)
-    p.add_argument("--out", default=default_out)
+    p = logio.OneLineParser(
+        description=description, epilog="Any other argument key=value goes to every run "
+        "(e.g. seeds=5 total_steps=100000; python -m jbtd3.run --help lists the keys).")
+    p.add_argument("--out", default=default_out, help="the results' folder")
     p.add_argument("--envs", default="", help="comma list; default: env= or hopper")
     p.add_argument("--force", action="store_true", help="write into a non-empty --out")
     for name, (kind, default, text) in extra.items():
@@ -54,7 +56,9 @@ def parse(argv, description: str, default_out: str, **extra):
     except config.ConfigError as e:
         fail(str(e))
     out = Path(args.out)
-    if out.exists() and (not out.is_dir() or any(out.iterdir())) and not args.force:
+    if out.exists() and not out.is_dir():
+        fail(f"--out {str(out)!r} is a file, not a folder")
+    if out.exists() and any(out.iterdir()) and not args.force:
         fail(f"{out} exists and is not empty (use --force to write into it)")
     spec = next(iter(cfgs.values())).compile_cache
     try:  # the programs of a rerun load from JAX's compilation cache (Config.compile_cache)
@@ -64,6 +68,10 @@ def parse(argv, description: str, default_out: str, **extra):
             fail(f"compile_cache={spec!r}: cannot make its folder ({e.strerror or e})")
         print(f"{p.prog}: note: no compilation cache ({e.filename}: {e.strerror or e})",
               file=sys.stderr)
+    try:  # made now, so a path that cannot hold results fails before any training
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        fail(f"--out {str(out)!r}: cannot make the folder ({e.strerror or e})")
     args.overrides = over
     return args, cfgs
 

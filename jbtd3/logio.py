@@ -57,6 +57,11 @@ def folder_taken(path: Path) -> bool:
     return path.exists() and (not path.is_dir() or any(path.iterdir()))
 
 
+def first_line(e: BaseException) -> str:
+    """An exception's message cut to its first line (for a one-line error)."""
+    return (str(e).strip().splitlines() or [type(e).__name__])[0]
+
+
 def write_json(path: Path, obj) -> None:
     tmp = path.with_suffix(path.suffix + ".tmp")
     tmp.write_text(dumps(obj) + "\n")
@@ -126,7 +131,8 @@ def read_summary(folder) -> dict:
 
 def _read_object(path: Path, missing: str) -> dict:
     if not path.parent.is_dir():
-        raise RunFolderError(f"{str(path.parent)!r}: not a run folder (no such folder)")
+        what = "a file, not a folder" if path.parent.exists() else "no such folder"
+        raise RunFolderError(f"{str(path.parent)!r}: not a run folder ({what})")
     if not path.is_file():
         raise RunFolderError(f"{str(path.parent)!r}: {missing} (no {path.name})")
     try:
@@ -327,11 +333,12 @@ def load_checkpoint(folder: Path, like_state, name: str = CHECKPOINT) -> tuple[o
     import orbax.checkpoint as ocp
 
     progress = _read_object(folder / name / "progress.json",
-                            "no progress.json (an incomplete or damaged checkpoint)")
+                            "an incomplete or damaged checkpoint")
     # the metrics rows of evaluations not yet written: strict JSON too, null read as NaN
     try:
-        progress["pending"] = {k: [_row_from_json(r) for r in rows]
-                               for k, rows in progress.get("pending", {}).items()}
+        if "pending" in progress:
+            progress["pending"] = {k: [_row_from_json(r) for r in rows]
+                                   for k, rows in progress["pending"].items()}
     except (AttributeError, TypeError):
         raise RunFolderError(f"{folder / name / 'progress.json'}: its pending evaluations "
                              "are not rows (a damaged checkpoint)") from None
@@ -342,7 +349,7 @@ def load_checkpoint(folder: Path, like_state, name: str = CHECKPOINT) -> tuple[o
     try:
         stored = checkpointer.restore((folder / name / "state").absolute(), abstract)
     except Exception as e:  # orbax / tensorstore: another layout, missing or unreadable files
-        first = (str(e).strip().splitlines() or [type(e).__name__])[0][:200]
+        first = first_line(e)[:200]
         why = ("does not fit this program (written by another jbtd3 version, or for another "
                "device count) or is damaged" if isinstance(e, (ValueError, KeyError, TypeError))
                else "cannot be read (damaged or incomplete checkpoint)")

@@ -160,7 +160,11 @@ def main(argv: list[str] | None = None) -> int:
         out = Path(args.out or args.runs[0])
         if out.exists() and not out.is_dir():
             raise PlotError(f"--out {str(out)!r} is not a folder")
-        out.mkdir(parents=True, exist_ok=True)
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise PlotError(f"--out {str(out)!r}: cannot make the folder "
+                            f"({e.strerror or e})") from None
         written = draw(curves(runs, args.smooth), out, args.smooth)
     except SystemExit as e:  # --help
         return e.code if isinstance(e.code, int) else 0

@@ -42,11 +42,38 @@ def replay_bytes_per_seed(cfg, env) -> int:
     return floats * 4
 
 
-def device_memory_limit():
+def env_state_bytes_per_seed(cfg, env) -> int:
+    """The env states one seed holds besides its replay buffer: the training envs,
+    the reset pool, the evaluation episodes in flight and the greedy envs."""
+    import jax
+    import numpy as np
+
+    one = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
+    per_env = sum(int(np.prod(x.shape)) * x.dtype.itemsize for x in jax.tree_util.tree_leaves(one))
+    count = (cfg.num_envs + cfg.reset_pool + cfg.eval_slots * cfg.eval_episodes
+             + (cfg.beta_envs if cfg.beta_pairs == "greedy" else 0))
+    return count * per_env
+
+
+def device_memory_limit() -> tuple[int | None, str]:
+    """(bytes one device may hold, what that is): the accelerator's own limit, or
+    on a CPU the host's memory (its cgroup limit where lower)."""
+    import os
+
     import jax
 
     stats = jax.local_devices()[0].memory_stats() or {}
-    return stats.get("bytes_limit")
+    if stats.get("bytes_limit") or jax.default_backend() != "cpu":
+        return stats.get("bytes_limit"), "a device has"
+    try:
+        limit = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError):
+        return None, ""
+    try:
+        limit = min(limit, int(Path("/sys/fs/cgroup/memory.max").read_text()))
+    except (OSError, ValueError):  # no cgroup v2 limit ("max", or not Linux)
+        pass
+    return limit, "the host has"
 
 
 def train_row(m, s: int) -> dict:
@@ -131,7 +158,11 @@ def load_config(argv):
         recs = [rec] if names == [None] else [logio.read_config(folder / n) for n in names]
     except logio.RunFolderError as e:
         raise config.ConfigError(str(e)) from None
-    olds = [config.from_record(r) for r in recs]
+    try:
+        olds = [config.from_record(r) for r in recs]
+    except config.ConfigError as e:
+        raise config.ConfigError(f"resume={str(folder)!r}: its config.json is damaged: "
+                                 f"{e}") from None
     old = config.program_config(olds)
     # compared with the run's resolved config, so a key newer than the run folder
     # counts at the value the run used (its default)
@@ -229,14 +260,16 @@ def main(argv: list[str] | None = None) -> int:
     n_dev = 1 if layout.mesh is None else layout.mesh.size
     env = envs.make_env(cfg.env, cfg.physics)
     per_seed = replay_bytes_per_seed(cfg, env)
-    per_device = per_seed * layout.padded // n_dev
-    limit = device_memory_limit()
+    states = env_state_bytes_per_seed(cfg, env)
+    per_device = (per_seed + states) * layout.padded // n_dev
+    limit, holder = device_memory_limit()
     if limit is not None and per_device > 0.8 * limit:
         return fail(
-            f"replay buffers need {per_device / 2**30:.1f} GiB per device "
-            f"({per_seed / 2**20:.0f} MiB per seed x {layout.padded // n_dev} seeds"
-            f"{' of all algorithms' if len(cfgs) > 1 else ''}) but a "
-            f"device has {limit / 2**30:.1f} GiB; lower seeds or buffer_size, or add devices"
+            f"replay buffers and env states need {per_device / 2**30:.1f} GiB per device "
+            f"({per_seed / 2**20:.0f} + {states / 2**20:.0f} MiB per seed x "
+            f"{layout.padded // n_dev} seeds{' of all algorithms' if len(cfgs) > 1 else ''}) "
+            f"but {holder} {limit / 2**30:.1f} GiB; lower seeds, buffer_size, eval_episodes "
+            "or reset_pool, or add devices"
         )
     main_process = jax.process_index() == 0
     existed = folder.exists()
@@ -268,23 +301,35 @@ def main(argv: list[str] | None = None) -> int:
             sink = logio.WandbSink(folder, cfg)
         except Exception as e:  # bad project/entity, no login in online mode, ...
             if resume is None:  # leave nothing behind, as for other bad input
-                import shutil
-
-                shutil.rmtree(folder, ignore_errors=True)
-                if existed:
-                    folder.mkdir()
-            first = (str(e).strip().splitlines() or [type(e).__name__])[0]
-            return fail(f"wandb.init failed: {first}")
+                discard_new_folder(folder, existed)
+            return fail(f"wandb.init failed: {logio.first_line(e)}")
     try:
         code, summary = run_training(cfgs, argv, resume, folder, env, layout, main_process,
                                      sink, cache)
-    except BaseException:
+    except BaseException as e:
         if sink is not None:
             sink.finish(exit_code=1)
-        raise
+        if not (isinstance(e, Exception) and "RESOURCE_EXHAUSTED" in str(e)):
+            raise
+        # out of memory beyond the estimate (e.g. activations of many evaluation envs)
+        trained = any(p.stat().st_size for p in folder.rglob("metrics*.jsonl"))
+        if resume is None and main_process and not trained:
+            discard_new_folder(folder, existed)
+        return fail(f"out of memory ({logio.first_line(e)}); lower seeds, num_envs, "
+                    "eval_episodes, buffer_size or reset_pool"
+                    + (f"; {folder} keeps what the run wrote" if trained else ""))
     if sink is not None:  # a Ctrl-C stop (130) shows as such in W&B
         sink.finish(summary, exit_code=code or None)
     return code
+
+
+def discard_new_folder(folder: Path, existed: bool) -> None:
+    """Leave nothing behind a new run that trained nothing (bad input found late)."""
+    import shutil
+
+    shutil.rmtree(folder, ignore_errors=True)
+    if existed:  # an empty folder given as out=: kept, empty
+        folder.mkdir()
 
 
 class NonFinite:

@@ -240,3 +240,19 @@ def test_damaged_checkpoint_one_line_and_folder_kept(tmp_path):
         assert r.returncode == 2 and len(lines) == 1, r.stderr
         assert "checkpoint" in lines[0] and "Traceback" not in r.stderr
         assert (bad / "config.json").read_bytes() == config_before  # not extended
+    for key, value, needle in (("hidden", None, "KeyError"), ("seeds", "x", "TypeError"),
+                               ("env", "nope", "env='nope': unknown")):
+        bad = tmp_path / f"config_{key}"
+        shutil.copytree(run, bad)
+        rec = json.loads(config_before)
+        if value is None:
+            del rec[key]
+        else:
+            rec[key] = value
+        (bad / "config.json").write_text(json.dumps(rec))
+        before = (bad / "metrics.jsonl").read_bytes()
+        r = cli(f"resume={bad}")
+        lines = r.stderr.strip().splitlines()
+        assert r.returncode == 2 and len(lines) == 1, r.stderr
+        assert "its config.json is damaged" in lines[0] and needle in lines[0], lines[0]
+        assert (bad / "metrics.jsonl").read_bytes() == before

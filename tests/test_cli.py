@@ -26,6 +26,14 @@ from jbtd3 import ConfigError, parse_overrides, resolve
     (["seeds=2", "seeds=3"], "seeds given twice (seeds=2 and seeds=3)"),
     (["compile_cache=none"], "compile_cache='none': write compile_cache=off for no cache"),
     (["compile_cache=False"], "compile_cache='False': write compile_cache=off"),
+    (["compile_cache=Off"], "compile_cache='Off': write compile_cache=off"),
+    (["seeds=1e400"], "seeds='1e400': expected int"),
+    (["hidden=-64"], "hidden='-64': expected layer sizes"),
+    (["total_steps=1e12"], "total_steps=1000000000000: too large (at most 2,147,483,647)"),
+    (["buffer_size=1e11"], "buffer_size=100000000000: too large"),
+    (["env=cartpole", "algo=bdqn", "eps_decay_steps=0"], "eps_decay_steps=0: must be positive"),
+    # refused before anything is allocated or created: replay of 1,000 seeds x 2e9 rows
+    (["env=point", "seeds=1000", "buffer_size=2e9"], "replay buffers and env states need"),
 ])
 def test_bad_input_one_line_exit_2_no_folder(tmp_path, args, needle):
     out = tmp_path / "run"
@@ -35,6 +43,30 @@ def test_bad_input_one_line_exit_2_no_folder(tmp_path, args, needle):
     assert len(lines) == 1 and needle in lines[0], r.stderr
     assert "Traceback" not in r.stderr
     assert not out.exists()
+
+
+@pytest.mark.parametrize("trained", [False, True])
+def test_out_of_memory_is_one_line_and_leaves_no_half_folder(tmp_path, monkeypatch, capsys,
+                                                            trained):
+    """An allocation beyond the up-front estimate fails in XLA: one line, exit 2; a new
+    run that wrote no metrics leaves no folder (its out= can be used again)."""
+    from jbtd3 import run
+
+    out = tmp_path / "run"
+
+    def oom(cfgs, argv, resume, folder, *rest):
+        if trained:
+            (folder / "metrics.jsonl").write_text('{"seed": 0, "env_step": 0}\n')
+        raise RuntimeError("RESOURCE_EXHAUSTED: Out of memory allocating 78400011792 bytes.\n"
+                           "more detail")
+
+    monkeypatch.setattr(run, "run_training", oom)
+    assert run.main(["env=point", "seeds=1", f"out={out}"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "out of memory (RESOURCE_EXHAUSTED" in err[0], err
+    assert out.exists() == trained  # kept where the run had written metrics
+    if trained:
+        assert "keeps what the run wrote" in err[0]
 
 
 def test_out_that_cannot_be_made_one_line(tmp_path):
@@ -232,3 +264,19 @@ def test_learning_differences_ignore_bookkeeping_keys():
     assert config.learning_differences(asked, resolve({"env": "point"})) == [
         "seeds=10 (asked: 3)"]
     assert parse_overrides(["seeds=2", "seeds=2"]) == {"seeds": 2}  # the same twice: fine
+
+
+def test_env_states_in_the_memory_estimate():
+    """Every env state a seed holds counts, at the bytes of a real reset state."""
+    import jax
+
+    from jbtd3 import envs
+    from jbtd3.run import env_state_bytes_per_seed
+
+    env = envs.make_env("point")
+    one = sum(x.nbytes for x in jax.tree_util.tree_leaves(env.reset(jax.random.PRNGKey(0))))
+    cfg = resolve({"env": "point", "num_envs": 3, "eval_episodes": 2})
+    assert env_state_bytes_per_seed(cfg, env) == (3 + cfg.eval_slots * 2) * one
+    pooled = resolve({"env": "point", "num_envs": 3, "eval_episodes": 2, "reset_pool": 7,
+                      "beta_pairs": "greedy", "beta_envs": 5})
+    assert env_state_bytes_per_seed(pooled, env) == (3 + 7 + 5 + pooled.eval_slots * 2) * one

@@ -85,7 +85,9 @@ def test_module_runs_as_a_command(tmp_path):
     ("no_rows", "no evaluation that every seed reached"),
     ("bad_json", "line 1 is not JSON"),
     ("envs", "runs of different envs (pendulum and point)"),
-    ("reps", "--reps 0: must be at least 10"),
+    ("reps", "--reps 0: must be from 10 to 1,000,000"),
+    ("reps_huge", "--reps 1000000000000: must be from 10"),
+    ("a_file", "not a run folder (a file, not a folder)"),
     ("reps_text", "--reps"),
     ("one_arg", "required"),
 ])
@@ -103,6 +105,8 @@ def test_bad_input_one_line_exit_2(tmp_path, capsys, case, needle):
             "no_config": [str(tmp_path / "empty"), str(good)],
             "reps": [str(good), str(good), "--reps", "0"],
             "reps_text": [str(good), str(good), "--reps", "x"],
+            "reps_huge": [str(good), str(good), "--reps", "1000000000000"],
+            "a_file": [str(good), str(good / "config.json")],
             "one_arg": [str(good)]}.get(case, [str(good), str(other)])
     assert compare.main(argv) == 2
     cap = capsys.readouterr()

@@ -111,6 +111,15 @@ def test_scripts_never_write_into_a_non_empty_folder(tmp_path, capsys):
         bias_script.main(["--envs", "point", *TINY, "--out", str(out)])
     assert e.value.code == 2 and "--force" in capsys.readouterr().err
     assert (out / "results.json").read_text() == "{}"
+    afile = tmp_path / "afile"  # a file as --out: refused before training, even with --force
+    afile.write_text("x")
+    for where, needle in ((afile, "is a file, not a folder"),
+                          (afile / "sub", "cannot make the folder")):
+        with pytest.raises(SystemExit) as e:
+            bias_script.main(["--envs", "point", *TINY, "--out", str(where), "--force"])
+        err = capsys.readouterr().err.strip()
+        assert e.value.code == 2 and needle in err and len(err.splitlines()) == 1, err
+    assert afile.read_text() == "x"
 
 
 def test_bench_keeps_its_output_format(tmp_path):
@@ -211,6 +220,8 @@ def test_bench_dump_feeds_the_kernel_split(tmp_path):
     (["out=elsewhere"], "out= is set by table1.py"),
     (["--algos", "btd3,td3", "beta_pairs=greedy"], "beta_pairs=greedy with a fixed beta "
                                                    "(algo=td3, beta_lr=0)"),
+    (["--algos", "btd3,ddpg", "--together", "btd3,ddpg"], "btd3 and ddpg cannot share one "
+                                                          "program"),
 ])
 def test_table1_refuses_bad_input_before_any_cell(tmp_path, capsys, args, msg):
     import table1
@@ -220,6 +231,25 @@ def test_table1_refuses_bad_input_before_any_cell(tmp_path, capsys, args, msg):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and msg in err[0], err
     assert not (tmp_path / "t").exists()
+
+
+def test_table1_out_a_file_and_a_damaged_summary_are_one_line(tmp_path, capsys):
+    import table1
+
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    assert table1.main(["--envs", "point", "--algos", "btd3", "--out", str(afile)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "not a folder that can be made" in err[0], err
+    assert afile.read_text() == "x"
+    cell = tmp_path / "t" / "point-btd3"
+    cell.mkdir(parents=True)
+    (cell / "summary.json").write_text("{")
+    assert table1.main(["--envs", "point", "--algos", "btd3", "--out", str(tmp_path / "t"),
+                        "--aggregate-only"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "summary.json: unreadable" in err[0], err
+    assert not (tmp_path / "t" / "table1.md").exists()
 
 
 def test_table1_resumes_a_stopped_cell_with_the_resume_keys(tmp_path, capsys):

@@ -128,6 +128,7 @@ def test_main_default_out_is_first_run(tmp_path):
     ("smooth0", "--smooth 0: must be at least 1"),
     ("smooth_text", "--smooth"),
     ("no_args", "required"),
+    ("out_under_a_file", "cannot make the folder (Not a directory)"),
 ])
 def test_bad_input_one_line_exit_2(tmp_path, capsys, case, needle):
     good = fake_run(tmp_path / "good")
@@ -136,7 +137,8 @@ def test_bad_input_one_line_exit_2(tmp_path, capsys, case, needle):
             "no_metrics": [str(tmp_path / "empty")],
             "smooth0": [str(good), "--smooth", "0"],
             "smooth_text": [str(good), "--smooth", "x"],
-            "no_args": []}[case]
+            "no_args": [],
+            "out_under_a_file": [str(good), "--out", str(good / "config.json" / "x")]}[case]
     assert plot.main(argv) == 2
     err = capsys.readouterr().err
     lines = err.strip().splitlines()
