@@ -390,9 +390,9 @@ ALGO_SETTINGS = {
 }
 _FIELDS = {f.name: f for f in dataclasses.fields(Config)}
 _HINTS = typing.get_type_hints(Config)
+INT_MAX = 2**31 - 1  # counts index int32 arrays and step counters
 # Checked in this order: a key whose default comes from another (beta_update_every
 # from episode_length) comes after it, so the error names the key that was given.
-INT_MAX = 2**31 - 1
 _POSITIVE = ("seeds", "total_steps", "num_envs", "batch_size", "buffer_size", "train_frequency",
              "policy_delay", "episode_length", "beta_update_every", "beta_check_every",
              "beta_envs", "eval_every", "eval_episodes", "alpha", "target_every")
@@ -585,7 +585,7 @@ def validate(cfg: Config) -> None:
         value = getattr(cfg, f.name)
         if isinstance(value, float) and not math.isfinite(value):
             raise ConfigError(f"{f.name}={value}: must be a finite number")
-    for f in dataclasses.fields(cfg):  # counts index int32 arrays and step counters
+    for f in dataclasses.fields(cfg):
         value = getattr(cfg, f.name)
         if type(value) is int and abs(value) > INT_MAX:
             raise ConfigError(f"{f.name}={value}: too large (at most {INT_MAX:,})")
