@@ -585,8 +585,6 @@ def validate(cfg: Config) -> None:
         value = getattr(cfg, f.name)
         if isinstance(value, float) and not math.isfinite(value):
             raise ConfigError(f"{f.name}={value}: must be a finite number")
-    for f in dataclasses.fields(cfg):
-        value = getattr(cfg, f.name)
         if type(value) is int and abs(value) > INT_MAX:
             raise ConfigError(f"{f.name}={value}: too large (at most {INT_MAX:,})")
     for name in _POSITIVE:

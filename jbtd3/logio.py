@@ -124,9 +124,8 @@ def has_summary(folder) -> bool:
 def read_summary(folder) -> dict:
     """<folder>/summary.json as written by write_summary, a null read back as NaN
     (every null a summary holds is a non-finite number, at the top or in a list)."""
-    obj = _read_object(Path(folder) / SUMMARY, "no summary (the run has not ended)")
-    return {k: [_NAN if x is None else x for x in v] if isinstance(v, list)
-            else _NAN if v is None else v for k, v in obj.items()}
+    return _nan_for_null(_read_object(Path(folder) / SUMMARY,
+                                      "no summary (the run has not ended)"))
 
 
 def _read_object(path: Path, missing: str) -> dict:
@@ -337,7 +336,7 @@ def load_checkpoint(folder: Path, like_state, name: str = CHECKPOINT) -> tuple[o
     # the metrics rows of evaluations not yet written: strict JSON too, null read as NaN
     try:
         if "pending" in progress:
-            progress["pending"] = {k: [_row_from_json(r) for r in rows]
+            progress["pending"] = {k: [_nan_for_null(r) for r in rows]
                                    for k, rows in progress["pending"].items()}
     except (AttributeError, TypeError):
         raise RunFolderError(f"{folder / name / 'progress.json'}: its pending evaluations "
@@ -427,13 +426,15 @@ def parse_metrics(data: bytes, path) -> list[dict]:
             raise RunFolderError(f"{str(path)!r} line {i + 1} is not JSON") from None
         if not isinstance(row, dict) or "seed" not in row or "env_step" not in row:
             raise RunFolderError(f"{str(path)!r}: a row lacks seed or env_step")
-        rows.append(_row_from_json(row))
+        rows.append(_nan_for_null(row))
     return rows
 
 
-def _row_from_json(row: dict) -> dict:
-    """A metrics row as read back: the nulls strict JSON wrote for NaN are NaN."""
-    return {k: _NAN if v is None else v for k, v in row.items()}
+def _nan_for_null(record: dict) -> dict:
+    """A record (a metrics row, a summary) as read back: the nulls strict JSON wrote
+    for NaN are NaN, at the top or in a list."""
+    return {k: [_NAN if x is None else x for x in v] if isinstance(v, list)
+            else _NAN if v is None else v for k, v in record.items()}
 
 
 class Evals(NamedTuple):
@@ -506,8 +507,7 @@ def load_checkpoint_part(folder: Path, like_state, part: tuple[str, ...],
         stored = ocp.PyTreeCheckpointer().restore(path, args=ocp.args.PyTreeRestore(
             item=item, restore_args=as_numpy, partial_restore=True))
     except Exception as e:
-        reason = str(e).splitlines()[0] if str(e) else type(e).__name__
-        raise RunFolderError(f"{path}: checkpoint not readable ({reason})") from None
+        raise RunFolderError(f"{path}: checkpoint not readable ({first_line(e)})") from None
     leaves = [np.asarray(stored[str(i)]) for i in ids]
     return jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(sub), leaves)
 
