@@ -18,8 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jbtd3 import bias, config, envs, logio, parallel
-from jbtd3.train import make_train
+from jbtd3 import bias, config, envs, logio, parallel, train
 
 FIXED_KEYS = ("algo", "beta", "beta_lr", "beta_step")  # the settings set these
 
@@ -103,7 +102,7 @@ def run_grid(cfg, settings, seeds: int, probe_every: int = 0, probe_pairs: int =
     probe_every > 0 the probe's q_mean / q_min / true_return [.., probes] at
     probe_steps (every probe_every chunks and after the last training chunk)."""
     env = envs.make_env(cfg.env, cfg.physics)
-    trainer = make_train(cfg, env)
+    trainer = train.make_train(cfg, env)
     n_set = len(settings)
     members = n_set * seeds
     layout = parallel.make_layout(members, parallel.resolve_devices(cfg.devices))
@@ -132,8 +131,11 @@ def run_grid(cfg, settings, seeds: int, probe_every: int = 0, probe_pairs: int =
     chunk = chunk.lower(state, np.int32(0)).compile()
     probe = None
     if probe_every:
-        probe = jax.jit(jax.vmap(
-            lambda s, k: bias.probe(env, s.agent, s.buffer, k, probe_pairs, probe_horizon)))
+        precision = train.network_precision(cfg)  # the critics as the trainer runs them
+        kept = train.physics_kept(env, precision)
+        probe = jax.jit(jax.vmap(train.traced_at(
+            lambda s, k: bias.probe(kept, s.agent, s.buffer, k, probe_pairs, probe_horizon),
+            precision)))
         probe = probe.lower(state, keys).compile()
     compile_s = time.perf_counter() - t0
     log(f"{cfg.env}: {members} members compiled in {compile_s:.0f} s"

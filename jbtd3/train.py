@@ -91,10 +91,44 @@ def start_keys(key):
     return jax.random.split(key, 4)
 
 
+def traced_at(fn: Callable | None, precision: str | None) -> Callable | None:
+    """`fn` tracing its float32 matmuls at jax.default_matmul_precision(precision)
+    (None: JAX's default). The setting is read when a program is traced, so the
+    compiled program keeps it; jit's cache tells the two apart."""
+    if fn is None:
+        return None
+
+    def at(*args):
+        with jax.default_matmul_precision(precision):
+            return fn(*args)
+
+    return at
+
+
+def network_precision(cfg) -> str | None:
+    """The jax.default_matmul_precision that cfg's networks trace at (None: JAX's)."""
+    return None if cfg.matmul_precision == "default" else cfg.matmul_precision
+
+
+def physics_kept(env: envs_lib.Env, precision: str | None) -> envs_lib.Env:
+    """`env` whose functions trace at the matmul precision in force now, also when
+    called inside a program traced at `precision` (None: nothing to keep apart)."""
+    if precision is None:
+        return env
+    outer = jax.config.jax_default_matmul_precision
+    return env._replace(**{f: traced_at(getattr(env, f), outer)
+                           for f in ("reset", "step", "sim_state", "restore")})
+
+
 def make_train(cfg, env: envs_lib.Env | None = None, init: Callable | None = None) -> Trainer:
     """The run of cfg as pure functions. `init` replaces the fresh start from a key
-    (make_group_train's member init); `train` starts from it."""
-    env = env or envs_lib.make_env(cfg.env, cfg.physics)
+    (make_group_train's member init); `train` starts from it.
+
+    With cfg.matmul_precision other than default, the three functions trace the
+    networks' matmuls at that precision, and the env's functions at the setting
+    in force when make_train was called (the physics keeps JAX's setting)."""
+    precision = network_precision(cfg)
+    env = physics_kept(env or envs_lib.make_env(cfg.env, cfg.physics), precision)
     n_env, spi, d = cfg.num_envs, cfg.steps_per_iter, cfg.policy_delay
     n_blocks = cfg.transitions_per_iter // d
     algo = update.algorithm(cfg)
@@ -315,7 +349,9 @@ def make_train(cfg, env: envs_lib.Env | None = None, init: Callable | None = Non
         chunks = jax.tree_util.tree_map(lambda x: x[: cfg.num_chunks], metrics)
         return state, {"eval_returns": rets[cfg.eval_slots - 1 :], "chunks": chunks}
 
-    return Trainer(init, chunk, train)
+    if precision is None:
+        return Trainer(init, chunk, train)
+    return Trainer(*(traced_at(f, precision) for f in (init, chunk, train)))
 
 
 

@@ -6,6 +6,7 @@ import pytest
 from jbtd3 import ConfigError, envs, networks, parallel, replay, resolve
 from jbtd3 import beta as beta_lib
 from jbtd3.evaluate import evaluate
+from jbtd3 import train as train_lib
 from jbtd3.train import make_train
 from jbtd3.types import Transition
 
@@ -290,3 +291,62 @@ def test_cli_labels_evaluations_with_their_env_steps(tmp_path):
     assert steps == [0, 198, 402, 600]
     rows = [r for r in logio.read_metrics(out) if r["env_step"] == 402]
     assert "critic_loss" in rows[0]  # the chunk's training metrics join its evaluation
+
+
+def _dot_precisions(fn, *args):
+    """The operand precision of every dot_general in fn's lowered program."""
+    import re
+
+    text = jax.jit(fn).lower(*args).as_text()
+    return re.findall(r"stablehlo\.dot_general .*?precision = \[(\w+), \w+\]", text)
+
+
+def test_matmul_precision_reaches_every_network_matmul_of_the_program():
+    key = jax.random.PRNGKey(0)
+    found = {}
+    for p in ("default", "float32"):
+        cfg = resolve({**POINT, "total_steps": 1_000, "matmul_precision": p})
+        trainer = make_train(cfg)
+        state = trainer.init(key)
+        found[p] = set(_dot_precisions(trainer.chunk, state, np.int32(0)))
+        found[p + " init"] = set(_dot_precisions(trainer.init, key))
+    # actor, critics, their gradients, the beta pass, the evaluation slots
+    assert found["default"] == {"DEFAULT"} and found["float32"] == {"HIGHEST"}
+    assert found["default init"] <= {"DEFAULT"} and found["float32 init"] <= {"HIGHEST"}
+    with pytest.raises(ConfigError, match="matmul_precision='bf16': allowed: default, float32"):
+        resolve({**POINT, "matmul_precision": "bf16"})
+
+
+def test_matmul_precision_leaves_the_physics_at_jax_setting():
+    m = jnp.eye(3) * 0.5
+
+    def step(s, a):
+        s = s @ m + a
+        return s, s, jnp.sum(s), jnp.float32(0)
+
+    env = envs.Env("lin", 3, 3, lambda k: (jnp.zeros(3), jnp.zeros(3)), step)
+    kept = train_lib.physics_kept(env, "float32")
+    assert train_lib.physics_kept(env, None) is env
+
+    def program(e):  # a network matmul, then one env step, traced at float32
+        return train_lib.traced_at(lambda s, a: e.step(s @ m, a)[0], "float32")
+
+    args = (jnp.ones(3), jnp.ones(3))
+    assert _dot_precisions(program(env), *args) == ["HIGHEST", "HIGHEST"]
+    assert _dot_precisions(program(kept), *args) == ["HIGHEST", "DEFAULT"]
+    with jax.default_matmul_precision("float32"):  # JAX's setting, as when it is set globally
+        kept = train_lib.physics_kept(env, "float32")
+    assert _dot_precisions(program(kept), *args) == ["HIGHEST", "HIGHEST"]
+
+
+def test_matmul_precision_float32_equals_default_on_the_cpu():
+    """A CPU computes float32 matmuls in full float32 either way: same run."""
+    keys = jax.random.split(jax.random.PRNGKey(3), 2)
+    out = {}
+    for p in ("default", "float32"):
+        cfg = resolve({**POINT, "total_steps": 1_500, "matmul_precision": p})
+        out[p] = jax.jit(jax.vmap(make_train(cfg).train))(keys)[1]
+    np.testing.assert_allclose(out["float32"]["eval_returns"], out["default"]["eval_returns"],
+                               rtol=1e-5)
+    np.testing.assert_allclose(out["float32"]["chunks"].critic_loss,
+                               out["default"]["chunks"].critic_loss, rtol=1e-4)

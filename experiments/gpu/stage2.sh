@@ -9,7 +9,8 @@
 #       then experiments/kernels.py on the device: the raw profile stays there) at num_envs 16,
 #       and the timing of this code beside the baseline packages in .base (make_base.sh)
 #   bash experiments/gpu/stage2.sh profile2  this code and the btd3,td3 group program at num_envs
-#       32, unsafe_rbg keys, the overlapped compile (NOTES 13), GEMM autotuning off (NOTES 16),
+#       32, the nets at float32 (NOTES 18), unsafe_rbg keys, the overlapped compile (NOTES 13),
+#       GEMM autotuning off (NOTES 16),
 #       MinAtar's and num_envs=1's profiles
 # Each bench row is one compile (~1 min on an H100) and 4 timed chunks. Packs
 # /tmp/res into $OUT/results.tgz after every row, so a time-out keeps what finished.
@@ -73,6 +74,8 @@ if [ "$mode" = profile2 ]; then  # the rest: the group program (NOTES 9) beside 
   P="eval_every=800 --chunks 2"
   $B $P num_envs=32 --out $R/new_e32.json 2>&1 | quiet | tail -2 | tee $R/new_e32.log; pack
   $B $P num_envs=32 algo=btd3,td3 --out $R/group_e32.json 2>&1 | quiet | tail -2 | tee $R/group_e32.log; pack
+  # the nets at full float32 instead of TF32 (NOTES 18), beside new_e32
+  $B $P num_envs=32 matmul_precision=float32 --out $R/f32_e32.json 2>&1 | quiet | tail -2 | tee $R/f32_e32.log; pack
   JAX_DEFAULT_PRNG_IMPL=unsafe_rbg $B $P num_envs=16 --out $R/rbg_e16.json 2>&1 | quiet | tail -2 | tee $R/rbg_e16.log
   pack
   $B $P num_envs=16 --overlap --out $R/overlap_e16.json 2>&1 | quiet | tail -2 | tee $R/overlap_e16.log; pack
