@@ -115,12 +115,14 @@ def table(out: Path, envs, algos, reps: int = 10_000, seed: int = 0) -> tuple[st
     and algorithm), of the final and of the max returns (jbtd3.stats)."""
     from jbtd3 import stats
 
-    cells = {}
+    cells, started = {}, set()
     for env in envs:
         for algo in algos:
             folder = cell_folder(out, env, algo)
             if (folder / logio.SUMMARY).is_file():
                 cells[(env, algo)] = dict(logio.read_summary(folder))
+            elif folder.exists():  # stopped before its first evaluation (or running)
+                started.add((env, algo))
     for c in cells.values():
         c["iqm"] = stats.reliable(c["per_seed_final"], c["per_seed_max"], reps, seed)
     lines = ["| env | " + " | ".join(algos) + " |", "|---" * (len(algos) + 1) + "|"]
@@ -128,9 +130,9 @@ def table(out: Path, envs, algos, reps: int = 10_000, seed: int = 0) -> tuple[st
         row = [cells.get((env, a)) for a in algos]
         best = max((c["table1_mean"] for c in row if c), default=None)
         texts = []
-        for c in row:
+        for a, c in zip(algos, row):
             if c is None:
-                texts.append("not run")
+                texts.append("no evaluation yet" if (env, a) in started else "not run")
                 continue
             t = f"{c['table1_mean']:.1f} +- {c['table1_std']:.1f}"
             t = f"**{t}**" if c["table1_mean"] == best else t
@@ -200,14 +202,22 @@ def improvement(cells: dict, envs, algos, reps: int, seed: int) -> dict:
 
 
 def figures(out: Path, envs, algos, width: int = 15) -> list[Path]:
-    """fig3.png (returns) and fig2.png (BTD3 beta) from the cells that exist."""
+    """fig3.png (returns) and fig2.png (BTD3 beta) from the cells that have evaluations."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    runs = {(e, a): plot.load_run(cell_folder(out, e, a)) for e in envs for a in algos
-            if (cell_folder(out, e, a) / "metrics.jsonl").is_file()}
+    runs = {}
+    for e in envs:
+        for a in algos:
+            folder = cell_folder(out, e, a)
+            if not folder.exists():
+                continue
+            try:  # e.g. a cell stopped before its first evaluation: no rows yet
+                runs[(e, a)] = plot.load_run(folder)
+            except plot.PlotError as err:
+                print(f"table1.py: note: the figures leave out {err}", file=sys.stderr)
     envs = [e for e in envs if any((e, a) in runs for a in algos)]
     if not envs:
         return []

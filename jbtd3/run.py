@@ -638,9 +638,13 @@ def run_training(cfgs, argv, resume, folder, env, layout, main_process,
         writer.close()
     if progress["next_call"] <= cfg.num_chunks:  # else: saved right after training
         checkpoint()
+    if not steps:  # stopped before any evaluation was read out (it runs K - 1 calls)
+        print(f"jbtd3: stopped before the first evaluation finished: no summary yet "
+              f"(resume={folder})")
+        return (130 if interrupted else 0), {}
     wall = time.perf_counter() - t_start
     train_s = sum(progress["call_s"])
-    steps_done = steps[-1] if steps else 0
+    steps_done = steps[-1]
     final_beta = np.asarray(parallel.gather(state.agent.beta.value))[:members]
     group = group_record(cfgs)
     if group:

@@ -72,6 +72,23 @@ def test_stopped_and_resumed_equals_straight(tmp_path):
     assert logio.read_summary(split)["per_seed_max"] == a["per_seed_max"]
 
 
+def test_stopped_before_the_first_evaluation_resumes(tmp_path):
+    """Evaluations 20 steps apart of 50-step episodes finish 2 calls after they start:
+    a stop after the first call has no evaluation, so no summary, and resumes."""
+    args = ["env=point", "seeds=2", "total_steps=600", "eval_every=20", "warmup_steps=200",
+            "buffer_size=20000", "progress=off"]
+    straight, split = tmp_path / "straight", tmp_path / "split"
+    assert cli(*args, f"out={straight}").returncode == 0
+    r = cli(*args, "time_limit=1e-9", f"out={split}")
+    assert r.returncode == 0, r.stderr
+    assert "stopped before the first evaluation finished: no summary yet" in r.stdout
+    assert not (split / "summary.json").exists() and not logio.read_metrics(split)
+    r = cli(f"resume={split}")
+    assert r.returncode == 0, r.stderr
+    same_runs(straight, split)
+    assert logio.read_summary(split)["per_seed_max"] == logio.read_summary(straight)["per_seed_max"]
+
+
 def test_ctrl_c_checkpoints_and_resumes(tmp_path):
     straight, cut = tmp_path / "straight", tmp_path / "cut"
     assert cli(*with_keys(ARGS, "total_steps=30000"), f"out={straight}").returncode == 0

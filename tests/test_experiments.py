@@ -272,6 +272,22 @@ def test_table1_resumes_a_stopped_cell_with_the_resume_keys(tmp_path, capsys):
     assert "no cells" in capsys.readouterr().err
 
 
+def test_table1_shows_a_cell_stopped_before_its_first_evaluation(tmp_path, capsys):
+    """A cell whose run stopped before any evaluation finished has a folder, an empty
+    metrics.jsonl and no summary: the table says so, the figures leave it out."""
+    import table1
+
+    cell = tmp_path / "t" / "point-btd3"
+    cell.mkdir(parents=True)
+    (cell / "metrics.jsonl").write_text("")
+    assert table1.main(["--envs", "point", "--algos", "btd3,td3", "--out",
+                        str(tmp_path / "t"), "--aggregate-only"]) == 0
+    io = capsys.readouterr()
+    assert "| point | no evaluation yet | not run |" in io.out
+    assert "the figures leave out" in io.err and "metrics.jsonl has no rows" in io.err
+    assert not (tmp_path / "t" / "fig3.png").exists()
+
+
 @pytest.mark.parametrize("args, msg", [
     (["--chunks", "0"], "--chunks: '0': expected a positive count"),
     (["--seeds", "x"], "expected positive counts"),
