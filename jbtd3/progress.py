@@ -19,6 +19,8 @@ class Reporter:
     the messages printed while training, so that a live bar is never garbled:
     while it is shown, warnings go through its console, above the bar."""
 
+    LINE_EVERY_S = 5.0  # lines mode: at most one line this often (and the last)
+
     def __init__(self, mode: str, total_steps: int, done_steps: int):
         if mode == "auto":
             isatty = getattr(sys.stdout, "isatty", None)
@@ -67,7 +69,7 @@ class Reporter:
             return
         now = time.perf_counter()
         if (self.mode != "lines" or evaluation is None or evaluation[0] == 0
-                or not (now - self.last_line > 5.0 or last)):
+                or not (now - self.last_line > self.LINE_EVERY_S or last)):
             return
         self.last_line = now
         step, mean, std = evaluation

@@ -567,6 +567,9 @@ def run_training(cfgs, argv, resume, folder, env, layout, main_process,
             return None
         step = cfg.eval_steps[e]  # the evaluated policy's step
         trained = pending.pop(str(step), None)
+        # the progress shows beta at the evaluated step (step 0: the initial beta)
+        latest["eval_beta"] = np.array([r["beta"] for r in trained] if trained else
+                                       [cfgs[j // seeds].beta for j in range(members)])
         if e < written:  # already on disk
             return None
         steps.append(step)
@@ -626,7 +629,8 @@ def run_training(cfgs, argv, resume, folder, env, layout, main_process,
             report.chunk(
                 steps_trained(c + 1), rate, eta,
                 None if step is None else (step, curves[-1][good].mean(), curves[-1][good].std()),
-                float(np.mean(latest["beta"][learners])), last=c == cfg.num_calls - 1 or stopped)
+                float(np.mean(latest.get("eval_beta", latest["beta"])[learners])),
+                last=c == cfg.num_calls - 1 or stopped)
             if stopped:
                 report.note(f"jbtd3: time_limit={cfg.time_limit:g} s reached; stopping "
                             f"(resume={folder})")

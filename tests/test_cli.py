@@ -1,5 +1,6 @@
 import json
 
+import numpy as np
 import pytest
 from helpers import cli
 
@@ -280,3 +281,25 @@ def test_env_states_in_the_memory_estimate():
     pooled = resolve({"env": "point", "num_envs": 3, "eval_episodes": 2, "reset_pool": 7,
                       "beta_pairs": "greedy", "beta_envs": 5})
     assert env_state_bytes_per_seed(pooled, env) == (3 + 7 + 5 + pooled.eval_slots * 2) * one
+
+
+def test_progress_lines_show_beta_at_the_evaluated_step(tmp_path, capsys, monkeypatch):
+    """An evaluation is read out a call after its step; its line's beta is the
+    beta of that step (metrics.jsonl), not of the chunk that just finished."""
+    from jbtd3 import logio, progress, run
+
+    monkeypatch.setattr(progress.Reporter, "LINE_EVERY_S", -1.0)  # every evaluation a line
+    out = tmp_path / "run"
+    assert run.main(["env=point", "seeds=2", "total_steps=3000", "eval_every=500",
+                     "warmup_steps=500", "progress=lines", "tensorboard=false",
+                     f"out={out}"]) == 0
+    lines = [x.split() for x in capsys.readouterr().out.splitlines() if x.startswith("step ")]
+    rows = logio.read_metrics(out)
+    beta = {t: np.mean([r["beta"] for r in rows if r["env_step"] == t])
+            for t in {r["env_step"] for r in rows if r["env_step"] > 0}}
+    shown = {int(x[1].replace(",", "")): float(x[x.index("beta") + 1]) for x in lines}
+    assert sorted(shown) == sorted(beta) == [500 * k for k in range(1, 7)]
+    for t, b in shown.items():
+        assert b == pytest.approx(beta[t], abs=5e-4), t
+    # beta moved between evaluations, so the chunk's beta would differ
+    assert any(abs(beta[t] - beta[t + 500]) > 1e-3 for t in beta if t + 500 in beta)
