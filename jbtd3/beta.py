@@ -43,6 +43,7 @@ import jax
 import jax.numpy as jnp
 
 from jbtd3 import networks, replay, returns
+from jbtd3.types import check_shapes
 
 NEVER = jnp.iinfo(jnp.int32).max  # "no episode end follows" (returns.next_end)
 
@@ -68,6 +69,8 @@ def beta_gradient(q_mean, ret, mask):
     q_mean: mean of the online critics; ret: observed discounted returns; mask:
     1 for the pairs of finished episodes. Returns (g, number of pairs).
     """
+    axes = "WXYZ"[: jnp.ndim(q_mean)]  # any shape, the same for all three
+    check_shapes("beta_gradient", q_mean=(q_mean, axes), ret=(ret, axes), mask=(mask, axes))
     mask = mask.astype(jnp.float32)
     n = jnp.sum(mask)
     g = jnp.sum(mask * (q_mean - ret)) / jnp.maximum(n, 1.0)

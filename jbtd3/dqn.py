@@ -15,20 +15,20 @@ beta.py) is bdqn. Pure functions of arrays; no optimizer or env code here.
 
 from __future__ import annotations
 
-import chex
 import jax
 import jax.numpy as jnp
 import optax
 
 from jbtd3 import losses, networks
+from jbtd3.types import check_shapes
 
 
 def greedy_next_action(next_q_online, next_q_target, double):
     """a* [K, B] (int32): per net argmax of its own target Q (double False,
     DQN's max) or, for every net, argmax of the mean of the online nets (double
     True). next_q_online, next_q_target [K, B, A]; double: [] bool."""
-    chex.assert_rank([next_q_online, next_q_target], 3)
-    chex.assert_equal_shape([next_q_online, next_q_target])
+    check_shapes("greedy_next_action", next_q_online=(next_q_online, "KBA"),
+                 next_q_target=(next_q_target, "KBA"))
     own = jnp.argmax(next_q_target, axis=-1)  # [K, B]
     online = jnp.argmax(jnp.mean(next_q_online, axis=0), axis=-1)  # [B]
     return jnp.where(double, jnp.broadcast_to(online[None], own.shape), own)
@@ -40,8 +40,8 @@ def discrete_target(reward, discount, next_q_online, next_q_target, beta, double
     reward [B], discount [B] (= gamma (1 - terminal)), next_q_online /
     next_q_target [K, B, A] (online / target nets at s'), beta [], double []
     bool. With double False each net's q'_k is max_a Q'_k(s', a)."""
-    chex.assert_rank([reward, discount, beta], [1, 1, 0])
-    chex.assert_equal_shape([reward, discount, next_q_target[0, :, 0]])
+    check_shapes("discrete_target", reward=(reward, "B"), discount=(discount, "B"),
+                 next_q_target=(next_q_target, "KBA"), beta=(beta, ""))
     a_star = greedy_next_action(next_q_online, next_q_target, double)
     q_next = jnp.take_along_axis(next_q_target, a_star[..., None], axis=-1)[..., 0]
     return losses.bcdq_target(reward, discount, q_next, beta)
@@ -67,7 +67,7 @@ def epsilon(step, eps_start, eps_end, decay_steps):
 def epsilon_greedy(q_params, obs, key, eps):
     """One-hot actions [E, A]: greedy (mean of the nets) with probability 1 - eps,
     else uniform over the A actions. obs [E, O]."""
-    chex.assert_rank(obs, 2)
+    check_shapes("epsilon_greedy", obs=(obs, "EO"))
     greedy = networks.greedy_action(q_params, obs)
     n, a = greedy.shape
     k_coin, k_act = jax.random.split(key)

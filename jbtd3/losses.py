@@ -7,12 +7,11 @@ targets are stop-gradient'ed.
 
 from __future__ import annotations
 
-import chex
 import jax
 import jax.numpy as jnp
 
 from jbtd3 import networks
-from jbtd3.types import Params, Transition
+from jbtd3.types import Params, Transition, check_shapes
 
 
 def bcdq_target(reward, discount, next_q, beta):
@@ -22,8 +21,8 @@ def bcdq_target(reward, discount, next_q, beta):
     critics at (s', a~), beta []. Returns [K, B]: one target per critic.
     beta 0 is TD3's clipped double Q; beta 1 gives each critic its own target.
     """
-    chex.assert_rank([reward, discount, next_q, beta], [1, 1, 2, 0])
-    chex.assert_equal_shape([reward, discount, next_q[0]])
+    check_shapes("bcdq_target", reward=(reward, "B"), discount=(discount, "B"),
+                 next_q=(next_q, "KB"), beta=(beta, ""))
     q_min = jnp.min(next_q, axis=0, keepdims=True)
     mixed = beta * next_q + (1.0 - beta) * q_min
     return reward[None] + discount[None] * mixed

@@ -6,6 +6,8 @@ import chex
 import jax
 import jax.numpy as jnp
 
+from jbtd3.types import check_shapes
+
 
 def discounted_returns(rewards: jax.Array, ends: jax.Array, gamma) -> jax.Array:
     """G_t = r_t + gamma * (1 - end_t) * G_{t+1}, with G_T = 0 past the end.
@@ -13,8 +15,8 @@ def discounted_returns(rewards: jax.Array, ends: jax.Array, gamma) -> jax.Array:
     rewards, ends: [T] or [T, N], time first; ends[t] = 1 when the episode ended
     after step t (termination or time limit: both end the observed return).
     """
-    chex.assert_rank(rewards, {1, 2})
-    chex.assert_equal_shape([rewards, ends])
+    axes = "T" if jnp.ndim(rewards) == 1 else "TN"
+    check_shapes("discounted_returns", rewards=(rewards, axes), ends=(ends, axes))
     rewards = jnp.asarray(rewards, jnp.float32)
     cont = gamma * (1.0 - jnp.asarray(ends, jnp.float32))
 

@@ -10,8 +10,29 @@ from __future__ import annotations
 from typing import Any, NamedTuple
 
 import jax
+import numpy as np
 
 Params = Any  # a pytree of arrays
+
+
+def check_shapes(fn: str, sizes: dict | None = None, **named) -> None:
+    """ValueError naming `fn` and the argument unless every array has its axes.
+
+    named: name=(array, axes), axes a string of one letter per axis ("KB": [K, B],
+    "": a scalar); a letter stands for the same size wherever it appears, bound by
+    its first appearance or by `sizes` ({letter: (size, where it comes from)}).
+    Checked at trace time (shapes only), so jit and vmap callers see it once."""
+    bound = dict(sizes or {})
+    for name, (x, axes) in named.items():
+        shape = tuple(np.shape(x))
+        want = "[" + ", ".join(axes) + "]"
+        if len(shape) != len(axes):
+            raise ValueError(f"{fn}: {name} has shape {shape}; expected {want}")
+        for letter, n in zip(axes, shape):
+            size, source = bound.setdefault(letter, (n, name))
+            if n != size:
+                raise ValueError(f"{fn}: {name} has shape {shape}; expected {want} with "
+                                 f"{letter} = {size} (from {source})")
 
 
 class Transition(NamedTuple):

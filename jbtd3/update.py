@@ -22,14 +22,13 @@ from __future__ import annotations
 import math
 from typing import Any, Callable, NamedTuple
 
-import chex
 import jax
 import jax.numpy as jnp
 import optax
 
 from jbtd3 import beta as beta_lib
 from jbtd3 import dqn, losses, networks, sac
-from jbtd3.types import Params, Transition
+from jbtd3.types import Params, Transition, check_shapes
 
 
 def _adam(lr):
@@ -462,18 +461,38 @@ def init_agent(key, obs_size: int, action_size: int, cfg, grid=None):
     return algorithm(cfg).init(key, obs_size, action_size, cfg, grid)
 
 
-def _check_batch(batch: Transition, leading: int) -> None:
-    chex.assert_rank([batch.obs, batch.action, batch.next_obs], leading + 1)
-    chex.assert_rank([batch.reward, batch.terminal], leading)
-    chex.assert_equal_shape_prefix([batch.obs, batch.action, batch.reward, batch.next_obs,
-                                    batch.terminal], leading)
+def io_sizes(agent) -> tuple[int, int]:
+    """(obs size, action size) that the agent's networks take: the actor's input
+    and the critics' (obs ++ action) input; for Q nets, their input (a conv
+    torso's square H x H x C grid) and their outputs (one per action)."""
+    if isinstance(agent.critic, networks.QEnsemble):
+        layers = agent.critic.layers
+        if "conv_w" in layers[0]:  # (H - 2)^2 F inputs of the first dense layer
+            c, f = layers[0]["conv_w"].shape[-2:]
+            side = math.isqrt(layers[1]["w"].shape[-2] // f) + 2
+            return side * side * c, layers[-1]["w"].shape[-1]
+        return layers[0]["w"].shape[-2], layers[-1]["w"].shape[-1]
+    actor = agent.actor.layers if networks.is_stochastic(agent.actor) else agent.actor
+    obs = actor[0]["w"].shape[-2]
+    return obs, agent.critic[0]["w"].shape[-2] - obs
+
+
+def _check_batch(fn: str, agent, batch: Transition, lead: str) -> None:
+    """ValueError naming the field unless batch has leading axes `lead` ("B", or
+    "DB" for a block) and the widths the agent's networks take."""
+    obs, act = io_sizes(agent)
+    nets = "the agent's networks"
+    check_shapes(fn, {"O": (obs, nets), "A": (act, nets)},
+                 **{f"batch.{name}": (getattr(batch, name), lead + extra) for name, extra in
+                    (("obs", "O"), ("action", "A"), ("reward", ""), ("next_obs", "O"),
+                     ("terminal", ""))})
 
 
 def update_step(agent, batch: Transition, key) -> tuple[Any, dict]:
     """One gradient step on a batch [B]: a critic step and, every
     `policy_delay`-th call, an actor + target step (lax.cond); the steps of the
     agent's algorithm (SAC's policy_delay is 1: an actor step on every call)."""
-    _check_batch(batch, 1)
+    _check_batch("update_step", agent, batch, "B")
     algo = algorithm_of(agent)
     agent, metrics = algo.critic_step(agent, batch, key)
     do_actor = agent.updates % agent.hyper.policy_delay == 0
@@ -493,7 +512,7 @@ def update_block(agent, batches: Transition, key, algo: Algorithm | None = None)
     (the policy delay as loop structure: no per-seed cond that runs both sides).
     Equal to `d` calls of `update_step` with keys fold_in(key, i). `algo`: the
     trainer's record (default: the agent's, `algorithm_of`)."""
-    _check_batch(batches, 2)
+    _check_batch("update_block", agent, batches, "DB")
     algo = algo or algorithm_of(agent)
     d = batches.reward.shape[0]
     keys = [jax.random.fold_in(key, i) for i in range(d)]

@@ -58,7 +58,11 @@ def test_beta_step_normalized():
 
 def test_bcdq_target_rejects_wrong_shapes():
     q = jnp.zeros((2, 4))
-    with pytest.raises(AssertionError):  # next_q without its critic axis
+    with pytest.raises(ValueError, match=r"bcdq_target: next_q has shape \(4,\); "
+                                         r"expected \[K, B\]$"):  # no critic axis
         bcdq_target(jnp.zeros(4), jnp.zeros(4), jnp.zeros(4), 0.5)
-    with pytest.raises(AssertionError):  # batch sizes differ
+    with pytest.raises(ValueError, match=r"bcdq_target: discount has shape \(4,\); "
+                                         r"expected \[B\] with B = 3 \(from reward\)"):
         bcdq_target(jnp.zeros(3), jnp.zeros(4), q, 0.5)
+    with pytest.raises(ValueError, match=r"bcdq_target: beta has shape \(2,\); expected \[\]"):
+        bcdq_target(jnp.zeros(4), jnp.zeros(4), q, jnp.zeros(2))

@@ -58,7 +58,8 @@ def test_next_end_oracle():
 
 
 def test_discounted_returns_rejects_mismatched_shapes():
-    with pytest.raises(AssertionError):
+    with pytest.raises(ValueError, match=r"discounted_returns: ends has shape \(5, 3\); "
+                                         r"expected \[T, N\] with N = 2 \(from rewards\)"):
         discounted_returns(jnp.zeros((5, 2)), jnp.zeros((5, 3)), 0.9)
-    with pytest.raises(AssertionError):
+    with pytest.raises(ValueError, match=r"rewards has shape \(5, 2, 2\); expected \[T, N\]$"):
         discounted_returns(jnp.zeros((5, 2, 2)), jnp.zeros((5, 2, 2)), 0.9)

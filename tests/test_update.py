@@ -73,10 +73,24 @@ def test_algorithm_settings():
 
 def test_update_step_rejects_wrong_batch_shapes():
     _, agent, batch = setup()
-    with pytest.raises(AssertionError, match="rank"):
-        update_step(agent, batch._replace(reward=batch.reward[:, None]), jax.random.PRNGKey(0))
-    with pytest.raises(AssertionError):
-        update_step(agent, batch._replace(terminal=batch.terminal[:5]), jax.random.PRNGKey(0))
+    key = jax.random.PRNGKey(0)
+    b, o, a = batch.obs.shape[0], batch.obs.shape[1], batch.action.shape[1]
+    bad = [
+        (dict(reward=batch.reward[:, None]), rf"batch.reward has shape \({b}, 1\); expected \[B\]$"),
+        (dict(terminal=batch.terminal[:5]),
+         rf"batch.terminal has shape \(5,\); expected \[B\] with B = {b} \(from batch.obs\)"),
+        (dict(obs=batch.obs[:, :-1]), rf"batch.obs has shape \({b}, {o - 1}\); expected \[B, O\] "
+                                      rf"with O = {o} \(from the agent's networks\)"),
+        (dict(action=jnp.zeros((b, a + 1))), rf"batch.action has shape \({b}, {a + 1}\); expected "
+                                             rf"\[B, A\] with A = {a} \(from the agent's networks\)"),
+    ]
+    for change, msg in bad:
+        with pytest.raises(ValueError, match="update_step: " + msg):
+            update_step(agent, batch._replace(**change), key)
+    with pytest.raises(ValueError, match="update_step: batch.next_obs"):  # under jit and vmap too
+        two = jax.tree_util.tree_map(lambda x: jnp.stack([x, x]), (agent, batch))
+        jax.jit(jax.vmap(update_step))(two[0], two[1]._replace(next_obs=two[1].obs[..., :-1]),
+                                       jax.random.split(key, 2))
 
 
 def test_td3_family_agent_has_no_sac_leaves():
