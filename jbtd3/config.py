@@ -396,8 +396,6 @@ ALGO_SETTINGS = {
 }
 _FIELDS = {f.name: f for f in dataclasses.fields(Config)}
 _HINTS = typing.get_type_hints(Config)
-# Config.matmul_precision: default, or a value of jax.default_matmul_precision (train.py).
-MATMUL_PRECISIONS = ("default", "float32")
 INT_MAX = 2**31 - 1  # counts index int32 arrays and step counters
 # Checked in this order: a key whose default comes from another (beta_update_every
 # from episode_length) comes after it, so the error names the key that was given.
@@ -644,9 +642,9 @@ def validate(cfg: Config) -> None:
         raise ConfigError(f"devices={cfg.devices!r}: allowed: auto or a positive count")
     if cfg.physics not in ("fast", "accurate"):
         raise ConfigError(f"physics={cfg.physics!r}: allowed: fast, accurate")
-    if cfg.matmul_precision not in MATMUL_PRECISIONS:
-        raise ConfigError(f"matmul_precision={cfg.matmul_precision!r}: allowed: "
-                          f"{', '.join(MATMUL_PRECISIONS)}")
+    if cfg.matmul_precision not in ("default", "float32"):  # float32: jax's name (train.py)
+        raise ConfigError(f"matmul_precision={cfg.matmul_precision!r}: allowed: default, "
+                          "float32")
     if cfg.progress not in ("auto", "bar", "lines", "off"):
         raise ConfigError(f"progress={cfg.progress!r}: allowed: auto, bar, lines, off")
     if cfg.compile_cache.lower() in ("", "none", "no", "false", "0") or (

@@ -80,19 +80,38 @@ def make_env(name: str, physics: str = "fast") -> Env:
 
 
 # --------------------------------------------------------------------- Brax / MJX
-def brax_env(name: str, physics: str = "fast") -> Env:
-    """The raw Brax env (no wrappers: Brax's AutoResetWrapper would replace the
-    terminal observation and reuse the first reset state)."""
-    import logging
+# What importing mujoco.mjx prints on stdout where MuJoCo Warp (an optional GPU
+# backend, not used here) is not installed.
+_WARP_NOTES = ("Failed to import warp:", "Failed to import mujoco_warp:")
 
-    logging.getLogger("absl").setLevel(logging.ERROR)
+
+def raw_brax_env(name: str):
+    """Brax's env `name` on the MJX backend, unwrapped, made without the notes of
+    parts it does not use (absl's and Python's warnings, MuJoCo Warp's import
+    failures); anything else the import prints is passed on."""
+    import contextlib
+    import io
+    import logging
+    import sys
     import warnings
 
-    with warnings.catch_warnings():
+    logging.getLogger("absl").setLevel(logging.ERROR)
+    printed = io.StringIO()
+    with warnings.catch_warnings(), contextlib.redirect_stdout(printed):
         warnings.simplefilter("ignore")
         from brax import envs as brax_envs
 
         env = brax_envs.get_environment(name, backend="mjx")
+    other = [x for x in printed.getvalue().splitlines() if not x.startswith(_WARP_NOTES)]
+    if other:
+        sys.stdout.write("\n".join(other) + "\n")
+    return env
+
+
+def brax_env(name: str, physics: str = "fast") -> Env:
+    """The raw Brax env (no wrappers: Brax's AutoResetWrapper would replace the
+    terminal observation and reuse the first reset state)."""
+    env = raw_brax_env(name)
     if physics == "fast" and name in FAST_PHYSICS:
         env.unwrapped.sys = env.unwrapped.sys.tree_replace(FAST_PHYSICS[name])
 

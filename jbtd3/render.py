@@ -236,15 +236,9 @@ def rollout(env, actor, key, length: int) -> Rollout:
 
 def brax_scene(name: str):
     """(Brax System, env dt) of a Brax env: the MuJoCo model and geoms to draw."""
-    import logging
-    import warnings
+    from jbtd3 import envs
 
-    logging.getLogger("absl").setLevel(logging.ERROR)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        from brax import envs as brax_envs
-
-        env = brax_envs.get_environment(name, backend="mjx")
+    env = envs.raw_brax_env(name)
     return env.sys, float(env.dt)
 
 

@@ -1,4 +1,5 @@
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -146,9 +147,15 @@ def test_help_is_a_reference_of_every_field(capsys):
     assert line["progress"].endswith("{auto, bar, lines, off}")
     assert line["gamma"].endswith("{(0.0, 1.0]}")
     assert "(set by algo; not a key)" in line["n_critics"]
+    assert line["matmul_precision"].endswith("{default, float32}")
     # the docstring under each field, as one wrapped paragraph
     i = lines.index(line["tau"])
     assert lines[i + 1].strip() == "Target network Polyak rate."
+    # the README's excerpt is what --help prints
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    excerpt = readme.split("constraint, and under it the field's docstring. For example:")[1]
+    excerpt = excerpt.split("```")[1].strip("\n").splitlines()
+    assert len(excerpt) == 6 and all(x in lines for x in excerpt), excerpt
 
 
 def test_help_docs_come_from_the_source():

@@ -1,3 +1,5 @@
+import os
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -143,3 +145,16 @@ def test_reset_pool_trains_and_changes_the_restarts():
     assert out[16][0].env.pool[1].shape == (16, 3)
     # the pool changes where episodes restart, so training differs
     assert not np.allclose(out[0][1]["eval_returns"], out[16][1]["eval_returns"])
+
+
+def test_making_a_brax_env_prints_nothing_of_mujoco_warp():
+    """mujoco.mjx prints 'Failed to import warp' where MuJoCo Warp (an optional GPU
+    backend) is absent; the trainer does not use it, so the note is dropped."""
+    import subprocess
+    import sys
+
+    code = "from jbtd3 import envs; print('obs', envs.make_env('inverted_pendulum').obs_size)"
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       env={**os.environ, "JAX_PLATFORMS": "cpu"}, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.splitlines() == ["obs 4"], r.stdout
