@@ -31,12 +31,13 @@ BRAX_ENVS = (
     "inverted_double_pendulum",
 )
 # MJX solver settings: "fast" per env; "accurate" keeps Brax's defaults.
-# hopper/walker2d: iterations 1, ls 4 (6x faster on an H100); halfcheetah needs
-# iterations 2, ls 8 (NaN seen at 1/4 with 4096 envs); ant/humanoid: Brax already
-# uses Newton with 1 iteration, 4 line-search steps.
+# hopper: iterations 1, ls 4 (6x faster on an H100); walker2d and halfcheetah need
+# iterations 2, ls 8 (at 1/4: walker2d blew up in 5 of 256 envs of random actions on
+# the CPU, halfcheetah gave NaN with 4096 envs); ant/humanoid: Brax already uses
+# Newton with 1 iteration, 4 line-search steps. Checks: docs/algorithm.md 5.
 FAST_PHYSICS = {
     "hopper": {"opt.iterations": 1, "opt.ls_iterations": 4},
-    "walker2d": {"opt.iterations": 1, "opt.ls_iterations": 4},
+    "walker2d": {"opt.iterations": 2, "opt.ls_iterations": 8},
     "halfcheetah": {"opt.iterations": 2, "opt.ls_iterations": 8},
 }
 
@@ -66,6 +67,8 @@ class Env(NamedTuple):
     discrete: bool = False
     # (H, W, C) where the flat obs [H*W*C] is an image (MinAtar), for a conv torso.
     grid: tuple[int, int, int] | None = None
+    # MJX's constraint solver as set (physics preset): {"iterations", "ls_iterations"}
+    solver: dict | None = None
 
 
 def make_env(name: str, physics: str = "fast") -> Env:
@@ -148,7 +151,9 @@ def brax_env(name: str, physics: str = "fast") -> Env:
 
     # env.observation_size would run an un-jitted MJX reset (~30 s on a CPU)
     obs_size = template.obs.shape[-1]
-    return Env(name, obs_size, env.action_size, reset, step, sim_state, restore)
+    opt = env.unwrapped.sys.opt
+    solver = {"iterations": int(opt.iterations), "ls_iterations": int(opt.ls_iterations)}
+    return Env(name, obs_size, env.action_size, reset, step, sim_state, restore, solver=solver)
 
 
 def _brax_obs(env, pipeline_state):

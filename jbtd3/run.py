@@ -122,6 +122,12 @@ def group_record(cfgs) -> dict:
     return {} if len(cfgs) == 1 else {"group": [c.algo for c in cfgs]}
 
 
+def solver_record(env) -> dict:
+    """config.json's record of the MJX solver settings a run steps with (what
+    physics=fast means may change between versions; Brax envs only)."""
+    return {"solver": env.solver} if env.solver else {}
+
+
 def write_configs(folder: Path, cfg, cfgs, **extra):
     """config.json of the run folder (the program's config) and, for a group, of
     each algorithm's folder (its own config)."""
@@ -279,7 +285,12 @@ def main(argv: list[str] | None = None) -> int:
             folder.mkdir(parents=True, exist_ok=True)
         except OSError as e:
             return fail(f"out={str(folder)!r}: cannot make the folder ({e.strerror or e})")
-        write_configs(folder, cfg, cfgs)
+        write_configs(folder, cfg, cfgs, **solver_record(env))
+    recorded = resume.record.get("solver") if resume else None
+    if recorded and env.solver and recorded != env.solver:
+        print(f"jbtd3: warning: {folder} ran physics={cfg.physics} with MJX solver "
+              f"{recorded}; this version's is {env.solver}, so the resumed part is not "
+              "the straight run's physics", file=sys.stderr)
 
     steps = cfg.eval_steps[-1]
     kind = "members" if group else "seeds"
@@ -504,7 +515,8 @@ def run_training(cfgs, argv, resume, folder, env, layout, main_process,
             return 2, {}
         if resume.extended and main_process:  # the new schedule, once the state loaded
             extended_from = [*resume.record.get("extended_from", []), resume.old.total_steps]
-            write_configs(folder, cfg, cfgs, extended_from=extended_from)
+            write_configs(folder, cfg, cfgs, extended_from=extended_from,
+                          **{k: resume.record[k] for k in ("solver",) if k in resume.record})
         progress["compile_s"].append(compile_s)
         saved["at"] = progress.pop("saved_at")
         if is_complete(cfg, progress["next_call"], len(steps)):

@@ -158,3 +158,17 @@ def test_making_a_brax_env_prints_nothing_of_mujoco_warp():
                        env={**os.environ, "JAX_PLATFORMS": "cpu"}, timeout=300)
     assert r.returncode == 0, r.stderr
     assert r.stdout.splitlines() == ["obs 4"], r.stdout
+
+
+def test_solver_presets_are_recorded_as_set():
+    """Env.solver is MJX's solver as the preset left it; a run writes it to
+    config.json (run.solver_record), so a later change of a preset shows."""
+    from jbtd3 import run
+
+    fast, accurate = envs.make_env("walker2d", "fast"), envs.make_env("walker2d", "accurate")
+    assert fast.solver == {"iterations": 2, "ls_iterations": 8}
+    assert accurate.solver == {"iterations": 4, "ls_iterations": 50}  # Brax's own
+    assert envs.make_env("hopper").solver == {"iterations": 1, "ls_iterations": 4}
+    assert run.solver_record(fast) == {"solver": fast.solver}
+    assert envs.make_env("pendulum").solver is None and run.solver_record(
+        envs.make_env("pendulum")) == {}
