@@ -273,3 +273,23 @@ def test_damaged_checkpoint_one_line_and_folder_kept(tmp_path):
         assert r.returncode == 2 and len(lines) == 1, r.stderr
         assert "its config.json is damaged" in lines[0] and needle in lines[0], lines[0]
         assert (bad / "metrics.jsonl").read_bytes() == before
+
+
+def test_resume_under_other_solver_settings_warns(tmp_path, monkeypatch, capsys):
+    """config.json records the env's MJX solver; a resume whose env steps with other
+    settings (a preset changed between versions) says so."""
+    from jbtd3 import envs, run
+
+    make = envs.make_env
+    solver = {"iterations": 1, "ls_iterations": 4}
+    monkeypatch.setattr(envs, "make_env", lambda *a: make(*a)._replace(solver=dict(solver)))
+    out = tmp_path / "run"
+    assert run.main([*ARGS, "time_limit=0.001", "progress=off", "tensorboard=false",
+                     f"out={out}"]) == 0
+    assert logio.read_config(out)["solver"] == solver
+    solver["iterations"] = 2
+    assert run.main([f"resume={out}"]) == 0
+    err = capsys.readouterr().err
+    assert "MJX solver {'iterations': 1, 'ls_iterations': 4}; this version's is " \
+           "{'iterations': 2, 'ls_iterations': 4}" in err
+    assert logio.read_config(out)["solver"] == {"iterations": 1, "ls_iterations": 4}
