@@ -60,7 +60,7 @@ def main(argv=None) -> int:
     for physics in ("fast", "accurate"):
         env = envs.make_env(cfg.env, physics)
         ev = jax.jit(jax.vmap(lambda a, k, env=env: evaluate(env, a, k, 10, cfg.episode_length)))
-        result[f"solver_{physics}"] = env.solver
+        result[f"solver_{physics}"] = dict(env.solver)
         result[f"returns_{physics}"] = np.asarray(ev(actors, keys)).mean(-1).tolist()
         result[f"random_{physics}"] = random_rollout_finite(env, args.batch, args.steps,
                                                             jax.random.PRNGKey(7))

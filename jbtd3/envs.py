@@ -67,8 +67,9 @@ class Env(NamedTuple):
     discrete: bool = False
     # (H, W, C) where the flat obs [H*W*C] is an image (MinAtar), for a conv torso.
     grid: tuple[int, int, int] | None = None
-    # MJX's constraint solver as set (physics preset): {"iterations", "ls_iterations"}
-    solver: dict | None = None
+    # MJX's constraint solver as set (physics preset), as (name, value) pairs of
+    # iterations and ls_iterations (a tuple: an Env is hashable, a cache key)
+    solver: tuple[tuple[str, int], ...] | None = None
 
 
 def make_env(name: str, physics: str = "fast") -> Env:
@@ -152,7 +153,7 @@ def brax_env(name: str, physics: str = "fast") -> Env:
     # env.observation_size would run an un-jitted MJX reset (~30 s on a CPU)
     obs_size = template.obs.shape[-1]
     opt = env.unwrapped.sys.opt
-    solver = {"iterations": int(opt.iterations), "ls_iterations": int(opt.ls_iterations)}
+    solver = (("iterations", int(opt.iterations)), ("ls_iterations", int(opt.ls_iterations)))
     return Env(name, obs_size, env.action_size, reset, step, sim_state, restore, solver=solver)
 
 

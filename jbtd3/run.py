@@ -125,7 +125,7 @@ def group_record(cfgs) -> dict:
 def solver_record(env) -> dict:
     """config.json's record of the MJX solver settings a run steps with (what
     physics=fast means may change between versions; Brax envs only)."""
-    return {"solver": env.solver} if env.solver else {}
+    return {"solver": dict(env.solver)} if env.solver else {}
 
 
 def write_configs(folder: Path, cfg, cfgs, **extra):
@@ -287,9 +287,9 @@ def main(argv: list[str] | None = None) -> int:
             return fail(f"out={str(folder)!r}: cannot make the folder ({e.strerror or e})")
         write_configs(folder, cfg, cfgs, **solver_record(env))
     recorded = resume.record.get("solver") if resume else None
-    if recorded and env.solver and recorded != env.solver:
+    if recorded and env.solver and recorded != dict(env.solver):
         print(f"jbtd3: warning: {folder} ran physics={cfg.physics} with MJX solver "
-              f"{recorded}; this version's is {env.solver}, so the resumed part is not "
+              f"{recorded}; this version's is {dict(env.solver)}, so the resumed part is not "
               "the straight run's physics", file=sys.stderr)
 
     steps = cfg.eval_steps[-1]

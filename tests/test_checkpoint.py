@@ -282,7 +282,8 @@ def test_resume_under_other_solver_settings_warns(tmp_path, monkeypatch, capsys)
 
     make = envs.make_env
     solver = {"iterations": 1, "ls_iterations": 4}
-    monkeypatch.setattr(envs, "make_env", lambda *a: make(*a)._replace(solver=dict(solver)))
+    monkeypatch.setattr(envs, "make_env",
+                        lambda *a: make(*a)._replace(solver=tuple(solver.items())))
     out = tmp_path / "run"
     assert run.main([*ARGS, "time_limit=0.001", "progress=off", "tensorboard=false",
                      f"out={out}"]) == 0

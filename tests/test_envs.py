@@ -166,9 +166,10 @@ def test_solver_presets_are_recorded_as_set():
     from jbtd3 import run
 
     fast, accurate = envs.make_env("walker2d", "fast"), envs.make_env("walker2d", "accurate")
-    assert fast.solver == {"iterations": 2, "ls_iterations": 8}
-    assert accurate.solver == {"iterations": 4, "ls_iterations": 50}  # Brax's own
-    assert envs.make_env("hopper").solver == {"iterations": 1, "ls_iterations": 4}
-    assert run.solver_record(fast) == {"solver": fast.solver}
+    assert dict(fast.solver) == {"iterations": 2, "ls_iterations": 8}
+    assert dict(accurate.solver) == {"iterations": 4, "ls_iterations": 50}  # Brax's own
+    assert dict(envs.make_env("hopper").solver) == {"iterations": 1, "ls_iterations": 4}
+    assert run.solver_record(fast) == {"solver": {"iterations": 2, "ls_iterations": 8}}
+    hash(fast)  # an Env is a cache key (render's rollout program)
     assert envs.make_env("pendulum").solver is None and run.solver_record(
         envs.make_env("pendulum")) == {}
