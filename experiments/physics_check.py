@@ -20,18 +20,26 @@ from jbtd3.evaluate import evaluate
 from jbtd3.train import make_train
 
 
+BLOWN_UP = 1e4  # an observation entry this large (or non-finite) counts as blown up
+
+
 def random_rollout_finite(env, batch: int, steps: int, key) -> dict:
+    """`steps` uniform random actions in `batch` envs (no resets): whether every
+    observation stayed finite, the mean reward, and the envs whose observation
+    went non-finite or reached BLOWN_UP at any step."""
     state, _ = jax.vmap(env.reset)(jax.random.split(key, batch))
 
-    def body(state, k):
+    def body(carry, k):
+        state, blown = carry
         a = jax.random.uniform(k, (batch, env.action_size), minval=-1, maxval=1)
         state, obs, reward, term = jax.vmap(env.step)(state, a)
-        return state, (jnp.all(jnp.isfinite(obs)), jnp.mean(reward))
+        blown = blown | ~jnp.all(jnp.isfinite(obs) & (jnp.abs(obs) < BLOWN_UP), axis=-1)
+        return (state, blown), (jnp.all(jnp.isfinite(obs)), jnp.mean(reward))
 
-    _, (finite, reward) = jax.jit(lambda s, k: jax.lax.scan(body, s, jax.random.split(k, steps)))(
-        state, key)
+    (_, blown), (finite, reward) = jax.jit(lambda s, k: jax.lax.scan(
+        body, (s, jnp.zeros(batch, bool)), jax.random.split(k, steps)))(state, key)
     return {"batch": batch, "steps": steps, "all_finite": bool(np.all(finite)),
-            "mean_reward": float(np.nanmean(reward))}
+            "mean_reward": float(np.nanmean(reward)), "envs_blown_up": int(np.sum(blown))}
 
 
 def main(argv=None) -> int:

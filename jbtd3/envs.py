@@ -32,7 +32,7 @@ BRAX_ENVS = (
 )
 # MJX solver settings: "fast" per env; "accurate" keeps Brax's defaults.
 # hopper: iterations 1, ls 4 (6x faster on an H100); walker2d and halfcheetah need
-# iterations 2, ls 8 (at 1/4: walker2d blew up in 5 of 256 envs of random actions on
+# iterations 2, ls 8 (at 1/4: walker2d blew up in 9 of 512 envs of random actions on
 # the CPU, halfcheetah gave NaN with 4096 envs); ant/humanoid: Brax already uses
 # Newton with 1 iteration, 4 line-search steps. Checks: docs/algorithm.md 5.
 FAST_PHYSICS = {
@@ -112,12 +112,15 @@ def raw_brax_env(name: str):
     return env
 
 
-def brax_env(name: str, physics: str = "fast") -> Env:
+def brax_env(name: str, physics: str = "fast", solver: dict | None = None) -> Env:
     """The raw Brax env (no wrappers: Brax's AutoResetWrapper would replace the
-    terminal observation and reuse the first reset state)."""
+    terminal observation and reuse the first reset state). `solver` ({"iterations",
+    "ls_iterations"}) replaces the preset's settings (to check a candidate preset)."""
     env = raw_brax_env(name)
-    if physics == "fast" and name in FAST_PHYSICS:
-        env.unwrapped.sys = env.unwrapped.sys.tree_replace(FAST_PHYSICS[name])
+    settings = ({f"opt.{k}": v for k, v in solver.items()} if solver is not None else
+                FAST_PHYSICS.get(name) if physics == "fast" else None)
+    if settings:
+        env.unwrapped.sys = env.unwrapped.sys.tree_replace(settings)
 
     # One jit object: the chunk resets finished training envs and the evaluation
     # slots' envs (batches of other sizes); the MJX reset is traced from Python once

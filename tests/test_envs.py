@@ -171,5 +171,7 @@ def test_solver_presets_are_recorded_as_set():
     assert dict(envs.make_env("hopper").solver) == {"iterations": 1, "ls_iterations": 4}
     assert run.solver_record(fast) == {"solver": {"iterations": 2, "ls_iterations": 8}}
     hash(fast)  # an Env is a cache key (render's rollout program)
+    other = envs.brax_env("walker2d", "fast", {"iterations": 3, "ls_iterations": 5})
+    assert dict(other.solver) == {"iterations": 3, "ls_iterations": 5}  # a candidate
     assert envs.make_env("pendulum").solver is None and run.solver_record(
         envs.make_env("pendulum")) == {}

@@ -342,3 +342,37 @@ def test_physics_check_of_a_group_runs_algorithm(tmp_path, capsys):
     assert len(res["returns_fast"]) == len(res["returns_accurate"]) == 2
     assert np.all(np.isfinite(res["returns_fast"] + res["returns_accurate"]))
     assert res["random_fast"]["all_finite"] and res["random_accurate"]["all_finite"]
+
+
+def test_random_rollout_counts_the_envs_that_blow_up():
+    """An env whose state doubles per step where its reset drew a positive value:
+    those envs pass 1e4 within 1000 steps (2**14 > 1e4); the others stay at 0."""
+    import jax
+    import jax.numpy as jnp
+    import physics_check
+
+    from jbtd3 import envs
+
+    def reset(key):
+        s = jnp.where(jax.random.uniform(key) < 0.5, 1.0, 0.0) * jnp.ones(2)
+        return s, s
+
+    def step(s, a):
+        s = 2.0 * s
+        return s, s, jnp.float32(0), jnp.float32(0)
+
+    env = envs.Env("double", 2, 1, reset, step)
+    keys = jax.random.split(jax.random.PRNGKey(7), 64)
+    expect = int(sum(jax.random.uniform(k) < 0.5 for k in keys))
+    res = physics_check.random_rollout_finite(env, 64, 20, jax.random.PRNGKey(7))
+    assert res["envs_blown_up"] == expect and 0 < expect < 64 and res["all_finite"]
+
+
+def test_solver_probe_refuses_bad_input_in_one_line(capsys):
+    import solver_probe
+
+    for args in (["point", "--solver", "1/4"], ["hopper", "--solver", "1-4"],
+                 ["hopper", "--solver", "0/4"], ["hopper", "--solver", "1/4", "--batch", "0"]):
+        assert solver_probe.main(args) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "solver_probe.py: error: needs a Brax env" in err[0], err

@@ -1,0 +1,57 @@
+"""Candidate MJX solver settings for a `physics=fast` preset: random actions in many
+envs per setting (physics_check.random_rollout_finite; no trained policy needed),
+counting the envs whose state blows up.
+
+    python experiments/solver_probe.py ENV --solver 1/4 --solver 2/8 [--batch 512]
+        [--steps 1000] [--out probe.json]
+
+A setting is ITERATIONS/LS_ITERATIONS; `accurate` is Brax's own.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import sys
+from pathlib import Path
+
+import jax
+
+from jbtd3 import config, envs, logio
+from physics_check import random_rollout_finite
+
+
+def main(argv=None) -> int:
+    p = logio.OneLineParser()
+    p.add_argument("env")
+    p.add_argument("--solver", action="append", required=True,
+                   help="ITERATIONS/LS_ITERATIONS, or accurate (repeatable)")
+    p.add_argument("--batch", type=int, default=512)
+    p.add_argument("--steps", type=int, default=1000)
+    p.add_argument("--out", default="")
+    args = p.parse_args(argv)
+    bad = [s for s in args.solver if s != "accurate" and not re.fullmatch(r"[1-9]\d*/[1-9]\d*", s)]
+    if args.env not in config.BRAX_ENVS or bad or args.batch <= 0 or args.steps <= 0:
+        print(f"solver_probe.py: error: needs a Brax env ({', '.join(config.BRAX_ENVS)}), "
+              "settings ITERATIONS/LS_ITERATIONS or accurate, positive --batch and --steps",
+              file=sys.stderr)
+        return 2
+    rows = []
+    for s in args.solver:
+        solver = None if s == "accurate" else dict(zip(("iterations", "ls_iterations"),
+                                                       map(int, s.split("/"))))
+        env = envs.brax_env(args.env, "accurate", solver)
+        row = {"solver": dict(env.solver), **random_rollout_finite(
+            env, args.batch, args.steps, jax.random.PRNGKey(7))}
+        print(json.dumps(row), flush=True)
+        rows.append(row)
+    result = {"env": args.env, "device": jax.devices()[0].device_kind,
+              "command": "python experiments/solver_probe.py " + " ".join(sys.argv[1:] if argv is None else argv),
+              "rows": rows}
+    if args.out:
+        Path(args.out).write_text(json.dumps(result, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
