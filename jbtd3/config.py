@@ -184,9 +184,10 @@ class Config:
     matmul_precision: str = "default"
     """Precision of the networks' float32 matmuls (forward and gradients): default
     (JAX's setting, i.e. $JAX_DEFAULT_MATMUL_PRECISION, else XLA's choice: TF32 on
-    NVIDIA GPUs from Ampere on, full float32 on a CPU) or float32 (full float32
-    everywhere, as the paper's PyTorch code). The env's physics is left at JAX's
-    setting either way."""
+    NVIDIA GPUs from Ampere on, full float32 on a CPU), float32 (full float32
+    everywhere, as the paper's PyTorch code) or bf16 (bfloat16 inputs, float32
+    sums: JAX's BF16_BF16_F32; a CPU computes it in float32). The env's physics
+    is left at JAX's setting either way."""
     out: str = ""
     """Output folder (default runs/<env>-<algo>-<time>); never overwritten."""
     devices: str = "auto"
@@ -642,9 +643,9 @@ def validate(cfg: Config) -> None:
         raise ConfigError(f"devices={cfg.devices!r}: allowed: auto or a positive count")
     if cfg.physics not in ("fast", "accurate"):
         raise ConfigError(f"physics={cfg.physics!r}: allowed: fast, accurate")
-    if cfg.matmul_precision not in ("default", "float32"):  # float32: jax's name (train.py)
+    if cfg.matmul_precision not in ("default", "float32", "bf16"):  # train.NETWORK_PRECISION
         raise ConfigError(f"matmul_precision={cfg.matmul_precision!r}: allowed: default, "
-                          "float32")
+                          "float32, bf16")
     if cfg.progress not in ("auto", "bar", "lines", "off"):
         raise ConfigError(f"progress={cfg.progress!r}: allowed: auto, bar, lines, off")
     if cfg.compile_cache.lower() in ("", "none", "no", "false", "0") or (

@@ -105,9 +105,14 @@ def traced_at(fn: Callable | None, precision: str | None) -> Callable | None:
     return at
 
 
+# cfg.matmul_precision -> the jax.default_matmul_precision its networks trace at
+# (None: JAX's own setting). bf16 is a dot algorithm: bfloat16 operands, float32 sums.
+NETWORK_PRECISION = {"default": None, "float32": "float32", "bf16": "BF16_BF16_F32"}
+
+
 def network_precision(cfg) -> str | None:
     """The jax.default_matmul_precision that cfg's networks trace at (None: JAX's)."""
-    return None if cfg.matmul_precision == "default" else cfg.matmul_precision
+    return NETWORK_PRECISION[cfg.matmul_precision]
 
 
 def physics_kept(env: envs_lib.Env, precision: str | None) -> envs_lib.Env:

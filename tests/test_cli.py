@@ -147,7 +147,7 @@ def test_help_is_a_reference_of_every_field(capsys):
     assert line["progress"].endswith("{auto, bar, lines, off}")
     assert line["gamma"].endswith("{(0.0, 1.0]}")
     assert "(set by algo; not a key)" in line["n_critics"]
-    assert line["matmul_precision"].endswith("{default, float32}")
+    assert line["matmul_precision"].endswith("{default, float32, bf16}")
     # the docstring under each field, as one wrapped paragraph
     i = lines.index(line["tau"])
     assert lines[i + 1].strip() == "Target network Polyak rate."

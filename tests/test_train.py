@@ -294,17 +294,20 @@ def test_cli_labels_evaluations_with_their_env_steps(tmp_path):
 
 
 def _dot_precisions(fn, *args):
-    """The operand precision of every dot_general in fn's lowered program."""
+    """The operand precision of every dot_general in fn's lowered program (BF16: a
+    dot algorithm with bfloat16 operands)."""
     import re
 
     text = jax.jit(fn).lower(*args).as_text()
-    return re.findall(r"stablehlo\.dot_general .*?precision = \[(\w+), \w+\]", text)
+    dots = re.findall(r"stablehlo\.dot_general .*?precision = \[(\w+), \w+\](, algorithm = "
+                      r"<lhs_precision_type = (\w+))?", text)
+    return [p if not alg else alg.upper() for p, _, alg in dots]
 
 
 def test_matmul_precision_reaches_every_network_matmul_of_the_program():
     key = jax.random.PRNGKey(0)
     found = {}
-    for p in ("default", "float32"):
+    for p in ("default", "float32", "bf16"):
         cfg = resolve({**POINT, "total_steps": 1_000, "matmul_precision": p})
         trainer = make_train(cfg)
         state = trainer.init(key)
@@ -312,9 +315,11 @@ def test_matmul_precision_reaches_every_network_matmul_of_the_program():
         found[p + " init"] = set(_dot_precisions(trainer.init, key))
     # actor, critics, their gradients, the beta pass, the evaluation slots
     assert found["default"] == {"DEFAULT"} and found["float32"] == {"HIGHEST"}
+    assert found["bf16"] == {"BF16"}
     assert found["default init"] <= {"DEFAULT"} and found["float32 init"] <= {"HIGHEST"}
-    with pytest.raises(ConfigError, match="matmul_precision='bf16': allowed: default, float32"):
-        resolve({**POINT, "matmul_precision": "bf16"})
+    assert found["bf16 init"] <= {"BF16"}
+    with pytest.raises(ConfigError, match="matmul_precision='tf32': allowed: default, float32, bf16"):
+        resolve({**POINT, "matmul_precision": "tf32"})
 
 
 def test_matmul_precision_leaves_the_physics_at_jax_setting():
@@ -339,14 +344,16 @@ def test_matmul_precision_leaves_the_physics_at_jax_setting():
     assert _dot_precisions(program(kept), *args) == ["HIGHEST", "HIGHEST"]
 
 
-def test_matmul_precision_float32_equals_default_on_the_cpu():
-    """A CPU computes float32 matmuls in full float32 either way: same run."""
+def test_matmul_precision_float32_and_bf16_equal_default_on_the_cpu():
+    """A CPU computes float32 matmuls in full float32 at every setting (it runs
+    BF16_BF16_F32 dots in float32 too): same run."""
     keys = jax.random.split(jax.random.PRNGKey(3), 2)
     out = {}
-    for p in ("default", "float32"):
+    for p in ("default", "float32", "bf16"):
         cfg = resolve({**POINT, "total_steps": 1_500, "matmul_precision": p})
         out[p] = jax.jit(jax.vmap(make_train(cfg).train))(keys)[1]
-    np.testing.assert_allclose(out["float32"]["eval_returns"], out["default"]["eval_returns"],
-                               rtol=1e-5)
-    np.testing.assert_allclose(out["float32"]["chunks"].critic_loss,
-                               out["default"]["chunks"].critic_loss, rtol=1e-4)
+    for p in ("float32", "bf16"):
+        np.testing.assert_allclose(out[p]["eval_returns"], out["default"]["eval_returns"],
+                                   rtol=1e-5)
+        np.testing.assert_allclose(out[p]["chunks"].critic_loss,
+                                   out["default"]["chunks"].critic_loss, rtol=1e-4)

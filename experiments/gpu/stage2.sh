@@ -76,6 +76,7 @@ if [ "$mode" = profile2 ]; then  # the rest: the group program (NOTES 9) beside 
   $B $P num_envs=32 algo=btd3,td3 --out $R/group_e32.json 2>&1 | quiet | tail -2 | tee $R/group_e32.log; pack
   # the nets at full float32 instead of TF32 (NOTES 18), beside new_e32
   $B $P num_envs=32 matmul_precision=float32 --out $R/f32_e32.json 2>&1 | quiet | tail -2 | tee $R/f32_e32.log; pack
+  $B $P num_envs=32 matmul_precision=bf16 --out $R/bf16_e32.json 2>&1 | quiet | tail -2 | tee $R/bf16_e32.log; pack
   JAX_DEFAULT_PRNG_IMPL=unsafe_rbg $B $P num_envs=16 --out $R/rbg_e16.json 2>&1 | quiet | tail -2 | tee $R/rbg_e16.log
   pack
   $B $P num_envs=16 --overlap --out $R/overlap_e16.json 2>&1 | quiet | tail -2 | tee $R/overlap_e16.log; pack
