@@ -17,7 +17,7 @@ import numpy as np
 
 from jbtd3 import config, envs, logio
 from jbtd3.evaluate import evaluate
-from jbtd3.train import make_train
+from jbtd3.train import at_network_precision, make_train
 
 
 BLOWN_UP = 1e4  # an observation entry this large (or non-finite) counts as blown up
@@ -67,7 +67,8 @@ def main(argv=None) -> int:
     keys = jax.random.split(jax.random.PRNGKey(123), cfg.seeds)
     for physics in ("fast", "accurate"):
         env = envs.make_env(cfg.env, physics)
-        ev = jax.jit(jax.vmap(lambda a, k, env=env: evaluate(env, a, k, 10, cfg.episode_length)))
+        ev = jax.jit(jax.vmap(at_network_precision(  # the policy's matmuls as it trained
+            cfg, env, lambda e, a, k: evaluate(e, a, k, 10, cfg.episode_length))))
         result[f"solver_{physics}"] = dict(env.solver)
         result[f"returns_{physics}"] = np.asarray(ev(actors, keys)).mean(-1).tolist()
         result[f"random_{physics}"] = random_rollout_finite(env, args.batch, args.steps,

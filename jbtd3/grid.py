@@ -131,11 +131,9 @@ def run_grid(cfg, settings, seeds: int, probe_every: int = 0, probe_pairs: int =
     chunk = chunk.lower(state, np.int32(0)).compile()
     probe = None
     if probe_every:
-        precision = train.network_precision(cfg)  # the critics as the trainer runs them
-        kept = train.physics_kept(env, precision)
-        probe = jax.jit(jax.vmap(train.traced_at(
-            lambda s, k: bias.probe(kept, s.agent, s.buffer, k, probe_pairs, probe_horizon),
-            precision)))
+        probe = jax.jit(jax.vmap(train.at_network_precision(  # the critics as trained
+            cfg, env, lambda e, s, k: bias.probe(e, s.agent, s.buffer, k, probe_pairs,
+                                                 probe_horizon))))
         probe = probe.lower(state, keys).compile()
     compile_s = time.perf_counter() - t0
     log(f"{cfg.env}: {members} members compiled in {compile_s:.0f} s"

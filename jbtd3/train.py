@@ -125,6 +125,15 @@ def physics_kept(env: envs_lib.Env, precision: str | None) -> envs_lib.Env:
                            for f in ("reset", "step", "sim_state", "restore")})
 
 
+def at_network_precision(cfg, env: envs_lib.Env, fn: Callable) -> Callable:
+    """`lambda *args: fn(env, *args)` with the networks traced at cfg.matmul_precision
+    and env's physics at JAX's setting, as in the trainer's program (for programs
+    outside it that run the nets and the env: the bias probe, a re-evaluation)."""
+    precision = network_precision(cfg)
+    kept = physics_kept(env, precision)
+    return traced_at(lambda *args: fn(kept, *args), precision)
+
+
 def make_train(cfg, env: envs_lib.Env | None = None, init: Callable | None = None) -> Trainer:
     """The run of cfg as pure functions. `init` replaces the fresh start from a key
     (make_group_train's member init); `train` starts from it.

@@ -342,6 +342,10 @@ def test_matmul_precision_leaves_the_physics_at_jax_setting():
     with jax.default_matmul_precision("float32"):  # JAX's setting, as when it is set globally
         kept = train_lib.physics_kept(env, "float32")
     assert _dot_precisions(program(kept), *args) == ["HIGHEST", "HIGHEST"]
+    # the helper for programs outside the trainer (bias probe, physics_check's evaluation)
+    cfg = resolve({**POINT, "matmul_precision": "bf16"})
+    outside = train_lib.at_network_precision(cfg, env, lambda e, s, a: e.step(s @ m, a)[0])
+    assert _dot_precisions(outside, *args) == ["BF16", "DEFAULT"]
 
 
 def test_matmul_precision_float32_and_bf16_equal_default_on_the_cpu():
