@@ -20,7 +20,9 @@ follow the greedy policy, whose values the critics estimate). Over-estimation
 "every time the sum over all time steps in the episodes since the last update
 exceeds a fixed threshold" (the max episode length): here an update fires when the pairs of episodes
 finished since the last update number at least `beta_update_every`, tested
-every `beta_check_iters` iterations (train.py). For BSAC (algo=sac, learned
+every `beta_check_iters` iterations (train.py); where a test finds k >= 2
+thresholds' worth (several envs per seed), beta takes the k steps one env would
+have taken (`beta_steps=per_threshold`, `grouped_updates`). For BSAC (algo=sac, learned
 beta) the critics estimate soft values, so R_t is the soft return (below).
 
 A fixed beta (beta_lr = 0: TD3, DDPG, fixed-beta ablations) is never updated:
@@ -139,16 +141,61 @@ def maybe_update(agent, buffer: replay.ReplayState, cfg) -> tuple[BetaState, jax
     mask = pair_mask(window.done, rows, b.last_row)
 
     q = networks.critic_apply(agent.critic, flat(window.obs), flat(window.action))
-    g, n = beta_gradient(jnp.mean(q, axis=0), flat(r_t), flat(mask))
+    q_mean = jnp.mean(q, axis=0)
+    g, n = beta_gradient(q_mean, flat(r_t), flat(mask))
     apply = (n >= cfg.beta_update_every) & (h.beta_lr > 0)
-    value, scale = beta_update(b.value, b.scale, g, h.beta_lr, h.beta_normalize, apply)
+    if cfg.beta_steps == "per_check":
+        value, scale = beta_update(b.value, b.scale, g, h.beta_lr, h.beta_normalize, apply)
+        steps = apply.astype(jnp.int32)
+    else:
+        order = threshold_order(window.done, flat(mask))
+        k = jnp.where(apply, n.astype(jnp.int32) // cfg.beta_update_every, 0)
+        value, scale, steps = grouped_updates(b, (q_mean - flat(r_t))[order],
+                                              flat(mask)[order], k, h, cfg.beta_update_every)
     new = BetaState(
         value=value,
         scale=scale,
         last_row=jnp.where(apply, buffer.rows, b.last_row),
-        updates=b.updates + apply.astype(jnp.int32),
+        updates=b.updates + steps,
     )
     return new, jnp.where(apply, g, jnp.nan)
+
+
+def threshold_order(done, mask) -> jax.Array:
+    """The pairs in the order their episodes ended (`beta_steps=per_threshold`):
+    indices into the flattened [W E] pairs, the finished pairs eq. 5 reads
+    (mask) first, by their episode's end row, ties in window order.
+
+    With E envs per seed, a check can find many thresholds' worth of finished
+    pairs (all E envs' episodes), where one env's checks would have found about
+    one. Split in this order at each multiple of the threshold, they are the
+    k = n // threshold updates one env would have made in turn (the remainder
+    joins the last)."""
+    w, _ = done.shape
+    end = returns.next_end(done, jnp.arange(w, dtype=jnp.int32), NEVER).reshape(-1)
+    return jnp.argsort(jnp.where(mask > 0, end, NEVER), stable=True)
+
+
+def grouped_updates(b: BetaState, diff, mask, k, hyper, threshold: int):
+    """k steps of eq. 5, step j with the mean of `diff` (Q - R) over pairs
+    j * threshold ... (j + 1) * threshold - 1 (the last step to the end of the
+    masked pairs), each from the beta (and scale) the previous one left: one
+    env's sequence of updates, with the critics of now. diff, mask: in
+    `threshold_order`. Returns (beta, scale, steps)."""
+    n_groups = diff.shape[0] // threshold + 1  # a static bound on k
+    group = jnp.minimum(jnp.arange(diff.shape[0]) // threshold, jnp.maximum(k - 1, 0))
+    m = mask.astype(jnp.float32)
+    sums = jax.ops.segment_sum(m * diff, group, num_segments=n_groups)
+    counts = jax.ops.segment_sum(m, group, num_segments=n_groups)
+
+    def step(j, carry):
+        value, scale = carry
+        g = sums[j] / jnp.maximum(counts[j], 1.0)
+        return beta_update(value, scale, g, hyper.beta_lr, hyper.beta_normalize)
+
+    steps = jnp.where(hyper.beta_lr > 0, k, 0)
+    value, scale = jax.lax.fori_loop(0, steps, step, (b.value, b.scale))
+    return value, scale, steps.astype(jnp.int32)
 
 
 def truncation_values(agent, window, flat):

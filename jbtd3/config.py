@@ -139,6 +139,11 @@ class Config:
     """Step size of the beta update, eq. 5 (btd3 0.05; 0 keeps beta fixed)."""
     beta_step: str = "literal"
     """literal: beta -= lr * g (the paper); normalized: g / running mean |g|."""
+    beta_steps: str = "per_threshold"
+    """Beta steps a due update takes: per_threshold (one per beta_update_every
+    finished pairs, in the order their episodes ended: as one env, the paper's
+    setting, would have stepped; with num_envs > 1 a check can find several) or
+    per_check (one step over all of them, as before this key existed)."""
     beta_update_every: int | None = None
     """Beta updates when the pairs (env steps) of episodes finished since the last
     update reach this many (eq. 5's threshold; default: the max episode length)."""
@@ -575,6 +580,7 @@ def from_record(rec: dict, overrides: dict | None = None) -> Config:
         values["hidden"] = tuple(values["hidden"])
         values.setdefault("conv", 0)  # runs written before these keys existed
         values.setdefault("optimizer", "adam")
+        values.setdefault("beta_steps", "per_check")
         values.setdefault("beta_envs", values.get("num_envs", Config.num_envs))
         values["time_limit"] = 0.0  # a limit applies to the session that set it
         cfg = Config(**{**values, **(overrides or {})})
@@ -637,6 +643,8 @@ def validate(cfg: Config) -> None:
     if cfg.beta_pairs == "greedy" and cfg.algo == "sac":
         raise ConfigError("beta_pairs=greedy with algo=sac: its critics estimate the soft "
                           "values of the stochastic policy, not of tanh(mean); use replay")
+    if cfg.beta_steps not in ("per_threshold", "per_check"):
+        raise ConfigError(f"beta_steps={cfg.beta_steps!r}: allowed: per_threshold, per_check")
     if cfg.beta_step not in ("literal", "normalized"):
         raise ConfigError(f"beta_step={cfg.beta_step!r}: allowed: literal, normalized")
     if cfg.devices != "auto" and not (cfg.devices.isdigit() and int(cfg.devices) > 0):

@@ -1,4 +1,4 @@
-"""Discounted returns and episode bookkeeping by reverse scans over end masks."""
+"""Discounted returns and episode bookkeeping by reverse (parallel) scans over end masks."""
 
 from __future__ import annotations
 
@@ -20,12 +20,15 @@ def discounted_returns(rewards: jax.Array, ends: jax.Array, gamma) -> jax.Array:
     rewards = jnp.asarray(rewards, jnp.float32)
     cont = gamma * (1.0 - jnp.asarray(ends, jnp.float32))
 
-    def body(g_next, x):
-        r_t, c_t = x
-        g = r_t + c_t * g_next
-        return g, g
+    # Step t is the affine map x -> r_t + c_t x and G_t = f_t(f_{t+1}(...(0))):
+    # maps compose associatively, so a parallel scan (log T depth) replaces the
+    # T sequential steps of lax.scan (NOTES.md 19).
+    def compose(later, earlier):  # earlier o later
+        c_l, r_l = later
+        c_e, r_e = earlier
+        return c_e * c_l, r_e + c_e * r_l
 
-    _, g = jax.lax.scan(body, jnp.zeros(rewards.shape[1:]), (rewards, cont), reverse=True)
+    _, g = jax.lax.associative_scan(compose, (cont, rewards), reverse=True)
     return g
 
 
@@ -38,13 +41,9 @@ def next_end(ends: jax.Array, times: jax.Array, never: int) -> jax.Array:
     chex.assert_rank([ends, times], [{1, 2}, 1])
     chex.assert_equal_shape_prefix([ends, times], 1)
     ends = jnp.asarray(ends) > 0
-    times = jnp.broadcast_to(times.reshape(times.shape + (1,) * (ends.ndim - 1)), ends.shape)
-
-    def body(nxt, x):
-        e_t, time_t = x
-        cur = jnp.where(e_t, time_t, nxt)
-        return cur, cur
-
-    init = jnp.full(ends.shape[1:], never, dtype=times.dtype)
-    _, out = jax.lax.scan(body, init, (ends, times), reverse=True)
-    return out
+    n = ends.shape[0]
+    index = jnp.arange(n, dtype=jnp.int32).reshape((n,) + (1,) * (ends.ndim - 1))
+    # the first end's index at or after each step: a reverse running min (parallel)
+    first = jax.lax.cummin(jnp.where(ends, index, n), axis=0, reverse=True)
+    found = jnp.take(times, jnp.minimum(first, n - 1))
+    return jnp.where(first < n, found, jnp.asarray(never, times.dtype))

@@ -63,3 +63,23 @@ def test_discounted_returns_rejects_mismatched_shapes():
         discounted_returns(jnp.zeros((5, 2)), jnp.zeros((5, 3)), 0.9)
     with pytest.raises(ValueError, match=r"rewards has shape \(5, 2, 2\); expected \[T, N\]$"):
         discounted_returns(jnp.zeros((5, 2, 2)), jnp.zeros((5, 2, 2)), 0.9)
+
+
+def test_long_windows_many_envs_match_the_loop():
+    """A beta window's size (2,000 rows) with rare ends: the parallel scans keep the
+    sequential recursion's values (float32 sums in another order)."""
+    r = jax.random.normal(jax.random.PRNGKey(4), (2000, 5)) + 1.0
+    ends = jax.random.bernoulli(jax.random.PRNGKey(5), 0.002, (2000, 5))
+    np.testing.assert_allclose(discounted_returns(r, ends, 0.99),
+                               loop_returns(r, ends, 0.99), rtol=2e-5, atol=2e-4)
+    times = np.arange(2000) - 700  # rows not yet written are negative (replay.recent)
+    out = np.asarray(jax.jit(lambda e: next_end(e, jnp.asarray(times), 2**31 - 1))(ends))
+    expect = np.empty(ends.shape, np.int64)
+    for e in range(5):
+        nxt = 2**31 - 1
+        for t in reversed(range(2000)):
+            if ends[t, e]:
+                nxt = times[t]
+            expect[t, e] = nxt
+    np.testing.assert_array_equal(out, expect)
+    assert (expect == 2**31 - 1).any() and (expect < 0).any()

@@ -88,15 +88,18 @@ def episode_rows(lengths_per_env, n_rows, seed):
                 done=done)
 
 
-def oracle_updates(d, critic, U, gamma, beta, lr, soft):
-    """Plain loops: after each row, the pairs of every episode that ended since
-    the last update (all its steps); an update fires once they are >= U pairs.
-    R_t sums rewards to the episode's end, plus gamma^k bonus_{t+k} for k >= 1
-    when `soft`. Returns [(rows when fired, g, beta after)]."""
+def oracle_updates(d, critic, U, gamma, beta, lr, soft, check=1, per_threshold=False):
+    """Plain loops: after every `check` rows, the pairs of every episode that
+    ended since the last update (all its steps); an update fires once they are
+    >= U pairs. R_t sums rewards to the episode's end, plus gamma^k bonus_{t+k}
+    for k >= 1 when `soft`. Returns [(rows when fired, g, beta after)]; with
+    `per_threshold`, [(rows, [g of each step], beta after the last)]: the pairs
+    sorted by their episode's end row (then row, then env), step j taking the
+    j-th U of them, the last step also the remainder."""
     n_rows, E = d["done"].shape
     q = {}
     out, last = [], 0
-    for now in range(1, n_rows + 1):
+    for now in range(check, n_rows + 1, check):
         pairs = []
         for e in range(E):
             start = 0
@@ -108,19 +111,30 @@ def oracle_updates(d, critic, U, gamma, beta, lr, soft):
                             for k in range(1, t - s + 1):
                                 extra = d["bonus"][s + k, e] if soft else 0.0
                                 ret += gamma**k * (d["reward"][s + k, e] + extra)
-                            pairs.append((s, e, ret))
+                            pairs.append((s, e, ret, t))
                     start = t + 1
         if len(pairs) >= U:
-            diffs = []
-            for s, e, ret in pairs:
+            diff = {}
+            for s, e, ret, _ in pairs:
                 if (s, e) not in q:
                     qq = networks.critic_apply(critic, d["obs"][s, e][None],
                                                d["action"][s, e][None])
                     q[s, e] = float(jnp.mean(qq))
-                diffs.append(q[s, e] - ret)
-            g = float(np.mean(diffs))
-            beta = float(np.clip(beta - lr * g, 0, 1))
-            out.append((now, g, beta))
+                diff[s, e] = q[s, e] - ret
+            if not per_threshold:
+                g = float(np.mean(list(diff.values())))
+                beta = float(np.clip(beta - lr * g, 0, 1))
+                out.append((now, g, beta))
+            else:
+                k = len(pairs) // U
+                groups = [[] for _ in range(k)]
+                ordered = sorted(pairs, key=lambda p: (p[3], p[0], p[1]))
+                for i, (s, e, _, _) in enumerate(ordered):
+                    groups[min(i // U, k - 1)].append(diff[s, e])
+                gs = [float(np.mean(x)) for x in groups]
+                for g in gs:
+                    beta = float(np.clip(beta - lr * g, 0, 1))
+                out.append((now, gs, beta))
             last = now
     return out
 
@@ -158,6 +172,44 @@ def test_beta_updates_fire_on_finished_pairs_oracle(soft):
     assert [w[0] for w in got] == [w[0] for w in want]
     np.testing.assert_allclose([w[1:] for w in got], [w[1:] for w in want], rtol=1e-4,
                                atol=1e-5)
+
+
+@pytest.mark.parametrize("steps", ["per_threshold", "per_check"])
+def test_beta_steps_per_threshold_as_one_env_would_oracle(steps):
+    """A check every 6 rows of 3 envs finds several thresholds' worth of pairs:
+    per_threshold takes one step per U pairs, the pairs split in the order their
+    episodes ended, each step from the beta the last left; per_check one step
+    over all. Both against plain loops; the total g logged is the mean over all."""
+    U, n_rows, C = 6, 60, 6
+    cfg = resolve({**POINT, "num_envs": 3, "episode_length": 9, "beta_update_every": U,
+                   "beta_check_every": C, "warmup_steps": 64, "beta_steps": steps,
+                   "beta_lr": 0.01})
+    state = make_train(cfg).init(jax.random.PRNGKey(0))
+    d = episode_rows([[3, 9, 2, 7], [5, 1, 8], [4, 4, 6]], n_rows, seed=4)
+    agent = state.agent._replace(beta=beta_lib.init(0.5, 0))
+    buf = state.buffer
+    update = jax.jit(lambda a, b: beta_lib.maybe_update(a, b, cfg))
+    got = []
+    for t in range(n_rows):
+        buf = replay.add(buf, Transition(d["obs"][t], d["action"][t], d["reward"][t],
+                                         d["obs"][t], d["done"][t], d["done"][t]))
+        if (t + 1) % C:
+            continue
+        new, g = update(agent, buf)
+        got.append((t + 1, int(new.updates - agent.beta.updates), float(new.value)))
+        agent = agent._replace(beta=new)
+    want = oracle_updates(d, state.agent.critic, U, 0.99, 0.5, 0.01, False, check=C,
+                          per_threshold=steps == "per_threshold")
+    fired = [w for w in got if w[1] > 0]
+    assert [w[0] for w in fired] == [w[0] for w in want]
+    if steps == "per_threshold":
+        assert [w[1] for w in fired] == [len(w[1]) for w in want]
+        assert max(len(w[1]) for w in want) >= 3  # the case per_check differs on
+    else:
+        assert all(w[1] == 1 for w in fired)
+    np.testing.assert_allclose([w[2] for w in fired], [w[2] for w in want], rtol=1e-5,
+                               atol=1e-6)
+    assert 0.0 < fired[-1][2] < 1.0  # no clip hid a step
 
 
 def test_bootstrap_returns_add_the_final_state_value_at_time_limits():
@@ -227,7 +279,7 @@ def test_fixed_beta_never_moves_even_on_a_nan_gradient():
     new, g = jax.jit(update)(agent, jnp.float32(0.0))
     assert float(new.value) == np.float32(0.3) and int(new.updates) == 0 and np.isnan(g)
     new, g = jax.jit(update)(agent, jnp.float32(0.05))  # a learned beta does take it
-    assert int(new.updates) == 1 and np.isnan(float(new.value))
+    assert int(new.updates) >= 1 and np.isnan(float(new.value))  # one per 4 pairs
 
 
 @pytest.mark.parametrize("over", [{"algo": "td3"}, {"algo": "ddpg"},
