@@ -20,9 +20,10 @@ follow the greedy policy, whose values the critics estimate). Over-estimation
 "every time the sum over all time steps in the episodes since the last update
 exceeds a fixed threshold" (the max episode length): here an update fires when the pairs of episodes
 finished since the last update number at least `beta_update_every`, tested
-every `beta_check_iters` iterations (train.py); where a test finds k >= 2
-thresholds' worth (several envs per seed), beta takes the k steps one env would
-have taken (`beta_steps=per_threshold`, `grouped_updates`). For BSAC (algo=sac, learned
+every `beta_check_iters` iterations (train.py); the episodes found are cut
+into updates in the order they ended, as the paper's rule fires, so that the
+episodes of several envs per seed do not merge several updates into one (`beta_steps=per_threshold`,
+`threshold_updates`). For BSAC (algo=sac, learned
 beta) the critics estimate soft values, so R_t is the soft return (below).
 
 A fixed beta (beta_lr = 0: TD3, DDPG, fixed-beta ablations) is never updated:
@@ -114,8 +115,11 @@ def pair_mask(done, rows, last_row):
 
 
 def maybe_update(agent, buffer: replay.ReplayState, cfg) -> tuple[BetaState, jax.Array]:
-    """Eq. 5 over all pairs of the episodes finished since the last update, if
-    they are at least `cfg.beta_update_every` pairs (else nothing changes).
+    """Eq. 5 over the pairs of the episodes finished since the last update, if
+    they are at least `cfg.beta_update_every` pairs (else nothing changes): one
+    step over all of them (`beta_steps=per_check`), or one per threshold's
+    worth of episodes in the order they ended (`per_threshold`,
+    `threshold_updates`).
 
     Pairs come from the last `cfg.beta_window_rows` rows of `buffer`, which hold
     every such pair (config.Config.beta_window_rows): the replay buffer, or with
@@ -142,60 +146,62 @@ def maybe_update(agent, buffer: replay.ReplayState, cfg) -> tuple[BetaState, jax
 
     q = networks.critic_apply(agent.critic, flat(window.obs), flat(window.action))
     q_mean = jnp.mean(q, axis=0)
-    g, n = beta_gradient(q_mean, flat(r_t), flat(mask))
-    apply = (n >= cfg.beta_update_every) & (h.beta_lr > 0)
     if cfg.beta_steps == "per_check":
+        g, n = beta_gradient(q_mean, flat(r_t), flat(mask))
+        apply = (n >= cfg.beta_update_every) & (h.beta_lr > 0)
         value, scale = beta_update(b.value, b.scale, g, h.beta_lr, h.beta_normalize, apply)
-        steps = apply.astype(jnp.int32)
-    else:
-        order = threshold_order(window.done, flat(mask))
-        k = jnp.where(apply, n.astype(jnp.int32) // cfg.beta_update_every, 0)
-        value, scale, steps = grouped_updates(b, (q_mean - flat(r_t))[order],
-                                              flat(mask)[order], k, h, cfg.beta_update_every)
-    new = BetaState(
-        value=value,
-        scale=scale,
-        last_row=jnp.where(apply, buffer.rows, b.last_row),
-        updates=b.updates + steps,
-    )
-    return new, jnp.where(apply, g, jnp.nan)
+        new = BetaState(value, scale, jnp.where(apply, buffer.rows, b.last_row),
+                        b.updates + apply.astype(jnp.int32))
+        return new, jnp.where(apply, g, jnp.nan)
+    return threshold_updates(b, h, q_mean - flat(r_t), window.done, rows, flat(mask),
+                             cfg.beta_update_every)
 
 
-def threshold_order(done, mask) -> jax.Array:
-    """The pairs in the order their episodes ended (`beta_steps=per_threshold`):
-    indices into the flattened [W E] pairs, the finished pairs eq. 5 reads
-    (mask) first, by their episode's end row, ties in window order.
+def threshold_updates(b: BetaState, hyper, diff, done, rows, mask, threshold: int):
+    """Eq. 5 as the paper schedules it, at any number of envs
+    (`beta_steps=per_threshold`): an update each time the pairs of the episodes
+    finished since the last one reach `threshold`, over exactly those episodes.
 
-    With E envs per seed, a check can find many thresholds' worth of finished
-    pairs (all E envs' episodes), where one env's checks would have found about
-    one. Split in this order at each multiple of the threshold, they are the
-    k = n // threshold updates one env would have made in turn (the remainder
-    joins the last)."""
-    w, _ = done.shape
-    end = returns.next_end(done, jnp.arange(w, dtype=jnp.int32), NEVER).reshape(-1)
-    return jnp.argsort(jnp.where(mask > 0, end, NEVER), stable=True)
+    The finished episodes are walked in the order they ended (by end row, then
+    env): update j takes those after update j - 1's, up to the one where their
+    pairs reach the threshold, and steps from the beta update j - 1 left. The
+    check's last update also takes the other episodes that ended on its row;
+    later episodes wait for a later check (last_row is set just past that row).
+    One env's checks find about one update's worth, E envs' up to E times more.
+    All updates of one check use the critics of that check.
 
+    diff [W E]: Q - R of the window's pairs (flattened as [W, E]); done [W, E];
+    rows [W]: the window's buffer rows; mask [W E]: the finished pairs since
+    b.last_row. Returns (BetaState, g): g the mean of Q - R over the pairs used
+    (NaN where no update was made)."""
+    w, e = done.shape
+    end = returns.next_end(done, jnp.arange(w, dtype=jnp.int32), NEVER)
+    # each pair's episode as one index in end order: end row * E + env
+    episode = (end * e + jnp.arange(e, dtype=jnp.int32)).reshape(-1)
+    episode = jnp.where(mask, episode, w * e)  # w * e: not a pair of eq. 5 (yet)
+    # [W E]: pairs of the episodes up to each one (exact int32 counts)
+    cum = jnp.cumsum(jax.ops.segment_sum(mask.astype(jnp.int32), episode, num_segments=w * e))
+    total = cum[-1]
 
-def grouped_updates(b: BetaState, diff, mask, k, hyper, threshold: int):
-    """k steps of eq. 5, step j with the mean of `diff` (Q - R) over pairs
-    j * threshold ... (j + 1) * threshold - 1 (the last step to the end of the
-    masked pairs), each from the beta (and scale) the previous one left: one
-    env's sequence of updates, with the critics of now. diff, mask: in
-    `threshold_order`. Returns (beta, scale, steps)."""
-    n_groups = diff.shape[0] // threshold + 1  # a static bound on k
-    group = jnp.minimum(jnp.arange(diff.shape[0]) // threshold, jnp.maximum(k - 1, 0))
-    m = mask.astype(jnp.float32)
-    sums = jax.ops.segment_sum(m * diff, group, num_segments=n_groups)
-    counts = jax.ops.segment_sum(m, group, num_segments=n_groups)
+    def due(carry):
+        return (hyper.beta_lr > 0) & (total - carry[2] >= threshold)
 
-    def step(j, carry):
-        value, scale = carry
-        g = sums[j] / jnp.maximum(counts[j], 1.0)
-        return beta_update(value, scale, g, hyper.beta_lr, hyper.beta_normalize)
+    def update(carry):
+        j, last, base, value, scale = carry
+        upto = jnp.searchsorted(cum, base + threshold, side="left").astype(jnp.int32)
+        final = total - cum[upto] < threshold  # no update follows: take the whole row
+        upto = jnp.where(final, (upto // e) * e + e - 1, upto)
+        sel = (episode > last) & (episode <= upto)
+        g = jnp.sum(jnp.where(sel, diff, 0.0)) / jnp.maximum(jnp.sum(sel), 1)
+        value, scale = beta_update(value, scale, g, hyper.beta_lr, hyper.beta_normalize)
+        return j + 1, upto, cum[upto], value, scale
 
-    steps = jnp.where(hyper.beta_lr > 0, k, 0)
-    value, scale = jax.lax.fori_loop(0, steps, step, (b.value, b.scale))
-    return value, scale, steps.astype(jnp.int32)
+    start = (jnp.int32(0), jnp.int32(-1), jnp.int32(0), b.value, b.scale)
+    k, last, _, value, scale = jax.lax.while_loop(due, update, start)
+    used = episode <= last
+    g = jnp.sum(jnp.where(used, diff, 0.0)) / jnp.maximum(jnp.sum(used), 1)
+    last_row = jnp.where(k > 0, rows[jnp.maximum(last, 0) // e] + 1, b.last_row)
+    return BetaState(value, scale, last_row, b.updates + k), jnp.where(k > 0, g, jnp.nan)
 
 
 def truncation_values(agent, window, flat):

@@ -140,10 +140,11 @@ class Config:
     beta_step: str = "literal"
     """literal: beta -= lr * g (the paper); normalized: g / running mean |g|."""
     beta_steps: str = "per_threshold"
-    """Beta steps a due update takes: per_threshold (one per beta_update_every
-    finished pairs, in the order their episodes ended: as one env, the paper's
-    setting, would have stepped; with num_envs > 1 a check can find several) or
-    per_check (one step over all of them, as before this key existed)."""
+    """How a due check updates beta: per_threshold (the paper's rule at any
+    num_envs: the finished episodes in the order they ended, one update each
+    time their pairs reach beta_update_every, later ones left for the next
+    check) or per_check (one update over all the pairs found, as before this
+    key existed: with num_envs > 1, several updates' worth merge into one)."""
     beta_update_every: int | None = None
     """Beta updates when the pairs (env steps) of episodes finished since the last
     update reach this many (eq. 5's threshold; default: the max episode length)."""

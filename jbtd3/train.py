@@ -70,7 +70,7 @@ class ChunkMetrics(NamedTuple):
     actor_loss: jax.Array
     q_mean: jax.Array  # mean online Q on the training batches
     beta: jax.Array  # beta at the end of the chunk
-    beta_g: jax.Array  # last beta gradient g = mean(Q - R)
+    beta_g: jax.Array  # last check's g = mean(Q - R) over the pairs its updates used
     alpha: jax.Array  # SAC temperature at the end of the chunk (NaN for other algos)
     beta_updates: jax.Array
     episodes: jax.Array  # training episodes finished in the chunk

@@ -88,17 +88,26 @@ def episode_rows(lengths_per_env, n_rows, seed):
                 done=done)
 
 
-def oracle_updates(d, critic, U, gamma, beta, lr, soft, check=1, per_threshold=False):
+def oracle_updates(d, critic, U, gamma, beta, lr, soft, check=1, per_threshold=False,
+                   normalize=False):
     """Plain loops: after every `check` rows, the pairs of every episode that
     ended since the last update (all its steps); an update fires once they are
     >= U pairs. R_t sums rewards to the episode's end, plus gamma^k bonus_{t+k}
-    for k >= 1 when `soft`. Returns [(rows when fired, g, beta after)]; with
-    `per_threshold`, [(rows, [g of each step], beta after the last)]: the pairs
-    sorted by their episode's end row (then row, then env), step j taking the
-    j-th U of them, the last step also the remainder."""
+    for k >= 1 when `soft`. per_check: one step over all of them, and the next
+    update counts from the check's row. per_threshold: those episodes are walked
+    in the order they ended (row, then env), adding up their pairs; each time
+    the sum reaches U, one step over the episodes since the last step, and the
+    sum restarts; the last step also takes the rest of its row's episodes, and
+    later ones count towards the next check.
+    Returns [(rows at the check, [g of each step], beta after, scale after)]."""
     n_rows, E = d["done"].shape
     q = {}
-    out, last = [], 0
+    out, last, scale = [], 0, 0.0
+
+    def step(beta, scale, g):
+        scale = 0.9 * scale + 0.1 * abs(g) if scale > 0 else abs(g)
+        return float(np.clip(beta - lr * (g / max(scale, 1e-8) if normalize else g), 0, 1)), scale
+
     for now in range(check, n_rows + 1, check):
         pairs = []
         for e in range(E):
@@ -113,29 +122,36 @@ def oracle_updates(d, critic, U, gamma, beta, lr, soft, check=1, per_threshold=F
                                 ret += gamma**k * (d["reward"][s + k, e] + extra)
                             pairs.append((s, e, ret, t))
                     start = t + 1
-        if len(pairs) >= U:
-            diff = {}
-            for s, e, ret, _ in pairs:
-                if (s, e) not in q:
-                    qq = networks.critic_apply(critic, d["obs"][s, e][None],
-                                               d["action"][s, e][None])
-                    q[s, e] = float(jnp.mean(qq))
-                diff[s, e] = q[s, e] - ret
-            if not per_threshold:
-                g = float(np.mean(list(diff.values())))
-                beta = float(np.clip(beta - lr * g, 0, 1))
-                out.append((now, g, beta))
-            else:
-                k = len(pairs) // U
-                groups = [[] for _ in range(k)]
-                ordered = sorted(pairs, key=lambda p: (p[3], p[0], p[1]))
-                for i, (s, e, _, _) in enumerate(ordered):
-                    groups[min(i // U, k - 1)].append(diff[s, e])
-                gs = [float(np.mean(x)) for x in groups]
-                for g in gs:
-                    beta = float(np.clip(beta - lr * g, 0, 1))
-                out.append((now, gs, beta))
+        if len(pairs) < U:
+            continue
+        diff = {}
+        for s, e, ret, _ in pairs:
+            if (s, e) not in q:
+                qq = networks.critic_apply(critic, d["obs"][s, e][None], d["action"][s, e][None])
+                q[s, e] = float(jnp.mean(qq))
+            diff[s, e] = q[s, e] - ret
+        if not per_threshold:
+            g = float(np.mean(list(diff.values())))
+            beta, scale = step(beta, scale, g)
+            out.append((now, [g], beta, scale))
             last = now
+            continue
+        episodes = sorted({(t, e) for _, e, _, t in pairs})
+        size = {ep: sum(1 for _, e, _, t in pairs if (t, e) == ep) for ep in episodes}
+        gs, group, i = [], [], 0
+        while i < len(episodes):
+            row, env = episodes[i]
+            group += [diff[s, e] for s, e, _, t in pairs if (t, e) == (row, env)]
+            i += 1
+            if len(group) >= U:
+                if sum(size[ep] for ep in episodes[i:]) < U:  # the last: the rest of its row
+                    while i < len(episodes) and episodes[i][0] == row:
+                        group += [diff[s, e] for s, e, _, t in pairs if (t, e) == episodes[i]]
+                        i += 1
+                gs.append(float(np.mean(group)))
+                beta, scale = step(beta, scale, gs[-1])
+                group, last = [], row + 1
+        out.append((now, gs, beta, scale))
     return out
 
 
@@ -167,25 +183,34 @@ def test_beta_updates_fire_on_finished_pairs_oracle(soft):
         else:
             assert np.isnan(g) and float(new.value) == float(agent.beta.value)
         agent = agent._replace(beta=new)
-    want = oracle_updates(d, state.agent.critic, U, 0.99, 0.5, 0.05, soft)
-    assert len(want) >= 3
-    assert [w[0] for w in got] == [w[0] for w in want]
-    np.testing.assert_allclose([w[1:] for w in got], [w[1:] for w in want], rtol=1e-4,
-                               atol=1e-5)
+    for steps in ("per_threshold", "per_check"):  # a check every row: the two agree
+        want = oracle_updates(d, state.agent.critic, U, 0.99, 0.5, 0.05, soft,
+                              per_threshold=steps == "per_threshold")
+        assert len(want) >= 3 and all(len(w[1]) == 1 for w in want)
+        assert [w[0] for w in got] == [w[0] for w in want]
+        np.testing.assert_allclose([w[1:] for w in got], [(w[1][0], w[2]) for w in want],
+                                   rtol=1e-4, atol=1e-5)
 
 
-@pytest.mark.parametrize("steps", ["per_threshold", "per_check"])
-def test_beta_steps_per_threshold_as_one_env_would_oracle(steps):
-    """A check every 6 rows of 3 envs finds several thresholds' worth of pairs:
-    per_threshold takes one step per U pairs, the pairs split in the order their
-    episodes ended, each step from the beta the last left; per_check one step
-    over all. Both against plain loops; the total g logged is the mean over all."""
+@pytest.mark.parametrize("steps,rule,lengths", [
+    ("per_threshold", "normalized", [[3, 9, 2, 7], [5, 1, 8], [4, 4, 6]]),
+    ("per_threshold", "literal", [[3, 9, 2, 7], [5, 1, 8], [4, 4, 6]]),
+    ("per_check", "normalized", [[3, 9, 2, 7], [5, 1, 8], [4, 4, 6]]),
+    ("per_threshold", "normalized", [[9, 1, 7, 2, 8]]),  # one env: later episodes wait
+    ("per_threshold", "normalized", [[4]] * 5)])  # every env ends on one row
+def test_beta_steps_against_the_papers_rule_oracle(steps, rule, lengths):
+    """Checks every 6 rows find several thresholds' worth of pairs (U = 6) over
+    several envs: per_threshold makes the updates the paper's rule makes, one
+    per U pairs of whole episodes in the order they ended (also of episodes that
+    ended on one row), each from the beta and |g| scale the last left, later
+    episodes waiting for the next check; per_check one update over all. The normalized
+    rule's running scale makes the steps' order and grouping matter. Plain loops."""
     U, n_rows, C = 6, 60, 6
-    cfg = resolve({**POINT, "num_envs": 3, "episode_length": 9, "beta_update_every": U,
-                   "beta_check_every": C, "warmup_steps": 64, "beta_steps": steps,
-                   "beta_lr": 0.01})
+    cfg = resolve({**POINT, "num_envs": len(lengths), "episode_length": 9,
+                   "beta_update_every": U, "beta_check_every": C, "warmup_steps": 64,
+                   "beta_steps": steps, "beta_step": rule, "beta_lr": 0.01})
     state = make_train(cfg).init(jax.random.PRNGKey(0))
-    d = episode_rows([[3, 9, 2, 7], [5, 1, 8], [4, 4, 6]], n_rows, seed=4)
+    d = episode_rows(lengths, n_rows, seed=4)
     agent = state.agent._replace(beta=beta_lib.init(0.5, 0))
     buf = state.buffer
     update = jax.jit(lambda a, b: beta_lib.maybe_update(a, b, cfg))
@@ -196,20 +221,19 @@ def test_beta_steps_per_threshold_as_one_env_would_oracle(steps):
         if (t + 1) % C:
             continue
         new, g = update(agent, buf)
-        got.append((t + 1, int(new.updates - agent.beta.updates), float(new.value)))
+        if int(new.updates) > int(agent.beta.updates):
+            got.append((t + 1, int(new.updates - agent.beta.updates), float(g),
+                        float(new.value), float(new.scale)))
         agent = agent._replace(beta=new)
-    want = oracle_updates(d, state.agent.critic, U, 0.99, 0.5, 0.01, False, check=C,
-                          per_threshold=steps == "per_threshold")
-    fired = [w for w in got if w[1] > 0]
-    assert [w[0] for w in fired] == [w[0] for w in want]
-    if steps == "per_threshold":
-        assert [w[1] for w in fired] == [len(w[1]) for w in want]
-        assert max(len(w[1]) for w in want) >= 3  # the case per_check differs on
-    else:
-        assert all(w[1] == 1 for w in fired)
-    np.testing.assert_allclose([w[2] for w in fired], [w[2] for w in want], rtol=1e-5,
+    want = [w for w in oracle_updates(d, state.agent.critic, U, 0.99, 0.5, 0.01, False, check=C,
+                                      per_threshold=steps == "per_threshold",
+                                      normalize=rule == "normalized") if w[1]]
+    assert [w[:2] for w in got] == [(w[0], len(w[1])) for w in want]
+    if steps == "per_threshold" and len(lengths) > 1:
+        assert max(len(w[1]) for w in want) >= 2  # the case per_check differs on
+    np.testing.assert_allclose([w[3:] for w in got], [w[2:] for w in want], rtol=1e-5,
                                atol=1e-6)
-    assert 0.0 < fired[-1][2] < 1.0  # no clip hid a step
+    assert 0.0 < got[-1][3] < 1.0  # no clip hid a step
 
 
 def test_bootstrap_returns_add_the_final_state_value_at_time_limits():
@@ -223,7 +247,8 @@ def test_bootstrap_returns_add_the_final_state_value_at_time_limits():
     next_obs = rng.normal(size=d["obs"].shape).astype(np.float32)
     for mode in ("observed", "bootstrap"):
         cfg = resolve({**POINT, "num_envs": 2, "episode_length": 9, "beta_update_every": 30,
-                       "beta_check_every": 1, "warmup_steps": 64, "beta_returns": mode})
+                       "beta_check_every": 1, "warmup_steps": 64, "beta_returns": mode,
+                       "beta_steps": "per_check"})  # one g over every pair, whatever its count
         state = make_train(cfg).init(jax.random.PRNGKey(0))
         agent = state.agent._replace(beta=beta_lib.init(0.5, 0))
         buf = state.buffer
