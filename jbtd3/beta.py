@@ -175,10 +175,11 @@ def threshold_updates(b: BetaState, hyper, diff, done, rows, mask, threshold: in
     b.last_row. Returns (BetaState, g): g the mean of Q - R over the pairs used
     (NaN where no update was made)."""
     w, e = done.shape
-    end = returns.next_end(done, jnp.arange(w, dtype=jnp.int32), NEVER)
-    # each pair's episode as one index in end order: end row * E + env
+    end = returns.next_end(done, jnp.arange(w, dtype=jnp.int32), w)  # w: still running
+    # each pair's episode as one index in end order: end row * E + env; w * E
+    # (past every episode) for pairs eq. 5 does not read (yet)
     episode = (end * e + jnp.arange(e, dtype=jnp.int32)).reshape(-1)
-    episode = jnp.where(mask, episode, w * e)  # w * e: not a pair of eq. 5 (yet)
+    episode = jnp.where(mask, episode, w * e)
     # [W E]: pairs of the episodes up to each one (exact int32 counts)
     cum = jnp.cumsum(jax.ops.segment_sum(mask.astype(jnp.int32), episode, num_segments=w * e))
     total = cum[-1]
