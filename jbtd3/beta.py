@@ -167,8 +167,9 @@ def threshold_updates(b: BetaState, hyper, diff, done, rows, mask, threshold: in
     pairs reach the threshold, and steps from the beta update j - 1 left. The
     check's last update also takes the other episodes that ended on its row;
     later episodes wait for a later check (last_row is set just past that row).
-    One env's checks find about one update's worth, E envs' up to E times more.
-    All updates of one check use the critics of that check.
+    A check finds up to (beta_check_every + episode length) x E / threshold
+    updates' worth: about one for one env checked more often than its episodes
+    end, many for many envs. All updates of one check use its critics.
 
     diff [W E]: Q - R of the window's pairs (flattened as [W, E]); done [W, E];
     rows [W]: the window's buffer rows; mask [W E]: the finished pairs since

@@ -99,7 +99,8 @@ def oracle_updates(d, critic, U, gamma, beta, lr, soft, check=1, per_threshold=F
     the sum reaches U, one step over the episodes since the last step, and the
     sum restarts; the last step also takes the rest of its row's episodes, and
     later ones count towards the next check.
-    Returns [(rows at the check, [g of each step], beta after, scale after)]."""
+    Returns [(rows at the check, [g of each step], mean Q - R over the pairs the
+    steps used, beta after, scale after)]."""
     n_rows, E = d["done"].shape
     q = {}
     out, last, scale = [], 0, 0.0
@@ -133,12 +134,12 @@ def oracle_updates(d, critic, U, gamma, beta, lr, soft, check=1, per_threshold=F
         if not per_threshold:
             g = float(np.mean(list(diff.values())))
             beta, scale = step(beta, scale, g)
-            out.append((now, [g], beta, scale))
+            out.append((now, [g], g, beta, scale))
             last = now
             continue
         episodes = sorted({(t, e) for _, e, _, t in pairs})
         size = {ep: sum(1 for _, e, _, t in pairs if (t, e) == ep) for ep in episodes}
-        gs, group, i = [], [], 0
+        gs, group, used, i = [], [], [], 0
         while i < len(episodes):
             row, env = episodes[i]
             group += [diff[s, e] for s, e, _, t in pairs if (t, e) == (row, env)]
@@ -150,8 +151,9 @@ def oracle_updates(d, critic, U, gamma, beta, lr, soft, check=1, per_threshold=F
                         i += 1
                 gs.append(float(np.mean(group)))
                 beta, scale = step(beta, scale, gs[-1])
+                used += group
                 group, last = [], row + 1
-        out.append((now, gs, beta, scale))
+        out.append((now, gs, float(np.mean(used)) if used else np.nan, beta, scale))
     return out
 
 
@@ -188,7 +190,7 @@ def test_beta_updates_fire_on_finished_pairs_oracle(soft):
                               per_threshold=steps == "per_threshold")
         assert len(want) >= 3 and all(len(w[1]) == 1 for w in want)
         assert [w[0] for w in got] == [w[0] for w in want]
-        np.testing.assert_allclose([w[1:] for w in got], [(w[1][0], w[2]) for w in want],
+        np.testing.assert_allclose([w[1:] for w in got], [(w[2], w[3]) for w in want],
                                    rtol=1e-4, atol=1e-5)
 
 
@@ -231,7 +233,8 @@ def test_beta_steps_against_the_papers_rule_oracle(steps, rule, lengths):
     assert [w[:2] for w in got] == [(w[0], len(w[1])) for w in want]
     if steps == "per_threshold" and len(lengths) > 1:
         assert max(len(w[1]) for w in want) >= 2  # the case per_check differs on
-    np.testing.assert_allclose([w[3:] for w in got], [w[2:] for w in want], rtol=1e-5,
+    # g logged (the mean over the pairs used), beta and its |g| scale after the check
+    np.testing.assert_allclose([w[2:] for w in got], [w[2:] for w in want], rtol=1e-5,
                                atol=1e-6)
     assert 0.0 < got[-1][3] < 1.0  # no clip hid a step
 
