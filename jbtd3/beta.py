@@ -48,8 +48,6 @@ import jax.numpy as jnp
 from jbtd3 import networks, replay, returns
 from jbtd3.types import check_shapes
 
-NEVER = jnp.iinfo(jnp.int32).max  # "no episode end follows" (returns.next_end)
-
 
 class BetaState(NamedTuple):
     """The beta controller of one seed."""
@@ -106,12 +104,20 @@ def soft_returns(reward, bonus, done, gamma):
     return returns.discounted_returns(reward + bonus, done, gamma) - bonus
 
 
-def pair_mask(done, rows, last_row):
+def episode_ends(done):
+    """[W, E] int32: for each pair of the window (done [W, E]), the window index of
+    the row its episode ended on; W where the episode is still running."""
+    w = done.shape[0]
+    return returns.next_end(done, jnp.arange(w, dtype=jnp.int32), w)
+
+
+def pair_mask(end, rows, last_row):
     """Eq. 5's pairs, [W, E] bool: those of the episodes that ended at or after row
-    `last_row` (all their steps, also those before it). done [W, E] of the
-    window's rows `rows` [W] (negative where nothing was written yet)."""
-    end_row = returns.next_end(done, rows, NEVER)
-    return (end_row != NEVER) & (end_row >= last_row) & (rows >= 0)[:, None]
+    `last_row` (all their steps, also those before it). end [W, E]: `episode_ends`
+    of the window's rows `rows` [W] (negative where nothing was written yet)."""
+    w = rows.shape[0]
+    end_row = rows[jnp.minimum(end, w - 1)]
+    return (end < w) & (end_row >= last_row) & (rows >= 0)[:, None]
 
 
 def maybe_update(agent, buffer: replay.ReplayState, cfg) -> tuple[BetaState, jax.Array]:
@@ -142,7 +148,8 @@ def maybe_update(agent, buffer: replay.ReplayState, cfg) -> tuple[BetaState, jax
         r_t = returns.discounted_returns(reward, window.done, h.gamma)
     else:
         r_t = soft_returns(reward, window.bonus, window.done, h.gamma)
-    mask = pair_mask(window.done, rows, b.last_row)
+    end = episode_ends(window.done)
+    mask = pair_mask(end, rows, b.last_row)
 
     q = networks.critic_apply(agent.critic, flat(window.obs), flat(window.action))
     q_mean = jnp.mean(q, axis=0)
@@ -153,11 +160,11 @@ def maybe_update(agent, buffer: replay.ReplayState, cfg) -> tuple[BetaState, jax
         new = BetaState(value, scale, jnp.where(apply, buffer.rows, b.last_row),
                         b.updates + apply.astype(jnp.int32))
         return new, jnp.where(apply, g, jnp.nan)
-    return threshold_updates(b, h, q_mean - flat(r_t), window.done, rows, flat(mask),
+    return threshold_updates(b, h, q_mean, flat(r_t), end, rows, flat(mask),
                              cfg.beta_update_every)
 
 
-def threshold_updates(b: BetaState, hyper, diff, done, rows, mask, threshold: int):
+def threshold_updates(b: BetaState, hyper, q_mean, ret, end, rows, mask, threshold: int):
     """Eq. 5 as the paper schedules it, at any number of envs
     (`beta_steps=per_threshold`): an update each time the pairs of the episodes
     finished since the last one reach `threshold`, over exactly those episodes.
@@ -171,12 +178,11 @@ def threshold_updates(b: BetaState, hyper, diff, done, rows, mask, threshold: in
     updates' worth: about one for one env checked more often than its episodes
     end, many for many envs. All updates of one check use its critics.
 
-    diff [W E]: Q - R of the window's pairs (flattened as [W, E]); done [W, E];
-    rows [W]: the window's buffer rows; mask [W E]: the finished pairs since
-    b.last_row. Returns (BetaState, g): g the mean of Q - R over the pairs used
-    (NaN where no update was made)."""
-    w, e = done.shape
-    end = returns.next_end(done, jnp.arange(w, dtype=jnp.int32), w)  # w: still running
+    q_mean, ret [W E]: Q and R of the window's pairs (flattened as [W, E]); end
+    [W, E]: `episode_ends`; rows [W]: the window's buffer rows; mask [W E]: the
+    finished pairs since b.last_row. Returns (BetaState, g): g the mean of Q - R
+    over the pairs used (NaN where no update was made)."""
+    w, e = end.shape
     # each pair's episode as one index in end order: end row * E + env; w * E
     # (past every episode) for pairs eq. 5 does not read (yet)
     episode = (end * e + jnp.arange(e, dtype=jnp.int32)).reshape(-1)
@@ -193,15 +199,13 @@ def threshold_updates(b: BetaState, hyper, diff, done, rows, mask, threshold: in
         upto = jnp.searchsorted(cum, base + threshold, side="left").astype(jnp.int32)
         final = total - cum[upto] < threshold  # no update follows: take the whole row
         upto = jnp.where(final, (upto // e) * e + e - 1, upto)
-        sel = (episode > last) & (episode <= upto)
-        g = jnp.sum(jnp.where(sel, diff, 0.0)) / jnp.maximum(jnp.sum(sel), 1)
+        g, _ = beta_gradient(q_mean, ret, (episode > last) & (episode <= upto))
         value, scale = beta_update(value, scale, g, hyper.beta_lr, hyper.beta_normalize)
         return j + 1, upto, cum[upto], value, scale
 
     start = (jnp.int32(0), jnp.int32(-1), jnp.int32(0), b.value, b.scale)
     k, last, _, value, scale = jax.lax.while_loop(due, update, start)
-    used = episode <= last
-    g = jnp.sum(jnp.where(used, diff, 0.0)) / jnp.maximum(jnp.sum(used), 1)
+    g, _ = beta_gradient(q_mean, ret, episode <= last)
     last_row = jnp.where(k > 0, rows[jnp.maximum(last, 0) // e] + 1, b.last_row)
     return BetaState(value, scale, last_row, b.updates + k), jnp.where(k > 0, g, jnp.nan)
 
