@@ -87,7 +87,7 @@ def member_inputs(cfgs, layout: Layout):
 def programs(trainer, layout: Layout):
     """jit(vmap(init)) and jit(vmap(chunk)) with the seed axis sharded over the mesh."""
     init = jax.vmap(trainer.init)
-    chunk = jax.vmap(trainer.chunk, in_axes=(0, None))
+    chunk = trainer.seeds_chunk  # vmap(trainer.chunk), its loop body batched once
     if layout.mesh is None:
         return jax.jit(init), jax.jit(chunk, donate_argnums=0)
     by_seed = NamedSharding(layout.mesh, PartitionSpec("seed"))

@@ -82,6 +82,7 @@ class Trainer(NamedTuple):
     init: Callable  # key -> TrainState
     chunk: Callable  # (TrainState, index) -> (TrainState, ChunkMetrics, returns)
     train: Callable  # key -> (TrainState, metrics), the whole run in one program
+    seeds_chunk: Callable  # chunk over states with a leading seed axis (= vmap(chunk))
 
 
 def start_keys(key):
@@ -296,28 +297,29 @@ def make_train(cfg, env: envs_lib.Env | None = None, init: Callable | None = Non
     lengths = jnp.asarray(cfg.chunk_iters, jnp.int32)
     firsts = jnp.asarray((0,) + tuple(itertools.accumulate(cfg.chunk_iters))[:-1], jnp.int32)
 
-    def train_iterations(state: TrainState, index):
-        first, n, size = firsts[index], lengths[index], cfg.iters_per_chunk
-        # One trace of the iteration serves both the metrics' shapes and the loop
-        # body (a nested jit's trace is cached; XLA inlines the call; NOTES.md 15).
-        step = jax.jit(iteration)
-        shapes = jax.eval_shape(step, state, first)[1]
-        m = {k: jnp.full((size,) + x.shape, jnp.nan if k == "beta_g" else 0, x.dtype)
-             for k, x in shapes.items()}
+    def start_chunk(state: TrainState, index):
+        """Snapshot the current policy into evaluation slot index % K (while
+        index <= num_chunks) and split the seed's key."""
+        key, k_eval = jax.random.split(state.key)
+        slots = jax.lax.cond(
+            index <= cfg.num_chunks,
+            lambda s: ev.slots_start(env, s, index % cfg.eval_slots, state.agent.actor, k_eval),
+            lambda s: s,
+            state.eval,
+        )
+        return state._replace(key=key, eval=slots)
 
-        def body(j, carry):
-            state, m = carry
-            state, out = step(state, first + j)
-            return state, {k: m[k].at[j].set(out[k]) for k in m}
-
-        state, m = jax.lax.fori_loop(0, n, body, (state, m))
+    def end_chunk(state: TrainState, m, index):
+        """The chunk's means from its per-iteration metrics m (leaves
+        [iters_per_chunk, ...], the unused tail not learning), and the return of
+        the evaluation started K - 1 calls ago (NaN before any)."""
         w = m["learning"].astype(jnp.float32)
         wmean = lambda x: jnp.sum(w * x) / jnp.maximum(jnp.sum(w), 1.0)  # noqa: E731
         g_seen = ~jnp.isnan(m["beta_g"])
         last = jnp.argmax(jnp.where(g_seen, jnp.arange(g_seen.size), -1))
         episodes = jnp.sum(m["episodes"])
         finite = jnp.isfinite(m["critic_loss"]) & jnp.isfinite(m["q_mean"])
-        return state, ChunkMetrics(
+        metrics = ChunkMetrics(
             critic_loss=wmean(m["critic_loss"]),
             actor_loss=wmean(m["actor_loss"]),
             q_mean=wmean(m["q_mean"]),
@@ -329,26 +331,47 @@ def make_train(cfg, env: envs_lib.Env | None = None, init: Callable | None = Non
             train_return=jnp.sum(m["ret_sum"]) / jnp.maximum(episodes, 1.0),
             finite=jnp.all(finite & jnp.isfinite(m["actor_loss"])),
         )
+        done = index - (cfg.eval_slots - 1)
+        ret = jnp.where(done >= 0, state.eval.total[done % cfg.eval_slots], jnp.nan)
+        return metrics, ret
 
-    def chunk(state: TrainState, index):
-        """Call `index` of 0 .. num_calls - 1: start evaluating the current policy
-        (env step cfg.eval_steps[index]) in slot index % K, run one chunk of
-        iterations (training while index < num_chunks, else only the evaluations),
-        then read out the evaluation started K - 1 calls ago (NaN before any).
-        `index` is never batched: one program serves every call."""
-        k = cfg.eval_slots
-        key, k_eval = jax.random.split(state.key)
-        slots = jax.lax.cond(
-            index <= cfg.num_chunks,
-            lambda s: ev.slots_start(env, s, index % k, state.agent.actor, k_eval),
-            lambda s: s,
-            state.eval,
-        )
-        state = state._replace(key=key, eval=slots)
-        state, metrics = train_iterations(state, index)
-        done = index - (k - 1)
-        ret = jnp.where(done >= 0, state.eval.total[done % k], jnp.nan)
-        return state, metrics, ret
+    def chunk_program(seeds: bool) -> Callable:
+        """The chunk of one seed's state (seeds False), or of states with a leading
+        seed axis (seeds True: the same as vmap of the former). The batched form
+        vmaps the pieces inside the iterations' loop rather than the loop itself:
+        vmap of a loop batches its body twice (jax's fixpoint over which carries
+        are batched, then the loop), so this traces the body once (NOTES.md 20)."""
+        lift = (lambda f, *axes: jax.vmap(f, in_axes=(0,) + axes)) if seeds else (
+            lambda f, *axes: f)
+        # One trace of the iteration serves both the metrics' shapes and the loop
+        # body (a nested jit's trace is cached; XLA inlines the call; NOTES.md 15).
+        step = jax.jit(lift(iteration, None))
+
+        def chunk(state: TrainState, index):
+            """Call `index` of 0 .. num_calls - 1: start evaluating the current
+            policy (env step cfg.eval_steps[index]) in slot index % K, run one
+            chunk of iterations (training while index < num_chunks, else only the
+            evaluations), then read out the evaluation started K - 1 calls ago.
+            `index` is never batched: one program serves every call."""
+            state = lift(start_chunk, None)(state, index)
+            first, n, size = firsts[index], lengths[index], cfg.iters_per_chunk
+            shapes = jax.eval_shape(step, state, first)[1]
+            m = {k: jnp.full((size,) + x.shape, jnp.nan if k == "beta_g" else 0, x.dtype)
+                 for k, x in shapes.items()}
+
+            def body(j, carry):
+                state, m = carry
+                state, out = step(state, first + j)
+                return state, {k: m[k].at[j].set(out[k]) for k in m}
+
+            state, m = jax.lax.fori_loop(0, n, body, (state, m))
+            metrics, ret = lift(end_chunk, 1, None)(state, m, index)
+            return state, metrics, ret
+
+        return chunk
+
+    chunk = chunk_program(seeds=False)
+    seeds_chunk = chunk_program(seeds=True)
 
     def train(key):
         """The whole run in one program: (final state, {"eval_returns":
@@ -363,9 +386,8 @@ def make_train(cfg, env: envs_lib.Env | None = None, init: Callable | None = Non
         chunks = jax.tree_util.tree_map(lambda x: x[: cfg.num_chunks], metrics)
         return state, {"eval_returns": rets[cfg.eval_slots - 1 :], "chunks": chunks}
 
-    if precision is None:
-        return Trainer(init, chunk, train)
-    return Trainer(*(traced_at(f, precision) for f in (init, chunk, train)))
+    out = (init, chunk, train, seeds_chunk)
+    return Trainer(*(out if precision is None else (traced_at(f, precision) for f in out)))
 
 
 

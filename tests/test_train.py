@@ -43,6 +43,24 @@ def test_run_compiles_training_program_once():
     assert cfg.num_calls >= 4 and len(traces) == 1
 
 
+def test_seeds_chunk_equals_vmap_of_chunk():
+    # the programs' chunk (vmap inside the iterations' loop) against vmap around it,
+    # over every call of a run: training, beta updates, the drain calls
+    cfg = resolve({**POINT, "total_steps": 3_000, "num_envs": 2, "beta_update_every": 60})
+    trainer = make_train(cfg)
+    outer = jax.jit(jax.vmap(trainer.chunk, in_axes=(0, None)))
+    inner = jax.jit(trainer.seeds_chunk)
+    a = b = jax.jit(jax.vmap(trainer.init))(jax.random.split(jax.random.PRNGKey(3), 2))
+    for c in range(cfg.num_calls):
+        a, ma, ra = outer(a, np.int32(c))
+        b, mb, rb = inner(b, np.int32(c))
+        for x, y in zip(jax.tree_util.tree_leaves((a, ma, ra)), jax.tree_util.tree_leaves((b, mb, rb))):
+            assert x.shape == y.shape and x.dtype == y.dtype
+            np.testing.assert_allclose(np.asarray(x, np.float64), np.asarray(y, np.float64),
+                                       rtol=1e-5, atol=1e-6)
+    assert int(b.agent.beta.updates.min()) > 0 and cfg.num_calls > cfg.num_chunks
+
+
 def test_overlapped_evaluation_equals_separate_evaluation():
     # 2 evaluations in flight: a 50-step episode spans 2 chunks of 20 iterations
     cfg = resolve({**POINT, "eval_every": 40, "total_steps": 120, "warmup_steps": 64})
