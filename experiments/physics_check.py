@@ -19,7 +19,6 @@ from jbtd3 import config, envs, logio
 from jbtd3.evaluate import evaluate
 from jbtd3.train import at_network_precision, make_train
 
-
 BLOWN_UP = 1e4  # an observation entry this large (or non-finite) counts as blown up
 
 

@@ -16,9 +16,9 @@ import sys
 from pathlib import Path
 
 import jax
+from physics_check import random_rollout_finite
 
 from jbtd3 import config, envs, logio
-from physics_check import random_rollout_finite
 
 
 def main(argv=None) -> int:
@@ -46,7 +46,8 @@ def main(argv=None) -> int:
         print(json.dumps(row), flush=True)
         rows.append(row)
     result = {"env": args.env, "device": jax.devices()[0].device_kind,
-              "command": "python experiments/solver_probe.py " + " ".join(sys.argv[1:] if argv is None else argv),
+              "command": "python experiments/solver_probe.py "
+              + " ".join(sys.argv[1:] if argv is None else argv),
               "rows": rows}
     if args.out:
         Path(args.out).write_text(json.dumps(result, indent=1) + "\n")

@@ -5,8 +5,8 @@ import pytest
 
 from jbtd3 import ConfigError, envs, networks, parallel, replay, resolve
 from jbtd3 import beta as beta_lib
-from jbtd3.evaluate import evaluate
 from jbtd3 import train as train_lib
+from jbtd3.evaluate import evaluate
 from jbtd3.train import make_train
 from jbtd3.types import Transition
 
@@ -54,7 +54,8 @@ def test_seeds_chunk_equals_vmap_of_chunk():
     for c in range(cfg.num_calls):
         a, ma, ra = outer(a, np.int32(c))
         b, mb, rb = inner(b, np.int32(c))
-        for x, y in zip(jax.tree_util.tree_leaves((a, ma, ra)), jax.tree_util.tree_leaves((b, mb, rb))):
+        leaves = jax.tree_util.tree_leaves
+        for x, y in zip(leaves((a, ma, ra)), leaves((b, mb, rb))):
             assert x.shape == y.shape and x.dtype == y.dtype
             np.testing.assert_allclose(np.asarray(x, np.float64), np.asarray(y, np.float64),
                                        rtol=1e-5, atol=1e-6)
@@ -416,7 +417,8 @@ def test_matmul_precision_reaches_every_network_matmul_of_the_program():
     assert found["bf16"] == {"BF16"}
     assert found["default init"] <= {"DEFAULT"} and found["float32 init"] <= {"HIGHEST"}
     assert found["bf16 init"] <= {"BF16"}
-    with pytest.raises(ConfigError, match="matmul_precision='tf32': allowed: default, float32, bf16"):
+    allowed = "matmul_precision='tf32': allowed: default, float32, bf16"
+    with pytest.raises(ConfigError, match=allowed):
         resolve({**POINT, "matmul_precision": "tf32"})
 
 

@@ -76,13 +76,16 @@ def test_update_step_rejects_wrong_batch_shapes():
     key = jax.random.PRNGKey(0)
     b, o, a = batch.obs.shape[0], batch.obs.shape[1], batch.action.shape[1]
     bad = [
-        (dict(reward=batch.reward[:, None]), rf"batch.reward has shape \({b}, 1\); expected \[B\]$"),
+        (dict(reward=batch.reward[:, None]),
+         rf"batch.reward has shape \({b}, 1\); expected \[B\]$"),
         (dict(terminal=batch.terminal[:5]),
          rf"batch.terminal has shape \(5,\); expected \[B\] with B = {b} \(from batch.obs\)"),
-        (dict(obs=batch.obs[:, :-1]), rf"batch.obs has shape \({b}, {o - 1}\); expected \[B, O\] "
-                                      rf"with O = {o} \(from the agent's networks\)"),
-        (dict(action=jnp.zeros((b, a + 1))), rf"batch.action has shape \({b}, {a + 1}\); expected "
-                                             rf"\[B, A\] with A = {a} \(from the agent's networks\)"),
+        (dict(obs=batch.obs[:, :-1]),
+         rf"batch.obs has shape \({b}, {o - 1}\); expected \[B, O\] "
+         rf"with O = {o} \(from the agent's networks\)"),
+        (dict(action=jnp.zeros((b, a + 1))),
+         rf"batch.action has shape \({b}, {a + 1}\); expected "
+         rf"\[B, A\] with A = {a} \(from the agent's networks\)"),
     ]
     for change, msg in bad:
         with pytest.raises(ValueError, match="update_step: " + msg):
