@@ -55,13 +55,33 @@ def hlo_stats(text: str, top: int = 6) -> dict:
             "top": [{"name": n, "ops": t, **c} for t, n, c in ranked]}
 
 
+def init_at_o0(init_low, inputs, state) -> dict:
+    """The init program compiled again without XLA's backend optimizations (it
+    runs once, so its speed matters little): its XLA and run times, and how far
+    its state is from the optimized program's (NOTES.md 22)."""
+    t0 = time.perf_counter()
+    fast = init_low.compile(compiler_options={"xla_backend_optimization_level": 0})
+    t1 = time.perf_counter()
+    other = fast(inputs)
+    jax.block_until_ready(other)
+    t2 = time.perf_counter()
+    diffs = [float(np.max(np.abs(np.asarray(a, np.float64) - np.asarray(b, np.float64))))
+             for a, b in zip(jax.tree_util.tree_leaves(state), jax.tree_util.tree_leaves(other))
+             if np.asarray(a).size and np.issubdtype(np.asarray(a).dtype, np.floating)]
+    return {"init_o0_xla_s": t1 - t0, "init_o0_run_s": t2 - t1,
+            "init_o0_max_abs_diff": max(diffs, default=0.0)}
+
+
 def bench_one(cfgs, seeds: int, chunks: int, hlo_wanted: bool = False, dump: str = "",
-              overlap: bool = False) -> dict:
+              overlap: bool = False, init_o0: bool = False) -> dict:
     """cfgs: one Config per algorithm of the program (config.resolve_group).
     overlap: trace and compile the chunk program in a second thread (from the init
     state's abstract shapes) while the init program compiles and runs, instead of
     after it (an experiment on the first compile, NOTES.md 13; lower_s and
-    xla_compile_s are then the chunk's in that thread, from t0)."""
+    xla_compile_s are then the chunk's in that thread, from t0).
+    init_o0: also compile the init program, which runs once, without XLA's backend
+    optimizations, after the timed compile (an experiment on the first compile,
+    NOTES.md 22: `init_at_o0`)."""
     # One algorithm uses only what every version of the package has, so this script
     # also times the baseline packages of older commits (experiments/gpu/make_base.sh).
     cfgs = [dataclasses.replace(c, seeds=seeds) for c in cfgs]
@@ -79,6 +99,13 @@ def bench_one(cfgs, seeds: int, chunks: int, hlo_wanted: bool = False, dump: str
     init, chunk = parallel.programs(trainer, layout)
     inputs = (parallel.seed_keys(cfg.seed, layout.padded) if len(cfgs) == 1
               else parallel.member_inputs(cfgs, layout))
+    # the init program's own split: trace and lower, XLA, run (init_s is their sum)
+    i0 = time.perf_counter()
+    init_low = init.lower(inputs)
+    i1 = time.perf_counter()
+    init = init_low.compile()
+    i2 = time.perf_counter()
+    init_split = {"init_lower_s": i1 - i0, "init_xla_s": i2 - i1}
     if overlap:
         import concurrent.futures
 
@@ -112,6 +139,8 @@ def bench_one(cfgs, seeds: int, chunks: int, hlo_wanted: bool = False, dump: str
         t3 = time.perf_counter()
         lower_s, xla_s = t2 - t1, t3 - t2
     compile_s = t3 - t0
+    if init_o0:
+        init_split.update(init_at_o0(init_low, inputs, state))
     text = (chunk.as_text() or "") if hlo_wanted or dump else ""
     hlo = hlo_stats(text) if hlo_wanted else {}
     if dump:
@@ -136,7 +165,8 @@ def bench_one(cfgs, seeds: int, chunks: int, hlo_wanted: bool = False, dump: str
     steps = cfg.env_steps_per_chunk
     return {
         "seeds": seeds, "algos": [c.algo for c in cfgs], "members": members, "overlap": overlap,
-        "compile_s": compile_s, "init_s": t1 - t0, "lower_s": lower_s,
+        "compile_s": compile_s, "init_s": t1 - t0, **init_split,
+        "init_run_s": t1 - i2, "lower_s": lower_s,
         "xla_compile_s": xla_s, "chunk_s": times,
         "env_steps_per_s_per_seed": steps / dt, "env_steps_per_s_total": steps * members / dt,
         "updates_per_s_total": steps * members / dt,  # UTD 1: one update per env step
@@ -173,6 +203,8 @@ def main(argv=None) -> int:
     p.add_argument("--out", default="")
     p.add_argument("--overlap", action="store_true",
                    help="compile the chunk program while the init program compiles and runs")
+    p.add_argument("--init-o0", action="store_true",
+                   help="also time the init program compiled without XLA's backend optimizations")
     p.add_argument("--hlo", action="store_true",
                    help="count launch-sized ops per computation of the compiled chunk")
     p.add_argument("--dump", default="",
@@ -193,14 +225,15 @@ def main(argv=None) -> int:
     rows = []
     cfg = cfgs[0] if len(cfgs) == 1 else config.program_config(cfgs)
     for s in args.seeds:
-        r = bench_one(cfgs, s, args.chunks, args.hlo, args.dump, args.overlap)
+        r = bench_one(cfgs, s, args.chunks, args.hlo, args.dump, args.overlap, args.init_o0)
         rows.append(r)
         print(f"{dev} {cfg.env} {','.join(r['algos'])} arch={cfg.arch} "
               f"num_envs={cfg.num_envs} seeds={s:4d}: "
               f"compile {r['compile_s']:5.1f} s, {r['env_steps_per_s_per_seed']:9,.0f} steps/s "
               f"per seed, {r['env_steps_per_s_total']:10,.0f} total, "
               f"{r['us_per_update_step']:6.1f} us/step, 1M steps in {r['est_1M_steps_s']:5.0f} s "
-              f"(trace {r['lower_s']:.1f} s, XLA {r['xla_compile_s']:.1f} s)",
+              f"(init {r['init_s']:.1f} s: XLA {r['init_xla_s']:.1f} s; chunk trace "
+              f"{r['lower_s']:.1f} s, XLA {r['xla_compile_s']:.1f} s)",
               flush=True)
     result = {"device": dev, "jax": jax.__version__, "command": " ".join(sys.argv),
               "xla_flags": os.environ.get("XLA_FLAGS", ""),

@@ -72,7 +72,9 @@ fi
 if [ "$mode" = profile2 ]; then  # the rest: the group program (NOTES 9) beside this code at
   # num_envs=32, XLA's RngBitGenerator keys, MinAtar's and num_envs=1's splits
   P="eval_every=800 --chunks 2"
-  $B $P num_envs=32 --out $R/new_e32.json 2>&1 | quiet | tail -2 | tee $R/new_e32.log; pack
+  # (--init-o0: the init program compiled a second time, unoptimized, after the timed
+  # compile: its XLA time beside init_xla_s, NOTES 22)
+  $B $P num_envs=32 --init-o0 --out $R/new_e32.json 2>&1 | quiet | tail -2 | tee $R/new_e32.log; pack
   $B $P num_envs=32 algo=btd3,td3 --out $R/group_e32.json 2>&1 | quiet | tail -2 | tee $R/group_e32.log; pack
   # the nets at full float32 instead of TF32 (NOTES 18), beside new_e32
   $B $P num_envs=32 matmul_precision=float32 --out $R/f32_e32.json 2>&1 | quiet | tail -2 | tee $R/f32_e32.log; pack
