@@ -126,7 +126,7 @@ def test_bench_keeps_its_output_format(tmp_path):
     """experiments/gpu/stage1.sh reads bench's JSON and Markdown."""
     out = tmp_path / "bench.json"
     assert bench.main(["env=point", "warmup_steps=300", "eval_every=500", "--seeds", "2",
-                       "--chunks", "2", "--hlo", "--out", str(out)]) == 0
+                       "--chunks", "2", "--hlo", "--init-o0", "--out", str(out)]) == 0
     rec = json.loads(out.read_text())
     assert set(rec) == {"device", "jax", "command", "xla_flags", "config", "rows"}
     (row,) = rec["rows"]
@@ -136,6 +136,12 @@ def test_bench_keeps_its_output_format(tmp_path):
             "env_steps_per_s_total", "updates_per_s_total", "us_per_update_step",
             "est_1M_steps_s"} <= set(row)
     assert row["lower_s"] + row["xla_compile_s"] <= row["compile_s"]
+    init_parts = row["init_lower_s"] + row["init_xla_s"] + row["init_run_s"]
+    assert 0 < init_parts <= row["init_s"] <= row["compile_s"]
+    # --init-o0: the unoptimized init's XLA and run times and its distance (the same
+    # program: within float rounding)
+    assert row["init_o0_xla_s"] > 0 and row["init_o0_run_s"] > 0
+    assert 0 <= row["init_o0_max_abs_diff"] < 1e-3
     # --hlo: the loop bodies are the computations with the most launch-sized ops
     top = row["hlo"]["top"]
     assert top and top[0]["ops"] >= top[-1]["ops"] > 0
