@@ -7,10 +7,12 @@
 #   bash experiments/gpu/stage2.sh second    rejax and ours at 1 seed, reset pool, 1 eval episode, 64 envs
 #   bash experiments/gpu/stage2.sh profile   device time per loop body and source op (bench --dump,
 #       then experiments/kernels.py on the device: the raw profile stays there) at num_envs 16,
-#       and the timing of this code beside the baseline packages in .base (make_base.sh)
+#       a rerun from the compilation cache, Adam on flat vectors, and .base/prescan (make_base.sh)
+#   bash experiments/gpu/stage2.sh bases     this code beside .base/s5start, presample, preflat
 #   bash experiments/gpu/stage2.sh profile2  this code and the btd3,td3 group program at num_envs
-#       32, the nets at float32 (NOTES 18), unsafe_rbg keys, the overlapped compile (NOTES 13),
-#       GEMM autotuning off (NOTES 16),
+#       32, the nets at float32 and bf16 (NOTES 18), the init unoptimized (NOTES 22), GEMM
+#       autotuning off (NOTES 16)
+#   bash experiments/gpu/stage2.sh profile3  unsafe_rbg keys, the overlapped compile (NOTES 13),
 #       MinAtar's and num_envs=1's profiles
 # Each bench row is one compile (~1 min on an H100) and 4 timed chunks. Packs
 # /tmp/res into $OUT/results.tgz after every row, so a time-out keeps what finished.
@@ -52,22 +54,27 @@ if [ "$mode" = second ]; then  # the rest of stage 1's peer rows, then more of t
   row e16_ev1 num_envs=16 eval_episodes=1
   row e64_base num_envs=64
 fi
-if [ "$mode" = profile ]; then  # short chunks (eval_every 800): a profile of ~50 iterations
+if [ "$mode" = profile ] || [ "$mode" = bases ]; then  # short chunks (eval_every 800)
   P="num_envs=16 eval_every=800 --chunks 2"
+  base() {  # the package of an older commit (.base/NAME/jbtd3: `bash
+    # experiments/gpu/make_base.sh COMMIT NAME`, carried as ".base"), same rows
+    local d=.base/$1
+    [ -d "$d/jbtd3" ] || { echo "no $d/jbtd3: skipped"; return; }
+    PYTHONPATH=/tmp/site:$PWD/$d $B $P --out $R/base_$1.json 2>&1 | quiet | tail -2 | tee $R/base_$1.log
+    cp "$d/COMMIT" $R/base_$1.commit; pack
+  }
+fi
+if [ "$mode" = profile ]; then  # ~9 minutes: a profile of ~50 iterations, then timing rows
   prof e16 $P
-  # timing rows, default flags, in the same call: this code, the packages of older commits
-  # (.base/NAME/jbtd3: `bash experiments/gpu/make_base.sh COMMIT NAME`, carried as ".base"), and
-  # XLA's RngBitGenerator keys instead of threefry (no code change)
-  # (new_e16 fills a persistent compilation cache; new_e16_warm, last, reruns it from there)
+  # (new_e16 fills a persistent compilation cache; new_e16_warm reruns it from there)
   JAX_COMPILATION_CACHE_DIR=/tmp/xla_cache $B $P --out $R/new_e16.json 2>&1 | quiet | tail -2 | tee $R/new_e16.log; pack
-  $B $P optimizer=adam_flat --out $R/flat_e16.json 2>&1 | quiet | tail -2 | tee $R/flat_e16.log; pack
-  for d in .base/*/; do
-    [ -d "$d/jbtd3" ] || continue
-    n=$(basename "$d")
-    PYTHONPATH=/tmp/site:$PWD/$d $B $P --out $R/base_$n.json 2>&1 | quiet | tail -2 | tee $R/base_$n.log
-    cp "$d/COMMIT" $R/base_$n.commit; pack
-  done
   JAX_COMPILATION_CACHE_DIR=/tmp/xla_cache $B $P --out $R/new_e16_warm.json 2>&1 | quiet | tail -2 | tee $R/new_e16_warm.log; pack
+  base prescan  # 3ce612d: before NOTES 19 and 21
+  $B $P optimizer=adam_flat --out $R/flat_e16.json 2>&1 | quiet | tail -2 | tee $R/flat_e16.log; pack
+fi
+if [ "$mode" = bases ]; then  # the older baselines beside this code (NOTES 7, 8, 10)
+  $B $P --out $R/new_e16.json 2>&1 | quiet | tail -2 | tee $R/new_e16.log; pack
+  base s5start; base presample; base preflat
 fi
 if [ "$mode" = profile2 ]; then  # the rest: the group program (NOTES 9) beside this code at
   # num_envs=32, XLA's RngBitGenerator keys, MinAtar's and num_envs=1's splits
@@ -79,15 +86,22 @@ if [ "$mode" = profile2 ]; then  # the rest: the group program (NOTES 9) beside 
   # the nets at full float32 instead of TF32 (NOTES 18), beside new_e32
   $B $P num_envs=32 matmul_precision=float32 --out $R/f32_e32.json 2>&1 | quiet | tail -2 | tee $R/f32_e32.log; pack
   $B $P num_envs=32 matmul_precision=bf16 --out $R/bf16_e32.json 2>&1 | quiet | tail -2 | tee $R/bf16_e32.log; pack
+  # XLA's GEMM autotuning off (NOTES 16): compile time against step time
+  XLA_FLAGS=--xla_gpu_autotune_level=0 $B $P num_envs=16 --out $R/noautotune_e16.json 2>&1 | quiet | tail -2 | tee $R/noautotune_e16.log; pack
+fi
+if [ "$mode" = profile3 ]; then  # what did not fit in profile2's ~9 minutes
+  P="eval_every=800 --chunks 2"
   JAX_DEFAULT_PRNG_IMPL=unsafe_rbg $B $P num_envs=16 --out $R/rbg_e16.json 2>&1 | quiet | tail -2 | tee $R/rbg_e16.log
   pack
   $B $P num_envs=16 --overlap --out $R/overlap_e16.json 2>&1 | quiet | tail -2 | tee $R/overlap_e16.log; pack
-  # XLA's GEMM autotuning off (NOTES 16): compile time against step time
-  XLA_FLAGS=--xla_gpu_autotune_level=0 $B $P num_envs=16 --out $R/noautotune_e16.json 2>&1 | quiet | tail -2 | tee $R/noautotune_e16.log; pack
   # MinAtar (issue 13): gymnax 1.1.0 replaces rejax's 0.0.9 (.whl/alt; seaborn and pandas in .whl)
-  python3 -m pip install -q --no-index --no-deps --upgrade --target /tmp/site .whl/alt/gymnax-1.1.0-py3-none-any.whl
-  B="python3 experiments/bench.py env=breakout_minatar algo=bdqn --seeds 10 --chunks 2"
-  prof minatar eval_every=2000
+  if ls .whl/gymnax-*.whl .whl/alt/gymnax-1.1.0-py3-none-any.whl > /dev/null 2>&1; then
+    python3 -m pip install -q --no-index --no-deps --upgrade --target /tmp/site .whl/alt/gymnax-1.1.0-py3-none-any.whl
+    B="python3 experiments/bench.py env=breakout_minatar algo=bdqn --seeds 10 --chunks 2"
+    prof minatar eval_every=2000
+  else
+    echo "no gymnax wheels in .whl (common.sh says how to fetch them): MinAtar skipped" | tee $R/minatar.log
+  fi
   B="python3 experiments/bench.py env=hopper --seeds 10 --chunks 2"
   prof e1 num_envs=1 eval_every=800
 fi
