@@ -340,7 +340,7 @@ def make_train(cfg, env: envs_lib.Env | None = None, init: Callable | None = Non
         seed axis (seeds True: the same as vmap of the former). The batched form
         vmaps the pieces inside the iterations' loop rather than the loop itself:
         vmap of a loop batches its body twice (jax's fixpoint over which carries
-        are batched, then the loop), so this traces the body once (NOTES.md 20)."""
+        are batched, then the loop), so this traces the body once (NOTES.md 21)."""
         lift = (lambda f, *axes: jax.vmap(f, in_axes=(0,) + axes)) if seeds else (
             lambda f, *axes: f)
         # One trace of the iteration serves both the metrics' shapes and the loop
