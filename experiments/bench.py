@@ -109,7 +109,7 @@ def bench_one(cfgs, seeds: int, chunks: int, hlo_wanted: bool = False, dump: str
     if overlap:
         import concurrent.futures
 
-        abstract = jax.eval_shape(init, inputs)
+        abstract = init_low.out_info  # the init state's shapes, dtypes and shardings
         marks = {}
 
         def build():
