@@ -150,6 +150,14 @@ def test_bench_keeps_its_output_format(tmp_path):
     assert md[2].startswith("| seeds | compile s |") and md[4].startswith("| 2 | ")
 
 
+def test_bench_overlap_compiles_the_chunk_beside_the_init(tmp_path):
+    out = tmp_path / "bench.json"
+    assert bench.main(["env=point", "warmup_steps=300", "eval_every=500", "--seeds", "1",
+                       "--chunks", "1", "--overlap", "--out", str(out)]) == 0
+    (row,) = json.loads(out.read_text())["rows"]
+    assert row["overlap"] and row["finite"] and row["xla_compile_s"] > 0
+
+
 HLO = "\n".join([
     "HloModule m",
     "",
