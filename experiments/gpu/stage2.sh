@@ -60,8 +60,8 @@ if [ "$mode" = profile ] || [ "$mode" = bases ]; then  # short chunks (eval_ever
     # experiments/gpu/make_base.sh COMMIT NAME`, carried as ".base"), same rows
     local d=.base/$1
     [ -d "$d/jbtd3" ] || { echo "no $d/jbtd3: skipped"; return; }
-    PYTHONPATH=/tmp/site:$PWD/$d $B $P --out $R/base_$1.json 2>&1 | quiet | tail -2 | tee $R/base_$1.log
-    cp "$d/COMMIT" $R/base_$1.commit; pack
+    cp "$d/COMMIT" $R/base_$1.commit
+    PYTHONPATH=/tmp/site:$PWD/$d row base_$1 $P
   }
 fi
 if [ "$mode" = profile ]; then  # ~9 minutes: a profile of ~50 iterations, then timing rows
@@ -76,8 +76,8 @@ if [ "$mode" = bases ]; then  # the older baselines beside this code (NOTES 7, 8
   $B $P --out $R/new_e16.json 2>&1 | quiet | tail -2 | tee $R/new_e16.log; pack
   base s5start; base presample; base preflat
 fi
-if [ "$mode" = profile2 ]; then  # the rest: the group program (NOTES 9) beside this code at
-  # num_envs=32, XLA's RngBitGenerator keys, MinAtar's and num_envs=1's splits
+if [ "$mode" = profile2 ]; then  # the group program (NOTES 9) beside this code at num_envs=32,
+  # the nets' precision (18), the init unoptimized (22), autotuning off (16)
   P="eval_every=800 --chunks 2"
   # (--init-o0: the init program compiled a second time, unoptimized, after the timed
   # compile: its XLA time beside init_xla_s, NOTES 22)
