@@ -30,7 +30,7 @@ def evaluate(env: Env, actor, key, n_episodes: int, episode_length: int) -> jax.
     Every episode runs for at most `episode_length` steps; rewards after an
     episode's termination are masked out (the env keeps stepping, unused).
     """
-    state, obs = jax.vmap(env.reset)(jax.random.split(key, n_episodes))
+    state, obs = fresh_starts(env, key, n_episodes)
 
     def body(carry, _):
         state, obs, alive, total = carry
@@ -54,9 +54,9 @@ def evaluate(env: Env, actor, key, n_episodes: int, episode_length: int) -> jax.
 # gives exactly `evaluate(...)`'s returns.
 def slots_init(actor, num_slots: int, n_episodes: int, state, obs) -> EvalSlots:
     """num_slots idle slots of n_episodes envs (none alive). `state` and `obs` (one
-    env's, e.g. a training env's first reset) only fill them: `slots_start` resets a
-    slot's envs before it evaluates, and idle envs count for nothing. (No reset of
-    their own: one MJX reset less to compile in the init program.)"""
+    env's, e.g. a training env's first reset) only fill them: `slots_start` gives a
+    slot's envs fresh starts before it evaluates, and idle envs count for nothing.
+    (No reset of their own: one MJX reset less to compile in the init program.)"""
     fill = lambda x: jnp.broadcast_to(x, (num_slots, n_episodes) + x.shape)  # noqa: E731
     return EvalSlots(
         actor=jax.tree_util.tree_map(lambda x: jnp.stack([x] * num_slots), actor),
@@ -68,10 +68,15 @@ def slots_init(actor, num_slots: int, n_episodes: int, state, obs) -> EvalSlots:
     )
 
 
-def slots_start(env: Env, slots: EvalSlots, j, actor, key) -> EvalSlots:
-    """Start evaluating `actor` in slot j: fresh resets, as `evaluate(.., key, ..)`."""
-    n = slots.obs.shape[1]
-    state, obs = jax.vmap(env.reset)(jax.random.split(key, n))
+def fresh_starts(env: Env, key, n_episodes: int):
+    """The fresh starts (env states, observations; leaves [n_episodes, ...]) of an
+    evaluation from `key`: the resets `evaluate(.., key, ..)` begins with."""
+    return jax.vmap(env.reset)(jax.random.split(key, n_episodes))
+
+
+def slots_start(slots: EvalSlots, j, actor, starts) -> EvalSlots:
+    """Start evaluating `actor` in slot j from `starts` (fresh_starts' output)."""
+    state, obs = starts
     put = lambda store, x: store.at[j].set(x)  # noqa: E731
     return EvalSlots(
         actor=jax.tree_util.tree_map(put, slots.actor, actor),

@@ -15,8 +15,9 @@ live on its local devices.
 
 from __future__ import annotations
 
+import concurrent.futures
 import os
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -84,21 +85,56 @@ def member_inputs(cfgs, layout: Layout):
     return keys, jnp.asarray(index)
 
 
+class Chunk(NamedTuple):
+    """The chunk call as two programs: `starts` (TrainState.key -> the fresh starts
+    of the evaluation the call begins: MJX resets) and `run` ((state, index,
+    starts) -> the chunk, state donated). Apart, the chunk's program holds no
+    reset for them, which made it ~40% quicker to compile (NOTES.md 23). Called
+    as one function, and lowered and compiled as one (`lower(...).compile()`,
+    the two compiled concurrently); the numbers are trainer.chunk's."""
+
+    starts: Any
+    run: Any
+
+    def __call__(self, state, index):
+        return self.run(state, index, self.starts(state.key))
+
+    def lower(self, state, index) -> "Chunk":
+        starts = self.starts.lower(state.key)
+        return Chunk(starts, self.run.lower(state, index, starts.out_info))
+
+    def compile(self) -> "Chunk":
+        """(of a lowered Chunk) XLA compiles both, the small one in a thread."""
+        with concurrent.futures.ThreadPoolExecutor(1) as pool:
+            starts = pool.submit(self.starts.compile)
+            run = self.run.compile()
+            return Chunk(starts.result(), run)
+
+    def as_text(self) -> str:
+        """(of a compiled Chunk) the optimized HLO of `run`, the chunk's loop."""
+        return self.run.as_text()
+
+
 def programs(trainer, layout: Layout):
-    """jit(vmap(init)) and jit(vmap(chunk)) with the seed axis sharded over the mesh."""
+    """jit(vmap(init)) and the chunk (a Chunk of jit(vmap(eval_starts)) and the
+    seed-batched chunk) with the seed axis sharded over the mesh."""
     init = jax.vmap(trainer.init)
+    starts = jax.vmap(trainer.eval_starts)
     chunk = trainer.seeds_chunk  # vmap(trainer.chunk), its loop body batched once
     if layout.mesh is None:
-        return jax.jit(init), jax.jit(chunk, donate_argnums=0)
+        return jax.jit(init), Chunk(jax.jit(starts), jax.jit(chunk, donate_argnums=0))
     by_seed = NamedSharding(layout.mesh, PartitionSpec("seed"))
     replicated = NamedSharding(layout.mesh, PartitionSpec())
     return (
         jax.jit(init, in_shardings=by_seed, out_shardings=by_seed),
-        jax.jit(
-            chunk,
-            in_shardings=(by_seed, replicated),
-            out_shardings=by_seed,
-            donate_argnums=0,
+        Chunk(
+            jax.jit(starts, in_shardings=by_seed, out_shardings=by_seed),
+            jax.jit(
+                chunk,
+                in_shardings=(by_seed, replicated, by_seed),
+                out_shardings=by_seed,
+                donate_argnums=0,
+            ),
         ),
     )
 

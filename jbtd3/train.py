@@ -80,9 +80,12 @@ class ChunkMetrics(NamedTuple):
 
 class Trainer(NamedTuple):
     init: Callable  # key -> TrainState
-    chunk: Callable  # (TrainState, index) -> (TrainState, ChunkMetrics, returns)
+    chunk: Callable  # (TrainState, index[, starts]) -> (TrainState, ChunkMetrics, returns)
     train: Callable  # key -> (TrainState, metrics), the whole run in one program
     seeds_chunk: Callable  # chunk over states with a leading seed axis (= vmap(chunk))
+    # TrainState.key -> the `starts` of the evaluation a chunk call begins (its MJX
+    # resets, so that they can be a program of their own: NOTES.md 23)
+    eval_starts: Callable
 
 
 def start_keys(key):
@@ -297,13 +300,21 @@ def make_train(cfg, env: envs_lib.Env | None = None, init: Callable | None = Non
     lengths = jnp.asarray(cfg.chunk_iters, jnp.int32)
     firsts = jnp.asarray((0,) + tuple(itertools.accumulate(cfg.chunk_iters))[:-1], jnp.int32)
 
-    def start_chunk(state: TrainState, index):
+    def eval_starts(key):
+        """The fresh starts of the evaluation that a chunk call from a state whose
+        key is `key` begins: the resets start_chunk makes when given none."""
+        return ev.fresh_starts(env, jax.random.split(key)[1], cfg.eval_episodes)
+
+    def start_chunk(state: TrainState, index, starts=None):
         """Snapshot the current policy into evaluation slot index % K (while
-        index <= num_chunks) and split the seed's key."""
+        index <= num_chunks), its episodes from `starts` (eval_starts(state.key);
+        None: made here), and split the seed's key."""
         key, k_eval = jax.random.split(state.key)
         slots = jax.lax.cond(
             index <= cfg.num_chunks,
-            lambda s: ev.slots_start(env, s, index % cfg.eval_slots, state.agent.actor, k_eval),
+            lambda s: ev.slots_start(
+                s, index % cfg.eval_slots, state.agent.actor,
+                ev.fresh_starts(env, k_eval, cfg.eval_episodes) if starts is None else starts),
             lambda s: s,
             state.eval,
         )
@@ -347,13 +358,15 @@ def make_train(cfg, env: envs_lib.Env | None = None, init: Callable | None = Non
         # body (a nested jit's trace is cached; XLA inlines the call; NOTES.md 15).
         step = jax.jit(lift(iteration, None))
 
-        def chunk(state: TrainState, index):
+        def chunk(state: TrainState, index, starts=None):
             """Call `index` of 0 .. num_calls - 1: start evaluating the current
             policy (env step cfg.eval_steps[index]) in slot index % K, run one
             chunk of iterations (training while index < num_chunks, else only the
             evaluations), then read out the evaluation started K - 1 calls ago.
-            `index` is never batched: one program serves every call."""
-            state = lift(start_chunk, None)(state, index)
+            `index` is never batched: one program serves every call. `starts`:
+            eval_starts(state.key), or None to make them here (the same numbers;
+            given, the chunk's program holds no MJX reset of its own for them)."""
+            state = lift(start_chunk, None, 0)(state, index, starts)
             first, n, size = firsts[index], lengths[index], cfg.iters_per_chunk
             shapes = jax.eval_shape(step, state, first)[1]
             m = {k: jnp.full((size,) + x.shape, jnp.nan if k == "beta_g" else 0, x.dtype)
@@ -386,7 +399,7 @@ def make_train(cfg, env: envs_lib.Env | None = None, init: Callable | None = Non
         chunks = jax.tree_util.tree_map(lambda x: x[: cfg.num_chunks], metrics)
         return state, {"eval_returns": rets[cfg.eval_slots - 1 :], "chunks": chunks}
 
-    out = (init, chunk, train, seeds_chunk)
+    out = (init, chunk, train, seeds_chunk, eval_starts)
     return Trainer(*(out if precision is None else (traced_at(f, precision) for f in out)))
 
 
