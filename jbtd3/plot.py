@@ -1,10 +1,12 @@
-"""Figures from run folders: `python -m jbtd3.plot RUN [RUN ...] [--out DIR] [--smooth N]`.
+"""Figures from run folders: `python -m jbtd3.plot RUN [RUN ...] [--out DIR] [--smooth N]
+[--band std|half-std]`.
 
 Writes returns.png (eval return), beta.png and q_estimate.png (critic estimate on training
 batches), each the mean over seeds +- one std over seeds (population std, ddof=0; NaN values
 are skipped), one line per run, and plot_data.json with the plotted arrays. Only the env steps
 that every seed has reached are used, so a partial run plots fine. --smooth N applies a moving
-average of width N to the return curves (mean and std), like the paper's Fig. 3.
+average of width N to the return curves (mean and std), like the paper's Fig. 3;
+--band half-std shades mean +- std / 2, as that figure does (`--smooth 15 --band half-std`).
 """
 
 from __future__ import annotations
@@ -19,7 +21,8 @@ from scipy.ndimage import uniform_filter1d
 
 from jbtd3 import logio
 
-USAGE = "python -m jbtd3.plot RUN [RUN ...] [--out DIR] [--smooth N]"
+USAGE = "python -m jbtd3.plot RUN [RUN ...] [--out DIR] [--smooth N] [--band std|half-std]"
+BANDS = {"std": (1.0, "std"), "half-std": (0.5, "std/2")}  # --band -> (factor, label)
 FIGURES = {  # metric key -> (file, y label, title)
     "eval_return": ("returns.png", "eval return", "Evaluation return"),
     "beta": ("beta.png", "beta", "beta (eq. 4)"),
@@ -109,30 +112,32 @@ def curves(runs: list[dict], n: int = 1) -> list[dict]:
     return out
 
 
-def draw(data: list[dict], out: Path, n: int) -> list[Path]:
+def draw(data: list[dict], out: Path, n: int, band: str = "std") -> list[Path]:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    factor, band_label = BANDS[band]
     written = []
     for key, (fname, ylabel, title) in FIGURES.items():
         fig, ax = plt.subplots(figsize=(7, 4.5))
         for d in data:
             mean, std = d["stats"][key]
             (line,) = ax.plot(d["steps"], mean, label=f"{d['label']} ({d['seeds']} seeds)")
-            ax.fill_between(d["steps"], mean - std, mean + std, color=line.get_color(), alpha=0.2)
+            ax.fill_between(d["steps"], mean - factor * std, mean + factor * std,
+                            color=line.get_color(), alpha=0.2)
         ax.set_xlabel("env step")
         ax.set_ylabel(ylabel)
         ax.set_title(title + (f" (moving average {n})" if key == "eval_return" and n > 1 else "")
-                     + ", mean +- std over seeds")
+                     + f", mean +- {band_label} over seeds")
         ax.grid(True, alpha=0.3)
         ax.legend()
         fig.tight_layout()
         fig.savefig(out / fname, dpi=120)
         plt.close(fig)
         written.append(out / fname)
-    record = {"smooth": n, "runs": [
+    record = {"smooth": n, "band": band, "runs": [
         {"label": d["label"], "folder": d["folder"], "seeds": d["seeds"],
          "steps": np.asarray(d["steps"]).tolist(),
          **{k: {"mean": m, "std": s} for k, (m, s) in d["stats"].items()}}
@@ -152,6 +157,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("runs", nargs="+", metavar="RUN", help="run folders (written by jbtd3.run)")
     p.add_argument("--out", help="folder for the figures (default: the first RUN)")
     p.add_argument("--smooth", type=int, default=1, help="moving-average width for returns")
+    p.add_argument("--band", default="std", choices=list(BANDS),
+                   help="shaded band: mean +- std (default) or +- std/2 (the paper's Fig. 3)")
     try:
         args = p.parse_args(argv)
         if args.smooth < 1:
@@ -165,7 +172,7 @@ def main(argv: list[str] | None = None) -> int:
         except OSError as e:
             raise PlotError(f"--out {str(out)!r}: cannot make the folder "
                             f"({e.strerror or e})") from None
-        written = draw(curves(runs, args.smooth), out, args.smooth)
+        written = draw(curves(runs, args.smooth), out, args.smooth, args.band)
     except SystemExit as e:  # --help
         return e.code if isinstance(e.code, int) else 0
     except (PlotError, OSError, KeyError, TypeError, ValueError) as e:

@@ -115,6 +115,28 @@ def test_main_two_runs_writes_figures_and_data(tmp_path, capsys):
                                       pytest.approx(-0.015)]
 
 
+def test_band_half_std_shades_half_the_std(tmp_path, monkeypatch):
+    # the paper's Fig. 3 band: mean +- std / 2 (run a's returns: means 1, 11, 21, std
+    # sqrt(2/3) at every step, unsmoothed)
+    import matplotlib.axes
+
+    shaded = []
+    real = matplotlib.axes.Axes.fill_between
+
+    def spy(self, x, lo, hi, **kw):
+        shaded.append((np.asarray(lo), np.asarray(hi)))
+        return real(self, x, lo, hi, **kw)
+
+    monkeypatch.setattr(matplotlib.axes.Axes, "fill_between", spy)
+    out = tmp_path / "figs"
+    assert plot.main([str(fake_run(tmp_path / "a")), "--out", str(out), "--band", "half-std"]) == 0
+    lo, hi = shaded[0]  # returns.png's band, drawn first
+    half = math.sqrt(2 / 3) / 2
+    np.testing.assert_allclose(lo, np.array([1, 11, 21]) - half)
+    np.testing.assert_allclose(hi, np.array([1, 11, 21]) + half)
+    assert json.loads((out / "plot_data.json").read_text())["band"] == "half-std"
+
+
 def test_main_default_out_is_first_run(tmp_path):
     a = fake_run(tmp_path / "a")
     assert plot.main([str(a)]) == 0
@@ -128,6 +150,7 @@ def test_main_default_out_is_first_run(tmp_path):
     ("smooth0", "--smooth 0: must be at least 1"),
     ("smooth_text", "--smooth"),
     ("no_args", "required"),
+    ("bad_band", "--band: invalid choice: 'half'"),
     ("out_under_a_file", "cannot make the folder (Not a directory)"),
 ])
 def test_bad_input_one_line_exit_2(tmp_path, capsys, case, needle):
@@ -138,6 +161,7 @@ def test_bad_input_one_line_exit_2(tmp_path, capsys, case, needle):
             "smooth0": [str(good), "--smooth", "0"],
             "smooth_text": [str(good), "--smooth", "x"],
             "no_args": [],
+            "bad_band": [str(good), "--band", "half"],
             "out_under_a_file": [str(good), "--out", str(good / "config.json" / "x")]}[case]
     assert plot.main(argv) == 2
     err = capsys.readouterr().err

@@ -59,6 +59,31 @@ def test_seeds_chunk_equals_vmap_of_chunk():
             assert x.shape == y.shape and x.dtype == y.dtype
             np.testing.assert_allclose(np.asarray(x, np.float64), np.asarray(y, np.float64),
                                        rtol=1e-5, atol=1e-6)
+
+
+def test_chunk_of_two_programs_equals_chunk():
+    # parallel.programs' chunk (the evaluation starts a program of their own, fed
+    # to the chunk) against the chunk that makes them itself, over every call of a
+    # run (the drain calls' starts are unused), compiled through lower().compile()
+    # as jbtd3.run does: the same numbers, bit for bit
+    cfg = resolve({**POINT, "total_steps": 3_000, "num_envs": 2, "eval_episodes": 3})
+    trainer = make_train(cfg)
+    init, chunk = parallel.programs(trainer, parallel.make_layout(2, 1))
+    own = jax.jit(trainer.seeds_chunk)
+    a = init(jax.random.split(jax.random.PRNGKey(5), 2))
+    b = jax.tree_util.tree_map(jnp.copy, a)
+    chunk = chunk.lower(a, np.int32(0)).compile()
+    assert isinstance(chunk, parallel.Chunk) and "while" in chunk.as_text()
+    starts = jax.vmap(trainer.eval_starts)(a.key)
+    assert starts[1].shape == (2, 3, a.eval.obs.shape[-1])
+    for c in range(cfg.num_calls):
+        a, ma, ra = chunk(a, np.int32(c))
+        b, mb, rb = own(b, np.int32(c))
+        for x, y in zip(jax.tree_util.tree_leaves((a, ma, ra)),
+                        jax.tree_util.tree_leaves((b, mb, rb))):
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    assert np.all(np.isfinite(np.asarray(ra)))
+
     assert int(b.agent.beta.updates.min()) > 0 and cfg.num_calls > cfg.num_chunks
 
 
