@@ -89,7 +89,7 @@ class Chunk(NamedTuple):
     """The chunk call as two programs: `starts` (TrainState.key -> the fresh starts
     of the evaluation the call begins: MJX resets) and `run` ((state, index,
     starts) -> the chunk, state donated). Apart, the chunk's program holds no
-    reset for them, which made it ~40% quicker to compile (NOTES.md 23). Called
+    reset for them: its XLA compile -25% on a CPU (NOTES.md 23). Called
     as one function, and lowered and compiled as one (`lower(...).compile()`,
     the two compiled concurrently); the numbers are trainer.chunk's."""
 
