@@ -106,6 +106,7 @@ def bench_one(cfgs, seeds: int, chunks: int, hlo_wanted: bool = False, dump: str
     init = init_low.compile()
     i2 = time.perf_counter()
     init_split = {"init_lower_s": i1 - i0, "init_xla_s": i2 - i1}
+    split = {}  # starts_xla_s, run_xla_s: the two programs of a parallel.Chunk
     if overlap:
         import concurrent.futures
 
@@ -135,7 +136,9 @@ def bench_one(cfgs, seeds: int, chunks: int, hlo_wanted: bool = False, dump: str
         t1 = time.perf_counter()
         lowered = chunk.lower(state, np.int32(0))
         t2 = time.perf_counter()
-        chunk = lowered.compile()
+        # parallel.Chunk (NOTES 23): the chunk's and its evaluation starts' XLA
+        # compiles apart; older packages (.base) compile one program
+        chunk = lowered.compile(split) if hasattr(lowered, "run") else lowered.compile()
         t3 = time.perf_counter()
         lower_s, xla_s = t2 - t1, t3 - t2
     compile_s = t3 - t0
@@ -167,7 +170,7 @@ def bench_one(cfgs, seeds: int, chunks: int, hlo_wanted: bool = False, dump: str
         "seeds": seeds, "algos": [c.algo for c in cfgs], "members": members, "overlap": overlap,
         "compile_s": compile_s, "init_s": t1 - t0, **init_split,
         "init_run_s": t1 - i2, "lower_s": lower_s,
-        "xla_compile_s": xla_s, "chunk_s": times,
+        "xla_compile_s": xla_s, **split, "chunk_s": times,
         "env_steps_per_s_per_seed": steps / dt, "env_steps_per_s_total": steps * members / dt,
         "updates_per_s_total": steps * members / dt,  # UTD 1: one update per env step
         "us_per_update_step": dt / steps * 1e6,

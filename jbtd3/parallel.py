@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import concurrent.futures
 import os
+import time
 from typing import Any, NamedTuple
 
 import jax
@@ -103,11 +104,20 @@ class Chunk(NamedTuple):
         starts = self.starts.lower(state.key)
         return Chunk(starts, self.run.lower(state, index, starts.out_info))
 
-    def compile(self) -> "Chunk":
-        """(of a lowered Chunk) XLA compiles both, the small one in a thread."""
+    def compile(self, times: dict | None = None) -> "Chunk":
+        """(of a lowered Chunk) XLA compiles both, the small one in a thread;
+        `times` (a dict) gets each one's seconds ("starts_xla_s", "run_xla_s")."""
+        times = {} if times is None else times
+
+        def timed(name, lowered):
+            t = time.perf_counter()
+            done = lowered.compile()
+            times[name] = time.perf_counter() - t
+            return done
+
         with concurrent.futures.ThreadPoolExecutor(1) as pool:
-            starts = pool.submit(self.starts.compile)
-            run = self.run.compile()
+            starts = pool.submit(timed, "starts_xla_s", self.starts)
+            run = timed("run_xla_s", self.run)
             return Chunk(starts.result(), run)
 
     def as_text(self) -> str:

@@ -136,6 +136,9 @@ def test_bench_keeps_its_output_format(tmp_path):
             "env_steps_per_s_total", "updates_per_s_total", "us_per_update_step",
             "est_1M_steps_s"} <= set(row)
     assert row["lower_s"] + row["xla_compile_s"] <= row["compile_s"]
+    # the chunk and its evaluation starts compile side by side (parallel.Chunk)
+    assert 0 < row["starts_xla_s"] <= row["xla_compile_s"]
+    assert 0 < row["run_xla_s"] <= row["xla_compile_s"]
     init_parts = row["init_lower_s"] + row["init_xla_s"] + row["init_run_s"]
     assert 0 < init_parts <= row["init_s"] <= row["compile_s"]
     # --init-o0: the unoptimized init's XLA and run times and its distance (the same

@@ -72,8 +72,10 @@ def test_chunk_of_two_programs_equals_chunk():
     own = jax.jit(trainer.seeds_chunk)
     a = init(jax.random.split(jax.random.PRNGKey(5), 2))
     b = jax.tree_util.tree_map(jnp.copy, a)
-    chunk = chunk.lower(a, np.int32(0)).compile()
+    times = {}
+    chunk = chunk.lower(a, np.int32(0)).compile(times)
     assert isinstance(chunk, parallel.Chunk) and "while" in chunk.as_text()
+    assert set(times) == {"starts_xla_s", "run_xla_s"} and min(times.values()) > 0
     starts = jax.vmap(trainer.eval_starts)(a.key)
     assert starts[1].shape == (2, 3, a.eval.obs.shape[-1])
     for c in range(cfg.num_calls):
