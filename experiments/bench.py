@@ -138,7 +138,8 @@ def bench_one(cfgs, seeds: int, chunks: int, hlo_wanted: bool = False, dump: str
         t2 = time.perf_counter()
         # parallel.Chunk (NOTES 23): the chunk's and its evaluation starts' XLA
         # compiles apart; older packages (.base) compile one program
-        chunk = lowered.compile(split) if hasattr(lowered, "run") else lowered.compile()
+        two = isinstance(lowered, getattr(parallel, "Chunk", ()))
+        chunk = lowered.compile(split) if two else lowered.compile()
         t3 = time.perf_counter()
         lower_s, xla_s = t2 - t1, t3 - t2
     compile_s = t3 - t0
