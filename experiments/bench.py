@@ -241,6 +241,8 @@ def main(argv=None) -> int:
               flush=True)
     result = {"device": dev, "jax": jax.__version__, "command": " ".join(sys.argv),
               "xla_flags": os.environ.get("XLA_FLAGS", ""),
+              # the package timed: this tree's, or an older commit's (.base/NAME)
+              "package": os.path.dirname(os.path.abspath(parallel.__file__)),
               # the seed counts are the rows' (--seeds), not the config's default
               "config": {**vars(cfg), "seeds": list(args.seeds)}, "rows": rows}
     if args.out:

@@ -1,12 +1,14 @@
 """The figure scripts end to end on the toy envs (tiny budgets), and their refusals."""
 
 import json
+import os
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+import jbtd3
 from jbtd3 import logio
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
@@ -128,7 +130,8 @@ def test_bench_keeps_its_output_format(tmp_path):
     assert bench.main(["env=point", "warmup_steps=300", "eval_every=500", "--seeds", "2",
                        "--chunks", "2", "--hlo", "--init-o0", "--out", str(out)]) == 0
     rec = json.loads(out.read_text())
-    assert set(rec) == {"device", "jax", "command", "xla_flags", "config", "rows"}
+    assert set(rec) == {"device", "jax", "command", "xla_flags", "package", "config", "rows"}
+    assert rec["package"] == os.path.dirname(os.path.abspath(jbtd3.__file__))
     (row,) = rec["rows"]
     assert row["seeds"] == 2 and row["finite"] and len(row["chunk_s"]) == 2
     assert rec["config"]["seeds"] == [2] and rec["config"]["env"] == "point"
