@@ -309,12 +309,12 @@ def make_train(cfg, env: envs_lib.Env | None = None, init: Callable | None = Non
         """Snapshot the current policy into evaluation slot index % K (while
         index <= num_chunks), its episodes from `starts` (eval_starts(state.key);
         None: made here), and split the seed's key."""
-        key, k_eval = jax.random.split(state.key)
+        key = jax.random.split(state.key)[0]  # (the other half: eval_starts')
         slots = jax.lax.cond(
             index <= cfg.num_chunks,
             lambda s: ev.slots_start(
                 s, index % cfg.eval_slots, state.agent.actor,
-                ev.fresh_starts(env, k_eval, cfg.eval_episodes) if starts is None else starts),
+                eval_starts(state.key) if starts is None else starts),
             lambda s: s,
             state.eval,
         )

@@ -59,6 +59,7 @@ def test_seeds_chunk_equals_vmap_of_chunk():
             assert x.shape == y.shape and x.dtype == y.dtype
             np.testing.assert_allclose(np.asarray(x, np.float64), np.asarray(y, np.float64),
                                        rtol=1e-5, atol=1e-6)
+    assert int(b.agent.beta.updates.min()) > 0 and cfg.num_calls > cfg.num_chunks
 
 
 def test_chunk_of_two_programs_equals_chunk():
@@ -85,8 +86,6 @@ def test_chunk_of_two_programs_equals_chunk():
                         jax.tree_util.tree_leaves((b, mb, rb))):
             np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     assert np.all(np.isfinite(np.asarray(ra)))
-
-    assert int(b.agent.beta.updates.min()) > 0 and cfg.num_calls > cfg.num_chunks
 
 
 def test_overlapped_evaluation_equals_separate_evaluation():
