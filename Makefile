@@ -19,7 +19,7 @@ run: $(STAMP)
 	$(PY) -m jbtd3.run env=hopper seeds=2 total_steps=10000
 
 test: $(STAMP)
-	$(PY) -m pytest -q tests
+	$(PY) -m pytest -q --durations=25 tests
 
 # Contributors: the render and browser tests with their optional system packages
 # (libosmesa6, chromium, npm's viewer scripts; installed best effort, as root).
