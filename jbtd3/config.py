@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import numbers
 import re
 import typing
 from dataclasses import dataclass, field
@@ -453,8 +454,6 @@ def parse_overrides(args: list[str]) -> dict:
     """`["env=hopper", "seeds=10"]` -> typed dict; ConfigError on bad input (an
     unknown key names the closest valid one; a key given twice is refused, not
     silently the last)."""
-    import difflib
-
     out = {}
     for arg in args:
         key, sep, text = arg.partition("=")
@@ -462,16 +461,50 @@ def parse_overrides(args: list[str]) -> dict:
         if not sep:
             raise ConfigError(f"{arg!r}: expected key=value")
         if key not in keys():
-            close = difflib.get_close_matches(key, keys(), n=1, cutoff=0.5)
-            raise ConfigError(f"unknown key {key!r}; "
-                              + (f"did you mean {close[0]!r}?" if close else
-                                 "python -m jbtd3.run --help lists the keys"))
+            raise _unknown(key)
         value = _convert(key, text)
         if key in out and out[key] != value:
             raise ConfigError(f"{key} given twice ({key}={out[key]!r} and {key}={value!r}); "
                               "keep one")
         out[key] = value
     return out
+
+
+def _unknown(key: str) -> ConfigError:
+    """The error for a key that is not a Config field, naming the closest one (also
+    across case: ENV=hopper)."""
+    import difflib
+
+    close = difflib.get_close_matches(key.lower(), keys(), n=1, cutoff=0.5)
+    return ConfigError(f"unknown key {key!r}; "
+                       + (f"did you mean {close[0]!r}?" if close else
+                          "python -m jbtd3.run --help lists the keys"))
+
+
+def _typed(key: str, value):
+    """A library caller's value for `key` (resolve's dict): a string is read as on
+    the command line; a number, bool or sequence must fit the field's type."""
+    if key not in _FIELDS:
+        raise _unknown(key)
+    hint = _HINTS[key]
+    kind = ([t for t in typing.get_args(hint) if t is not type(None)] or [hint])[0]
+    if value is None and type(None) in typing.get_args(hint):
+        return value
+    if isinstance(value, str):
+        return value if kind is str else _convert(key, value)
+    number = isinstance(value, numbers.Real) and not isinstance(value, bool)  # numpy's too
+    if kind is bool and isinstance(value, bool):
+        return value
+    if kind is float and number:
+        return float(value)  # a numpy scalar too: config.json is plain JSON
+    if kind is int and number and math.isfinite(value) and value == int(value):
+        return int(value)
+    if typing.get_origin(kind) is tuple and isinstance(value, (tuple, list)) and all(
+            isinstance(x, numbers.Integral) and not isinstance(x, bool) for x in value):
+        return tuple(int(x) for x in value)
+    tname = ("layer sizes, e.g. (400, 300)" if typing.get_origin(kind) is tuple
+             else getattr(kind, "__name__", str(kind)))
+    raise ConfigError(f"{key}={value!r}: expected {tname}")
 
 
 def _known(env, algo) -> None:
@@ -487,8 +520,10 @@ def _known(env, algo) -> None:
 
 
 def resolve(overrides: dict | None = None) -> Config:
-    """Build a full Config from overrides, applying presets; validate it."""
-    overrides = dict(overrides or {})
+    """Build a full Config from overrides, applying presets; validate it.
+    ConfigError for an unknown key or a value of another type (a string is read
+    as on the command line: {"seeds": "10"} is seeds=10)."""
+    overrides = {k: _typed(k, v) for k, v in (overrides or {}).items()}
     env = overrides.get("env", Config.env)
     algo = overrides.get("algo", Config.algo)
     _known(env, algo)
@@ -527,7 +562,7 @@ def resolve_group(overrides: dict | None = None) -> list[Config]:
     members are algorithms x seeds. A single algo gives a list of one. Raises
     ConfigError for a repeated or unknown algo, or for algorithms whose resolved
     configs differ in anything but GROUP_FREE (a different code path: own program)."""
-    overrides = dict(overrides or {})
+    overrides = {k: _typed(k, v) for k, v in (overrides or {}).items()}
     names = str(overrides.get("algo", Config.algo)).split(",")
     if len(names) == 1:
         cfgs = [resolve(overrides)]

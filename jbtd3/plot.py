@@ -153,7 +153,8 @@ class _Parser(argparse.ArgumentParser):
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    p = _Parser(prog="python -m jbtd3.plot", usage=USAGE, description=__doc__.split("\n")[0])
+    p = _Parser(prog="python -m jbtd3.plot", usage=USAGE,
+                description=" ".join(__doc__.split("\n\n")[0].split()))
     p.add_argument("runs", nargs="+", metavar="RUN", help="run folders (written by jbtd3.run)")
     p.add_argument("--out", help="folder for the figures (default: the first RUN)")
     p.add_argument("--smooth", type=int, default=1, help="moving-average width for returns")
@@ -172,6 +173,11 @@ def main(argv: list[str] | None = None) -> int:
         except OSError as e:
             raise PlotError(f"--out {str(out)!r}: cannot make the folder "
                             f"({e.strerror or e})") from None
+        for run in runs:  # a window as wide as the curve flattens it
+            if args.smooth > 1 and args.smooth >= len(run["steps"]):
+                print(f"jbtd3.plot: note: --smooth {args.smooth} is as wide as the "
+                      f"{len(run['steps'])} evaluations of {run['folder']}: its return "
+                      "curve is close to flat", file=sys.stderr)
         written = draw(curves(runs, args.smooth), out, args.smooth, args.band)
     except SystemExit as e:  # --help
         return e.code if isinstance(e.code, int) else 0

@@ -15,9 +15,12 @@ in <out> (resume=<out> continues all of them).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import os
 import signal
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import NamedTuple
@@ -26,6 +29,57 @@ from typing import NamedTuple
 def fail(msg: str) -> int:
     print(f"jbtd3: error: {msg}", file=sys.stderr)
     return 2
+
+
+class Interrupts:
+    """Ctrl-C over a run's life, as the SIGINT handler of `main`.
+
+    Before the training loop (imports, compilation, loading a checkpoint) and after
+    it (the summaries), Ctrl-C leaves at once with status 130, printing what
+    `on_leave()` did (it removes a new run's folder that holds no checkpoint yet).
+    In the loop the first Ctrl-C only asks it to stop after the call in flight
+    (checkpoint, summary, 130); a second leaves at once, the last checkpoint kept.
+    A write under `writes()` (checkpoint, config, summary) is finished first.
+    Leaving is os._exit: a KeyboardInterrupt raised inside XLA's compiler or a
+    device transfer unwinds through C++ and can end in a segfault."""
+
+    def __init__(self):
+        self.training = False  # the chunk loop runs: the first Ctrl-C stops it
+        self.stop = False  # the loop was asked to stop
+        self.writing = 0
+        self.pending = False
+        self.warn = lambda msg: print(msg, file=sys.stderr, flush=True)
+        self.on_leave = lambda: "; nothing was written"  # what follows "interrupted"
+
+    def __call__(self, signum, frame):
+        if self.training and not self.stop:
+            self.stop = True
+            self.warn("jbtd3: Ctrl-C: stopping after this chunk (again to abort)")
+        elif self.writing:
+            self.pending = True
+        else:
+            self.leave()
+
+    @contextlib.contextmanager
+    def writes(self):
+        self.writing += 1
+        try:
+            yield
+        finally:
+            self.writing -= 1
+            if self.pending and not self.writing:
+                self.leave()
+
+    def leave(self):
+        try:
+            said = self.on_leave()
+        except Exception as e:  # leaving anyway; say what could not be done
+            said = f" ({type(e).__name__}: {e})"
+        new_line = "\n" if sys.stderr.isatty() else ""  # past a progress bar
+        print(f"{new_line}jbtd3: interrupted{said}", file=sys.stderr)
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(130)
 
 
 def replay_bytes_per_seed(cfg, env) -> int:
@@ -157,7 +211,11 @@ def load_config(argv):
         raise config.ConfigError(f"resume={str(folder)!r}: one algorithm of the group run in "
                                  f"{str(home)!r}; resume the group: resume={home}")
     if not (folder / "config.json").is_file() or not (folder / "checkpoint").is_dir():
-        raise config.ConfigError(f"resume={str(folder)!r}: no run folder with a checkpoint")
+        lacks = ("" if not folder.is_dir() else
+                 " (it has no config.json)" if (folder / "checkpoint").is_dir() else
+                 " (it has no checkpoint)" if (folder / "config.json").is_file() else "")
+        raise config.ConfigError(f"resume={str(folder)!r}: no run folder with a checkpoint"
+                                 + lacks)
     try:
         rec = logio.read_config(folder)
         names = rec.get("group") or [None]
@@ -223,6 +281,18 @@ def main(argv: list[str] | None = None) -> int:
 
         print(cli_help.help_text())
         return 0
+    stop = Interrupts()
+    if threading.current_thread() is not threading.main_thread():  # no handler there
+        return start(argv, stop)
+    previous = signal.signal(signal.SIGINT, stop)
+    try:
+        return start(argv, stop)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def start(argv: list[str], stop: Interrupts) -> int:
+    """main() under its Ctrl-C handler `stop`."""
     from jbtd3 import config, logio
 
     try:
@@ -233,8 +303,11 @@ def main(argv: list[str] | None = None) -> int:
     label = ",".join(c.algo for c in cfgs)
     folder = resume.folder if resume else Path(cfg.out or time.strftime(
         f"runs/{cfg.env}-{label.replace(',', '+')}-%Y%m%d-%H%M%S"))
+    if resume is not None and not os.access(folder, os.W_OK | os.X_OK):
+        return fail(f"resume={str(folder)!r}: the folder is not writable")
     if resume is None and logio.folder_taken(folder):
-        return fail(f"out={str(folder)!r} already exists and is not empty; choose another out")
+        what = "is a file" if not folder.is_dir() else "already exists and is not empty"
+        return fail(f"out={str(folder)!r} {what}; choose another out")
     if cfg.wandb and len(cfgs) > 1:
         return fail(f"wandb=true with algo={label}: W&B logs one algorithm per run; "
                     "run the algorithms one at a time to log them")
@@ -285,7 +358,15 @@ def main(argv: list[str] | None = None) -> int:
             folder.mkdir(parents=True, exist_ok=True)
         except OSError as e:
             return fail(f"out={str(folder)!r}: cannot make the folder ({e.strerror or e})")
-        write_configs(folder, cfg, cfgs, **solver_record(env))
+        stop.on_leave = lambda: left_new_folder(folder, existed)
+        try:
+            with stop.writes():
+                write_configs(folder, cfg, cfgs, **solver_record(env))
+        except OSError as e:
+            discard_new_folder(folder, existed)
+            return fail(f"out={str(folder)!r}: cannot write in it ({e.strerror or e})")
+    elif resume is not None:
+        stop.on_leave = lambda: f"; {folder} keeps its last checkpoint (resume={folder})"
     recorded = resume.record.get("solver") if resume else None
     if recorded and env.solver and recorded != dict(env.solver):
         print(f"jbtd3: warning: {folder} ran physics={cfg.physics} with MJX solver "
@@ -306,6 +387,10 @@ def main(argv: list[str] | None = None) -> int:
         f"{per_seed / 2**20:.0f} MiB/seed; {doing} {folder}",
         flush=True,
     )
+    if cfg.warmup_steps >= steps:
+        print(f"jbtd3: note: warmup_steps={cfg.warmup_steps:,} >= total_steps={steps:,}: "
+              "no gradient step will run (the policy stays the random warm-up one)",
+              file=sys.stderr)
     sink = None
     if cfg.wandb and main_process:  # only process 0 logs to W&B
         try:
@@ -314,12 +399,22 @@ def main(argv: list[str] | None = None) -> int:
             if resume is None:  # leave nothing behind, as for other bad input
                 discard_new_folder(folder, existed)
             return fail(f"wandb.init failed: {logio.first_line(e)}")
+        left = stop.on_leave
+
+        def finish_wandb() -> str:
+            sink.finish(exit_code=130)
+            return left()
+
+        stop.on_leave = finish_wandb
     try:
         code, summary = run_training(cfgs, argv, resume, folder, env, layout, main_process,
-                                     sink, cache)
+                                     sink, cache, stop)
     except BaseException as e:
         if sink is not None:
             sink.finish(exit_code=1)
+        if isinstance(e, OSError) and e.filename:  # a folder made read-only, a full disk
+            return fail(f"cannot write {e.filename} ({e.strerror or e}); "
+                        f"{folder} keeps what was written before")
         if not (isinstance(e, Exception) and "RESOURCE_EXHAUSTED" in str(e)):
             raise
         # out of memory beyond the estimate (e.g. activations of many evaluation envs)
@@ -334,13 +429,27 @@ def main(argv: list[str] | None = None) -> int:
     return code
 
 
+def left_new_folder(folder: Path, existed: bool) -> str:
+    """What Ctrl-C leaves of a new run: its folder once it holds a checkpoint,
+    else nothing (the folder is removed)."""
+    if (folder / "checkpoint").is_dir():
+        return f"; {folder} keeps its last checkpoint (resume={folder})"
+    discard_new_folder(folder, existed)
+    return f" before training started; {'emptied' if existed else 'removed'} {folder}"
+
+
 def discard_new_folder(folder: Path, existed: bool) -> None:
     """Leave nothing behind a new run that trained nothing (bad input found late)."""
     import shutil
 
-    shutil.rmtree(folder, ignore_errors=True)
-    if existed:  # an empty folder given as out=: kept, empty
-        folder.mkdir()
+    if not existed:
+        shutil.rmtree(folder, ignore_errors=True)
+        return
+    for p in folder.iterdir():  # an empty folder given as out=: kept (its mode too), emptied
+        if p.is_dir() and not p.is_symlink():
+            shutil.rmtree(p, ignore_errors=True)
+        else:
+            p.unlink(missing_ok=True)
 
 
 class NonFinite:
@@ -470,7 +579,8 @@ def restore(cfgs, resume, like_state):
 
 
 def run_training(cfgs, argv, resume, folder, env, layout, main_process,
-                 sink, cache: str | None = None) -> tuple[int, dict]:
+                 sink, cache: str | None = None, stop: Interrupts | None = None
+                 ) -> tuple[int, dict]:
     """Compile, loop over the chunk calls, write metrics, checkpoints and the
     summaries (one per algorithm); (exit code, the first algorithm's summary).
     Members are algorithms x seeds (algorithm-major; one algorithm: the seeds).
@@ -487,6 +597,7 @@ def run_training(cfgs, argv, resume, folder, env, layout, main_process,
     from jbtd3 import config, logio, parallel
     from jbtd3.progress import Reporter
 
+    stop = stop or Interrupts()  # (not installed as a handler: a caller's own)
     cfg = config.program_config(cfgs)
     seeds, members = cfg.seeds, layout.seeds  # members: len(cfgs) x seeds
     folders = algo_folders(folder, cfgs)
@@ -515,8 +626,9 @@ def run_training(cfgs, argv, resume, folder, env, layout, main_process,
             return 2, {}
         if resume.extended and main_process:  # the new schedule, once the state loaded
             extended_from = [*resume.record.get("extended_from", []), resume.old.total_steps]
-            write_configs(folder, cfg, cfgs, extended_from=extended_from,
-                          **{k: resume.record[k] for k in ("solver",) if k in resume.record})
+            with stop.writes():
+                write_configs(folder, cfg, cfgs, extended_from=extended_from,
+                              **{k: resume.record[k] for k in ("solver",) if k in resume.record})
         progress["compile_s"].append(compile_s)
         saved["at"] = progress.pop("saved_at")
         if is_complete(cfg, progress["next_call"], len(steps)):
@@ -536,8 +648,9 @@ def run_training(cfgs, argv, resume, folder, env, layout, main_process,
     def checkpoint():
         if saved["at"] != progress["next_call"]:
             jax.block_until_ready(state)
-            logio.save_checkpoint(folder, state, progress)
-            saved["at"] = progress["next_call"]
+            with stop.writes():
+                logio.save_checkpoint(folder, state, progress)
+                saved["at"] = progress["next_call"]
 
     if not summaries_only:
         checkpoint()  # a new run's initial state: a finite checkpoint exists from the start
@@ -565,7 +678,8 @@ def run_training(cfgs, argv, resume, folder, env, layout, main_process,
             pending[str(cfg.eval_steps[c + 1])] = [train_row(m, s) for s in range(members)]
             # Losses and Q during the chunk, and the parameters it ended with.
             for s in bad.record(m.finite & ok, cfg.eval_steps[c + 1]):
-                kept = logio.keep_last_finite(folder) if main_process else None
+                with stop.writes():
+                    kept = logio.keep_last_finite(folder) if main_process else None
                 at = (steps_trained(logio.read_json(kept / "progress.json")["next_call"])
                       if kept else None)
                 report.warn(
@@ -595,24 +709,16 @@ def run_training(cfgs, argv, resume, folder, env, layout, main_process,
             sink.log(rows)
         return step
 
-    # Ctrl-C: finish the call in flight, checkpoint, write the summary, exit 130.
-    # A second Ctrl-C aborts at once.
-    sigint = {"seen": False}
-
-    def on_sigint(signum, frame):
-        if sigint["seen"]:
-            raise KeyboardInterrupt
-        sigint["seen"] = True
-        report.warn("jbtd3: Ctrl-C: stopping after this chunk (again to abort)")
-
-    previous = signal.signal(signal.SIGINT, on_sigint)
+    # Ctrl-C (Interrupts): finish the call in flight, checkpoint, write the summary,
+    # exit 130. A second Ctrl-C leaves at once, the last checkpoint kept.
+    stop.warn, stop.training = report.warn, True
     try:
         for c in range(first_call, cfg.num_calls):
             t_call = time.perf_counter()
             state, m, ret = chunk(state, np.int32(c))
             step = absorb(c, m, ret, agent_finite(state.agent))
             progress["call_s"].append(time.perf_counter() - t_call)
-            if sigint["seen"]:
+            if stop.stop:
                 interrupted = True
                 report.warn(f"jbtd3: interrupted; checkpointing (resume={folder})")
                 break
@@ -648,7 +754,7 @@ def run_training(cfgs, argv, resume, folder, env, layout, main_process,
                             f"(resume={folder})")
                 break
     finally:
-        signal.signal(signal.SIGINT, previous)
+        stop.training = False  # from here a Ctrl-C leaves at once (resume= finishes)
         report.stop()
     for writer in writers:
         writer.close()
@@ -683,7 +789,8 @@ def run_training(cfgs, argv, resume, folder, env, layout, main_process,
             interrupted=interrupted, stopped_by_time_limit=stopped, **group,
             command="python -m jbtd3.run " + " ".join(argv))
         if main_process:
-            logio.write_summary(f, summary)
+            with stop.writes():
+                logio.write_summary(f, summary)
         print_summary(c, summary, f, wall, compile_s)
         summaries.append(summary)
     return (130 if interrupted else 0), summaries[0]

@@ -89,26 +89,54 @@ def test_stopped_before_the_first_evaluation_resumes(tmp_path):
     assert logio.read_summary(split)["per_seed_max"] == logio.read_summary(straight)["per_seed_max"]
 
 
+def interrupt(args, after: str, times: int = 1, wait: float = 0.5):
+    """Start the CLI, read its output up to a line starting with `after`, wait
+    `wait` s, then send `times` Ctrl-Cs 0.2 s apart; (returncode, stderr)."""
+    env = {**os.environ, "JAX_PLATFORMS": "cpu", "PYTHONUNBUFFERED": "1"}
+    p = subprocess.Popen([sys.executable, "-m", "jbtd3.run", *args],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    for line in p.stdout:
+        if line.startswith(after):
+            break
+    for i in range(times):
+        time.sleep(0.2 if i else wait)
+        p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=300)
+    return p.returncode, err
+
+
 def test_ctrl_c_checkpoints_and_resumes(tmp_path):
     straight, cut = tmp_path / "straight", tmp_path / "cut"
     assert cli(*with_keys(ARGS, "total_steps=30000"), f"out={straight}").returncode == 0
-    env = {**os.environ, "JAX_PLATFORMS": "cpu", "PYTHONUNBUFFERED": "1"}
-    p = subprocess.Popen([sys.executable, "-m", "jbtd3.run",
-                          *with_keys(ARGS, "total_steps=30000"), f"out={cut}"],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
-    for line in p.stdout:
-        if line.startswith("step"):  # training is under way
-            break
-    time.sleep(0.5)
-    p.send_signal(signal.SIGINT)
-    out, err = p.communicate(timeout=300)
-    assert p.returncode == 130, err
+    rc, err = interrupt([*with_keys(ARGS, "total_steps=30000"), f"out={cut}"], "step")
+    assert rc == 130, err
     assert "interrupted" in err and "Traceback" not in err
     summary = json.loads((cut / "summary.json").read_text())
     assert summary["interrupted"] and not summary["complete"]
     r = cli(f"resume={cut}")
     assert r.returncode == 0, r.stderr
     same_runs(straight, cut)
+
+
+def test_ctrl_c_while_compiling_and_twice_while_training(tmp_path):
+    """Ctrl-C before training (here: while XLA compiles, no compilation cache) leaves
+    nothing behind; a second Ctrl-C in training leaves at once with the last
+    checkpoint kept. One line each, exit 130, no traceback."""
+    new = tmp_path / "new"
+    rc, err = interrupt([*ARGS, "compile_cache=off", f"out={new}"], "jbtd3: btd3 on point",
+                        wait=0)
+    assert rc == 130 and "Traceback" not in err, err
+    assert err.strip().splitlines() == [f"jbtd3: interrupted before training started; "
+                                        f"removed {new}"]
+    assert not new.exists()
+
+    run = tmp_path / "run"
+    rc, err = interrupt([*with_keys(ARGS, "total_steps=30000"), f"out={run}"], "step", 2)
+    assert rc == 130 and "Traceback" not in err, err
+    assert err.strip().splitlines()[-1] == (f"jbtd3: interrupted; {run} keeps its last "
+                                            f"checkpoint (resume={run})")
+    r = cli(f"resume={run}", "time_limit=0.001")
+    assert r.returncode == 0 and "resuming at call" in r.stdout, r.stderr
 
 
 def test_resume_errors(tmp_path):

@@ -78,6 +78,39 @@ def test_out_that_cannot_be_made_one_line(tmp_path):
     assert len(r.stderr.strip().splitlines()) == 1 and (tmp_path / "afile").read_text() == "x"
 
 
+def test_folder_that_cannot_be_written_one_line(tmp_path, monkeypatch, capsys):
+    """A folder made read-only or a full disk: one line, exit 2; an empty out= folder
+    is kept empty, and a run that has written keeps what it wrote."""
+    from test_nan import FAST
+
+    from jbtd3 import logio, run
+
+    out = tmp_path / "empty"
+    out.mkdir()
+
+    def denied(folder, *args, **kw):
+        (folder / "config.json.tmp").write_text("half")
+        raise PermissionError(13, "Permission denied", str(folder / "config.json.tmp"))
+
+    with monkeypatch.context() as m:
+        m.setattr(logio, "write_config", denied)
+        assert run.main(["env=point", f"out={out}"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"jbtd3: error: out={str(out)!r}: cannot write in it (Permission denied)"]
+    assert out.is_dir() and not list(out.iterdir())
+
+    def full(self, rows):
+        raise OSError(28, "No space left on device", str(self.file.name))
+
+    monkeypatch.setattr(logio.MetricsWriter, "write", full)
+    run_dir = tmp_path / "run"
+    assert run.main([*FAST, f"out={run_dir}"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"jbtd3: error: cannot write {run_dir / 'metrics.jsonl'} (No space left on "
+                   f"device); {run_dir} keeps what was written before"]
+    assert (run_dir / "config.json").is_file() and (run_dir / "checkpoint").is_dir()
+
+
 def test_existing_folder_is_not_overwritten(tmp_path):
     out = tmp_path / "run"
     out.mkdir()
@@ -175,7 +208,8 @@ def test_help_docs_come_from_the_source():
 
 @pytest.mark.parametrize("typo,key", [("total_step", "total_steps"), ("num_env", "num_envs"),
                                       ("seed_s", "seeds"), ("batchsize", "batch_size"),
-                                      ("warmup", "warmup_steps"), ("evel_every", "eval_every")])
+                                      ("warmup", "warmup_steps"), ("evel_every", "eval_every"),
+                                      ("ENV", "env")])
 def test_typo_suggests_the_closest_key(capsys, typo, key):
     from jbtd3 import run as run_mod
 
@@ -191,6 +225,30 @@ def test_unknown_key_far_from_all_points_to_help(capsys):
     assert run_mod.main(["zzzz=1"]) == 2
     assert capsys.readouterr().err == (
         "jbtd3: error: unknown key 'zzzz'; python -m jbtd3.run --help lists the keys\n")
+
+
+def test_resolve_reads_a_library_callers_dict_as_the_command_line():
+    """resolve() (the library's entry) refuses what the CLI refuses, with the CLI's
+    messages, and reads strings as the CLI does."""
+    import numpy as np
+
+    with pytest.raises(ConfigError, match=r"^unknown key 'total_step'; did you mean "
+                                          r"'total_steps'\?$"):
+        resolve({"total_step": 3})
+    for bad, msg in [({"seeds": "abc"}, "seeds='abc': expected int"),
+                     ({"seeds": 2.5}, "seeds=2.5: expected int"),
+                     ({"seeds": True}, "seeds=True: expected int"),
+                     ({"gamma": [0.9]}, "gamma=[0.9]: expected float"),
+                     ({"hidden": "4x4"}, "hidden='4x4': expected layer sizes, e.g. 400,300"),
+                     ({"hidden": [4.5]}, "hidden=[4.5]: expected layer sizes, e.g. (400, 300)"),
+                     ({"env": "point", "algo": "btd3,td3"}, "algo='btd3,td3': unknown")]:
+        with pytest.raises(ConfigError) as e:
+            resolve(bad)
+        assert str(e.value).startswith(msg), (bad, str(e.value))
+    same = resolve({"env": "point", "seeds": 3, "gamma": 0.9, "hidden": (8, 8)})
+    assert resolve({"env": "point", "seeds": "3", "gamma": "0.9", "hidden": "8,8"}) == same
+    assert resolve({"env": "point", "seeds": np.int64(3), "gamma": np.float32(0.9),
+                    "hidden": [8, 8]}).seeds == 3
 
 
 # ------------------------------------------------------------------ host-loop units

@@ -98,7 +98,8 @@ def test_main_two_runs_writes_figures_and_data(tmp_path, capsys):
                  offset=100.0)
     out = tmp_path / "figs"
     assert plot.main([str(a), str(b), "--out", str(out), "--smooth", "2"]) == 0
-    assert "returns.png" in capsys.readouterr().out
+    text = capsys.readouterr()
+    assert "returns.png" in text.out and text.err == ""  # 2 < a's 3 evaluations: no note
     for name in ("returns.png", "beta.png", "q_estimate.png"):
         image_ok(out / name)
     data = json.loads((out / "plot_data.json").read_text())
@@ -169,3 +170,11 @@ def test_bad_input_one_line_exit_2(tmp_path, capsys, case, needle):
     assert len(lines) == 1 and lines[0].startswith("jbtd3.plot: error: ") and needle in lines[0]
     assert "Traceback" not in err
     assert not (good / "returns.png").exists()
+
+
+def test_smoothing_as_wide_as_a_curve_is_noted(tmp_path, capsys):
+    a = fake_run(tmp_path / "a")  # 3 evaluations
+    assert plot.main([str(a), "--smooth", "3"]) == 0
+    assert capsys.readouterr().err == (f"jbtd3.plot: note: --smooth 3 is as wide as the 3 "
+                                       f"evaluations of {a}: its return curve is close to "
+                                       "flat\n")
