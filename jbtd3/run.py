@@ -40,10 +40,13 @@ class Interrupts:
     In the loop the first Ctrl-C only asks it to stop after the call in flight
     (checkpoint, summary, 130); a second leaves at once, the last checkpoint kept.
     A write under `writes()` (checkpoint, config, summary) is finished first.
-    Leaving is os._exit: a KeyboardInterrupt raised inside XLA's compiler or a
-    device transfer unwinds through C++ and can end in a segfault."""
+    From the command line (`at_once`) leaving is os._exit: a KeyboardInterrupt
+    raised inside XLA's compiler or a device transfer unwinds through C++ and can
+    end in a segfault. Called in-process (a notebook, a test) it raises
+    KeyboardInterrupt after the same clean-up, so the caller's process lives on."""
 
-    def __init__(self):
+    def __init__(self, at_once: bool = False):
+        self.at_once = at_once
         self.training = False  # the chunk loop runs: the first Ctrl-C stops it
         self.stop = False  # the loop was asked to stop
         self.writing = 0
@@ -71,6 +74,7 @@ class Interrupts:
                 self.leave()
 
     def leave(self):
+        self.pending = False
         try:
             said = self.on_leave()
         except Exception as e:  # leaving anyway; say what could not be done
@@ -79,6 +83,9 @@ class Interrupts:
         print(f"{new_line}jbtd3: interrupted{said}", file=sys.stderr)
         sys.stdout.flush()
         sys.stderr.flush()
+        if not self.at_once:
+            self.on_leave = lambda: ""  # done; a later Ctrl-C only interrupts
+            raise KeyboardInterrupt
         os._exit(130)
 
 
@@ -274,14 +281,15 @@ def load_config(argv):
     return cfgs, Resume(folder, rec, old, extended)
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, exit_at_once: bool = False) -> int:
+    """The CLI; exit_at_once: a Ctrl-C that leaves ends the process (Interrupts)."""
     argv = sys.argv[1:] if argv is None else argv
     if any(a in ("-h", "--help", "help") for a in argv):
         from jbtd3 import cli_help
 
         print(cli_help.help_text())
         return 0
-    stop = Interrupts()
+    stop = Interrupts(exit_at_once)
     if threading.current_thread() is not threading.main_thread():  # no handler there
         return start(argv, stop)
     previous = signal.signal(signal.SIGINT, stop)
@@ -410,7 +418,7 @@ def start(argv: list[str], stop: Interrupts) -> int:
         code, summary = run_training(cfgs, argv, resume, folder, env, layout, main_process,
                                      sink, cache, stop)
     except BaseException as e:
-        if sink is not None:
+        if sink is not None and not isinstance(e, KeyboardInterrupt):  # (Interrupts did)
             sink.finish(exit_code=1)
         if isinstance(e, OSError) and e.filename:  # a folder made read-only, a full disk
             return fail(f"cannot write {e.filename} ({e.strerror or e}); "
@@ -799,4 +807,4 @@ def run_training(cfgs, argv, resume, folder, env, layout, main_process,
 if __name__ == "__main__":
     from jbtd3 import logio as _logio
 
-    _logio.cli_exit(main)
+    _logio.cli_exit(lambda: main(exit_at_once=True))

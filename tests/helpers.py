@@ -8,6 +8,7 @@ import sys
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jbtd3 import logio, resolve
 from jbtd3.types import Transition
@@ -72,3 +73,21 @@ def fake_group_run(folder, cfgs: dict, env, hidden=(64, 64)):
         (folder / a).mkdir()
         logio.write_config(folder / a, c, group=names)
     return actors
+
+
+def shifted(params, scale=0.1, seed=0):
+    """params + scale * N(0, 1) draws of numpy's generator `seed`: the same shapes,
+    different values, the same on every call."""
+    rng = np.random.default_rng(seed)
+    return jax.tree_util.tree_map(
+        lambda x: x + jnp.asarray(scale * rng.standard_normal(x.shape), x.dtype), params)
+
+
+def with_distinct_targets(agent, scale=0.1):
+    """The agent with its target nets moved off the online ones (`shifted`): a
+    fresh agent's targets are copies, so reading the online nets instead of the
+    targets (or mixing them the wrong way round) would go unseen."""
+    over = {"critic_target": shifted(agent.critic_target, scale, seed=11)}
+    if hasattr(agent, "actor_target"):
+        over["actor_target"] = shifted(agent.actor_target, scale, seed=12)
+    return agent._replace(**over)

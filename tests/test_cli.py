@@ -1,4 +1,5 @@
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -109,6 +110,28 @@ def test_folder_that_cannot_be_written_one_line(tmp_path, monkeypatch, capsys):
     assert err == [f"jbtd3: error: cannot write {run_dir / 'metrics.jsonl'} (No space left on "
                    f"device); {run_dir} keeps what was written before"]
     assert (run_dir / "config.json").is_file() and (run_dir / "checkpoint").is_dir()
+
+
+def test_ctrl_c_in_process_raises_after_the_clean_up(tmp_path, monkeypatch, capsys):
+    """run.main called in-process (a notebook): a Ctrl-C before training removes the
+    new folder and says so as from the command line, then raises KeyboardInterrupt
+    instead of ending the process; the caller's SIGINT handler is back."""
+    import signal
+
+    from jbtd3 import run
+
+    def compile_interrupted(*args):
+        os.kill(os.getpid(), signal.SIGINT)
+        raise AssertionError("the handler should have raised")
+
+    monkeypatch.setattr(run, "compile_programs", compile_interrupted)
+    before = signal.getsignal(signal.SIGINT)
+    out = tmp_path / "run"
+    with pytest.raises(KeyboardInterrupt):
+        run.main(["env=point", f"out={out}"])
+    assert capsys.readouterr().err.strip().splitlines() == [
+        f"jbtd3: interrupted before training started; removed {out}"]
+    assert not out.exists() and signal.getsignal(signal.SIGINT) is before
 
 
 def test_existing_folder_is_not_overwritten(tmp_path):

@@ -1,8 +1,10 @@
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from jbtd3 import bcdq_target, beta_gradient, beta_update
+from jbtd3.losses import actor_loss
 
 
 def test_bcdq_target_hand():
@@ -66,3 +68,34 @@ def test_bcdq_target_rejects_wrong_shapes():
         bcdq_target(jnp.zeros(3), jnp.zeros(4), q, 0.5)
     with pytest.raises(ValueError, match=r"bcdq_target: beta has shape \(2,\); expected \[\]"):
         bcdq_target(jnp.zeros(4), jnp.zeros(4), q, jnp.zeros(2))
+
+
+def _mlp_by_hand(layers, x):
+    """ReLU MLP in numpy, linear last layer."""
+    for layer in layers[:-1]:
+        x = np.maximum(x @ np.asarray(layer["w"]) + np.asarray(layer["b"]), 0.0)
+    return x @ np.asarray(layers[-1]["w"]) + np.asarray(layers[-1]["b"])
+
+
+@pytest.mark.parametrize("weights", [(0.5, 0.5), (1.0, 0.0), (1.0,)])  # btd3, td3, ddpg
+def test_actor_loss_is_minus_weighted_mean_of_critics(weights):
+    """actor_loss = -mean_b sum_k w_k Q_k(s, pi(s)), Q_k and pi by hand in numpy
+    (tanh actor, critics on obs ++ action); aux: the Q_k [K, B]."""
+    k, rng = len(weights), np.random.default_rng(0)
+
+    def layers(*sizes):  # numpy parameters in networks.mlp_init's layout
+        return [{"w": rng.normal(0, 0.5, (m, n)).astype(np.float32),
+                 "b": rng.normal(0, 0.1, n).astype(np.float32)}
+                for m, n in zip(sizes[:-1], sizes[1:])]
+
+    actor = layers(3, 8, 8, 2)
+    critics = [layers(5, 8, 8, 1) for _ in range(k)]
+    critic = jax.tree_util.tree_map(lambda *x: np.stack(x), *critics)  # [K, ...] leaves
+    x = rng.normal(size=(16, 3)).astype(np.float32)
+    a = np.tanh(_mlp_by_hand(actor, x))
+    q = np.stack([_mlp_by_hand(c, np.concatenate([x, a], axis=1))[:, 0] for c in critics])
+    want = -np.mean(sum(w * q[i] for i, w in enumerate(weights)))
+    loss, q_pi = jax.jit(actor_loss)(actor, critic, x, jnp.asarray(weights))
+    np.testing.assert_allclose(q_pi, q, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(loss, want, rtol=1e-5, atol=1e-7)
+    assert abs(want) > 1e-3  # a sign flip shows

@@ -2,9 +2,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import agent_and_batch
+from helpers import agent_and_batch, with_distinct_targets
 
-from jbtd3 import networks, update
+from jbtd3 import networks, resolve, update
 from jbtd3.update import critic_step, init_agent, update_block, update_step
 
 
@@ -159,3 +159,139 @@ def test_flat_adam_equals_adam_on_each_leaf():
     start = networks.critic_init(jax.random.PRNGKey(0), 5, 2, (16, 8), 2)
     moved = jax.tree_util.tree_leaves(start)
     assert any(not np.allclose(a, b) for a, b in zip(leaves, moved))
+
+
+def _next_q_by_hand(actor, critic, next_obs, key):
+    """q' [2, B] of `critic` at TD3's smoothed action of `actor` (std 0.2 clipped at
+    0.5, then into [-1, 1]), step by step."""
+    a = networks.actor_apply(actor, next_obs)
+    eps = jnp.clip(0.2 * jax.random.normal(key, a.shape), -0.5, 0.5)
+    return np.asarray(networks.critic_apply(critic, next_obs, jnp.clip(a + eps, -1, 1)))
+
+
+def _eq4_by_hand(next_q, reward, terminal, beta=0.5, gamma=0.99):
+    """y_k = r + gamma (1 - terminal) (beta q'_k + (1 - beta) min_j q'_j), [2, B]."""
+    mixed = beta * next_q + (1 - beta) * next_q.min(0)
+    return np.asarray(reward) + gamma * (1 - np.asarray(terminal)) * mixed
+
+
+def _polyak_by_hand(online, target, tau):
+    """tau * online + (1 - tau) * target, leaf by leaf (numpy)."""
+    return [tau * np.asarray(o) + (1 - tau) * np.asarray(t) for o, t in
+            zip(jax.tree_util.tree_leaves(online), jax.tree_util.tree_leaves(target))]
+
+
+def _assert_leaves_close(tree, want):
+    got = jax.tree_util.tree_leaves(tree)
+    assert len(got) == len(want) > 0
+    for x, y in zip(got, want):
+        np.testing.assert_allclose(np.asarray(x), y, rtol=1e-5, atol=1e-6)
+
+
+def test_td3_target_reads_the_target_nets():
+    """td3_target takes a' from actor_target and q' from critic_target: with the
+    targets moved off the online nets, it equals eq. 4 built by hand from the
+    targets, and that oracle differs from one built with the online actor or critic."""
+    _, agent, batch = setup()
+    agent = with_distinct_targets(agent)
+    key = jax.random.PRNGKey(7)
+    got = np.asarray(jax.jit(update.td3_target)(agent, batch, key))
+    q = _next_q_by_hand(agent.actor_target, agent.critic_target, batch.next_obs, key)
+    want = _eq4_by_hand(q, batch.reward, batch.terminal)
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
+    for actor, critic in ((agent.actor, agent.critic_target), (agent.actor_target, agent.critic)):
+        other = _eq4_by_hand(_next_q_by_hand(actor, critic, batch.next_obs, key),
+                             batch.reward, batch.terminal)
+        assert np.max(np.abs(other - want)) > 1e-3
+
+
+def test_td3_target_bootstraps_through_truncation():
+    """A time-limit end (done 1, terminal 0) bootstraps like a mid-episode step,
+    y = r + gamma q'mix; only a termination (terminal 1, done 1) gives y = r: the
+    target reads terminal, never done."""
+    _, agent, batch = setup()
+    agent = with_distinct_targets(agent)
+    kind = np.arange(batch.reward.shape[0]) % 3  # 0 mid-episode, 1 truncated, 2 terminated
+    batch = batch._replace(terminal=jnp.asarray(kind == 2, jnp.float32),
+                           done=jnp.asarray(kind >= 1, jnp.float32))
+    key = jax.random.PRNGKey(4)
+    got = np.asarray(jax.jit(update.td3_target)(agent, batch, key))
+    q = _next_q_by_hand(agent.actor_target, agent.critic_target, batch.next_obs, key)
+    r = np.asarray(batch.reward)
+    want = np.where(kind == 2, r, r + 0.99 * (0.5 * q + 0.5 * q.min(0)))
+    np.testing.assert_allclose(got[:, kind == 1], want[:, kind == 1], rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(got[:, kind == 2], want[:, kind == 2], rtol=1e-6)
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
+
+
+def test_update_step_moves_targets_only_with_the_actor():
+    """btd3 (policy_delay 2): update_step's first call is a critic step alone, so the
+    actor and every target stay put; the second adds the actor step and one Polyak
+    step, target' = tau online' + (1 - tau) target (tau of the config)."""
+    cfg, agent, batch = setup()
+    agent = with_distinct_targets(agent)
+    step = jax.jit(update_step)
+    one, _ = step(agent, batch, jax.random.PRNGKey(0))
+    for name in ("actor", "actor_target", "critic_target"):
+        for x, y in zip(*(jax.tree_util.tree_leaves(getattr(a, name)) for a in (one, agent))):
+            np.testing.assert_array_equal(x, y)
+    assert not np.allclose(one.critic[0]["w"], agent.critic[0]["w"])
+    two, _ = step(one, batch, jax.random.PRNGKey(1))
+    assert not np.allclose(two.actor[0]["w"], one.actor[0]["w"])
+    _assert_leaves_close(two.actor_target, _polyak_by_hand(two.actor, one.actor_target, cfg.tau))
+    _assert_leaves_close(two.critic_target, _polyak_by_hand(two.critic, one.critic_target, cfg.tau))
+
+
+def test_update_block_ends_with_one_polyak_step():
+    """update_block (2 critic steps, then the actor step): each target moves once,
+    tau of the way towards the online net the block leaves, from where it was."""
+    cfg, agent, batch = setup()
+    agent = with_distinct_targets(agent)
+    batches = jax.tree_util.tree_map(lambda x: jnp.stack([x, x[::-1]]), batch)
+    new, _ = jax.jit(update_block)(agent, batches, jax.random.PRNGKey(2))
+    assert cfg.tau == 0.005
+    _assert_leaves_close(new.actor_target, _polyak_by_hand(new.actor, agent.actor_target, cfg.tau))
+    _assert_leaves_close(new.critic_target,
+                         _polyak_by_hand(new.critic, agent.critic_target, cfg.tau))
+
+
+@pytest.mark.parametrize("algo, w", [("btd3", (0.5, 0.5)), ("td3", (1.0, 0.0))])
+def test_actor_step_ascends_the_weighted_critics(algo, w):
+    """actor_step's loss is -mean_b(w1 Q1 + w2 Q2)(s, pi(s)) of the online nets, BTD3
+    weighing both critics .5, TD3 taking Q1 alone (docs/algorithm.md); its step
+    raises that weighted Q."""
+    _, agent, batch = setup(algo)
+    new, m = jax.jit(update.actor_step)(agent, batch.obs)
+
+    def weighted_q(actor):
+        q1, q2 = np.asarray(networks.critic_apply(agent.critic, batch.obs,
+                                                  networks.actor_apply(actor, batch.obs)))
+        return np.mean(w[0] * q1 + w[1] * q2)
+
+    np.testing.assert_allclose(m["actor_loss"], -weighted_q(agent.actor), rtol=1e-5, atol=1e-7)
+    assert weighted_q(new.actor) > weighted_q(agent.actor)
+
+
+@pytest.mark.parametrize("algo", ["btd3", "sac", "bdqn"])
+def test_critic_target_reads_terminal_not_done(algo):
+    """Every family's critic step bootstraps through a time-limit end: marking every
+    row done (terminal unchanged) changes neither the loss nor the new critic, and
+    marking them terminal does."""
+    if algo == "bdqn":
+        cfg = resolve({"env": "cartpole", "algo": "bdqn", "batch_size": 32})
+        agent = init_agent(jax.random.PRNGKey(0), 4, 2, cfg)
+        _, _, batch = setup()
+        batch = batch._replace(action=jnp.arange(32) % 2)
+    else:
+        _, agent, batch = setup(algo)
+    agent = with_distinct_targets(agent)
+    step = jax.jit(update.algorithm_of(agent).critic_step)
+    key = jax.random.PRNGKey(5)
+    base, m = step(agent, batch, key)
+    ended, m_done = step(agent, batch._replace(done=jnp.ones_like(batch.done)), key)
+    _, m_term = step(agent, batch._replace(terminal=jnp.ones_like(batch.terminal)), key)
+    assert float(m_done["critic_loss"]) == float(m["critic_loss"])
+    leaves = jax.tree_util.tree_leaves
+    for x, y in zip(leaves(base.critic), leaves(ended.critic)):
+        np.testing.assert_array_equal(x, y)
+    assert abs(float(m_term["critic_loss"]) - float(m["critic_loss"])) > 1e-4
