@@ -414,10 +414,14 @@ _NONNEG = ("checkpoint_every", "time_limit", "warmup_steps", "lr", "beta_lr", "t
            "expl_noise", "policy_noise", "noise_clip", "conv", "reset_pool")
 
 
-def _convert(name: str, text: str):
+def _kind(name: str):
+    """The type of field `name`, without its None (`int | None` -> int)."""
     hint = _HINTS[name]
-    base = [t for t in typing.get_args(hint) if t is not type(None)] or [hint]
-    kind = base[0]
+    return ([t for t in typing.get_args(hint) if t is not type(None)] or [hint])[0]
+
+
+def _convert(name: str, text: str):
+    kind = _kind(name)
     try:
         if kind is bool:
             if text.lower() not in ("true", "false", "1", "0"):
@@ -486,9 +490,8 @@ def _typed(key: str, value):
     the command line; a number, bool or sequence must fit the field's type."""
     if key not in _FIELDS:
         raise _unknown(key)
-    hint = _HINTS[key]
-    kind = ([t for t in typing.get_args(hint) if t is not type(None)] or [hint])[0]
-    if value is None and type(None) in typing.get_args(hint):
+    kind = _kind(key)
+    if value is None and type(None) in typing.get_args(_HINTS[key]):
         return value
     if isinstance(value, str):
         return value if kind is str else _convert(key, value)

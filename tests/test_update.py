@@ -18,14 +18,8 @@ def test_critic_step_uses_eq4_target_oracle():
     key = jax.random.PRNGKey(7)
     _, m = critic_step(agent, batch, key)
     # oracle, step by step
-    a = networks.actor_apply(agent.actor_target, batch.next_obs)
-    eps = jnp.clip(0.2 * jax.random.normal(key, a.shape), -0.5, 0.5)
-    a = jnp.clip(a + eps, -1, 1)
-    q1, q2 = networks.critic_apply(agent.critic_target, batch.next_obs, a)
-    qmin = np.minimum(q1, q2)
-    disc = 0.99 * (1 - batch.terminal)
-    y1 = batch.reward + disc * (0.5 * q1 + 0.5 * qmin)
-    y2 = batch.reward + disc * (0.5 * q2 + 0.5 * qmin)
+    y1, y2 = _eq4_by_hand(_next_q_by_hand(agent.actor_target, agent.critic_target,
+                                          batch.next_obs, key), batch.reward, batch.terminal)
     c1, c2 = networks.critic_apply(agent.critic, batch.obs, batch.action)
     loss = np.mean((c1 - y1) ** 2) + np.mean((c2 - y2) ** 2)
     np.testing.assert_allclose(m["critic_loss"], loss, rtol=1e-5)
