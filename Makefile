@@ -18,8 +18,10 @@ install: $(STAMP)
 run: $(STAMP)
 	$(PY) -m jbtd3.run env=hopper seeds=2 total_steps=10000
 
+# The suite in parallel worker processes, one per core up to 4 (each holds its own
+# jax): 21 min instead of 32 on a 2-core CPU. Serially: make test PYTEST_ARGS=-n0.
 test: $(STAMP)
-	$(PY) -m pytest -q --durations=25 tests
+	$(PY) -m pytest -q -n auto --maxprocesses=4 --durations=25 tests $(PYTEST_ARGS)
 
 # Contributors: the render and browser tests with their optional system packages
 # (libosmesa6, chromium, npm's viewer scripts; installed best effort, as root).
