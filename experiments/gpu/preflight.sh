@@ -1,0 +1,32 @@
+#!/usr/bin/env bash
+# Before a device call, on the development machine's CPU: the Python paths of the
+# queued stages (table1.py's group cell as stage3.sh runs it; bench.py --dump and
+# kernels.py as stage2.sh's profile rows run them) under the device machine's
+# versions: Python 3.12, jax 0.11.2, and the .whl wheels installed --no-deps into a
+# target folder as common.sh does there. Tiny sizes, ~4 minutes. A failure here is a
+# device call saved.
+#   bash experiments/gpu/preflight.sh [PYTHON3.12]
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+py=${1:-$(python3.12 -c "import sys; print(sys.executable)" 2> /dev/null || echo "$HOME/.pyenv/versions/3.12.1/bin/python")}
+[ -x "$py" ] || { echo "preflight: no Python 3.12 at $py (pass its path)" >&2; exit 2; }
+ls .whl/*.whl > /dev/null 2>&1 || { echo "preflight: no .whl (bash ../shared/device/wheels.sh)" >&2; exit 2; }
+v=/tmp/jbtd3-preflight-venv
+if [ ! -x $v/bin/python ] || ! $v/bin/python -c "import jax; assert jax.__version__ == '0.11.2'" 2> /dev/null; then
+  rm -rf $v && "$py" -m venv $v
+  $v/bin/python -m pip install -q "jax==0.11.2" flax optax chex orbax-checkpoint numpy scipy matplotlib
+fi
+site=/tmp/jbtd3-preflight-site
+rm -rf $site
+$v/bin/python -m pip install -q --no-index --no-deps --no-compile --target $site .whl/*.whl
+export PYTHONPATH=$site:$PWD JAX_PLATFORMS=cpu PYTHONUNBUFFERED=1
+r=$(mktemp -d)
+trap 'rm -rf "$r"' EXIT
+$v/bin/python -c "import sys, jax; print('preflight: Python', sys.version.split()[0], 'jax', jax.__version__)"
+tiny="seeds=2 num_envs=4 total_steps=3000 eval_every=1000 warmup_steps=500 eval_episodes=2"
+$v/bin/python experiments/table1.py --envs hopper --algos btd3,td3 --together btd3,td3 \
+  --out $r/table1 $tiny time_limit=300 checkpoint_every=0 progress=off | tail -3
+$v/bin/python experiments/bench.py env=hopper --seeds 2 --chunks 2 num_envs=2 eval_every=400 \
+  warmup_steps=200 eval_episodes=2 --dump $r/dump --out $r/bench.json | tail -1
+$v/bin/python experiments/kernels.py $r/dump --out $r/kernels.md | tail -2
+echo "preflight: passed"
