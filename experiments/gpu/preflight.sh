@@ -1,10 +1,11 @@
 #!/usr/bin/env bash
 # Before a device call, on the development machine's CPU: the Python paths of the
-# queued stages (table1.py's group cell as stage3.sh runs it; bench.py --dump and
-# kernels.py as stage2.sh's profile rows run them) under the device machine's
-# versions: Python 3.12, jax 0.11.2, and the .whl wheels installed --no-deps into a
-# target folder as common.sh does there. Tiny sizes, ~4 minutes. A failure here is a
-# device call saved.
+# queued stages (table1.py's group cell as stage3.sh runs it; jbtd3.compare and
+# jbtd3.plot as learns.sh runs them; bench.py --dump and kernels.py as stage2.sh's
+# profile rows run them) under the device machine's versions: Python 3.12, jax 0.11.2,
+# and the .whl wheels installed --no-deps into a target folder as common.sh does there.
+# Tiny sizes, ~3 minutes (plus the venv's install once). A failure here is a device
+# call saved.
 #   bash experiments/gpu/preflight.sh [PYTHON3.12]
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -26,6 +27,9 @@ $v/bin/python -c "import sys, jax; print('preflight: Python', sys.version.split(
 tiny="seeds=2 num_envs=4 total_steps=3000 eval_every=1000 warmup_steps=500 eval_episodes=2"
 $v/bin/python experiments/table1.py --envs hopper --algos btd3,td3 --together btd3,td3 \
   --out $r/table1 $tiny time_limit=300 checkpoint_every=0 progress=off | tail -3
+g=$r/table1/hopper-btd3+td3  # learns.sh's compare and plot, on the cell's two runs
+$v/bin/python -m jbtd3.compare $g/btd3 $g/td3 | tail -2
+$v/bin/python -m jbtd3.plot $g/btd3 $g/td3 --out $r/plots --smooth 3 | tail -1
 $v/bin/python experiments/bench.py env=hopper --seeds 2 --chunks 2 num_envs=2 eval_every=400 \
   warmup_steps=200 eval_episodes=2 --dump $r/dump --out $r/bench.json | tail -1
 $v/bin/python experiments/kernels.py $r/dump --out $r/kernels.md | tail -2
