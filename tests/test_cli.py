@@ -316,14 +316,19 @@ def test_build_summary_and_completion():
 def test_compile_cache_folder_off_and_bad_path(tmp_path):
     """compile_cache=DIR: the compiled programs land in DIR and a rerun of the same
     program (another seed) reads them back with the same results as without a
-    cache; off writes nothing; a folder that cannot be made is one line, exit 2."""
+    cache; off writes nothing; a folder that cannot be made is one line, exit 2.
+    Every program is cached (JAX's 1 s floor set to 0): otherwise a small one that
+    compiles in under 1 s in the first run and over it in the second, on a loaded
+    machine, is a new entry that was never missing from a read."""
     cache, blocker = tmp_path / "cache", tmp_path / "file"
     base = ["env=point", "seeds=2", "total_steps=1000", "eval_every=500", "warmup_steps=500",
             "progress=off", "tensorboard=false"]
-    assert cli(*base, f"compile_cache={cache}", f"out={tmp_path / 'a'}").returncode == 0
+    every = {"JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0"}
+    assert cli(*base, f"compile_cache={cache}", f"out={tmp_path / 'a'}",
+               env=every).returncode == 0
     entries = sorted(p.name for p in cache.iterdir())
     assert any(n.startswith("jit_chunk-") for n in entries), entries
-    r = cli(*base, "seed=1", f"compile_cache={cache}", f"out={tmp_path / 'b'}")
+    r = cli(*base, "seed=1", f"compile_cache={cache}", f"out={tmp_path / 'b'}", env=every)
     assert r.returncode == 0 and f"XLA compilation cache: {cache}" in r.stdout
     assert sorted(p.name for p in cache.iterdir()) == entries  # nothing new: all read back
     r = cli(*base, "compile_cache=off", f"out={tmp_path / 'c'}")
