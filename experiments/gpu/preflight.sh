@@ -3,7 +3,7 @@
 # queued stages (table1.py's group cell as stage3.sh runs it; jbtd3.compare and
 # jbtd3.plot as learns.sh runs them; bench.py --dump and kernels.py as stage2.sh's
 # profile rows run them) under the device machine's versions: Python 3.12, jax 0.11.2,
-# and the .whl wheels installed --no-deps into a target folder as common.sh does there.
+# and the .whl wheels installed by common.sh, the stage scripts' own set-up.
 # Tiny sizes, ~3 minutes (plus the venv's install once). A failure here is a device
 # call saved.
 #   bash experiments/gpu/preflight.sh [PYTHON3.12]
@@ -17,20 +17,18 @@ if [ ! -x $v/bin/python ] || ! $v/bin/python -c "import jax; assert jax.__versio
   rm -rf $v && "$py" -m venv $v
   $v/bin/python -m pip install -q "jax==0.11.2" flax optax chex orbax-checkpoint numpy scipy matplotlib
 fi
-site=/tmp/jbtd3-preflight-site
-rm -rf $site
-$v/bin/python -m pip install -q --no-index --no-deps --no-compile --target $site .whl/*.whl
-export PYTHONPATH=$site:$PWD JAX_PLATFORMS=cpu PYTHONUNBUFFERED=1
+export PATH=$v/bin:$PATH JAX_PLATFORMS=cpu
+source experiments/gpu/common.sh  # the device call's own set-up: .whl into /tmp/site, PYTHONPATH
 r=$(mktemp -d)
 trap 'rm -rf "$r"' EXIT
-$v/bin/python -c "import sys, jax; print('preflight: Python', sys.version.split()[0], 'jax', jax.__version__)"
+python3 -c "import sys, jax; print('preflight: Python', sys.version.split()[0], 'jax', jax.__version__)"
 tiny="seeds=2 num_envs=4 total_steps=3000 eval_every=1000 warmup_steps=500 eval_episodes=2"
-$v/bin/python experiments/table1.py --envs hopper --algos btd3,td3 --together btd3,td3 \
+python3 experiments/table1.py --envs hopper --algos btd3,td3 --together btd3,td3 \
   --out $r/table1 $tiny time_limit=300 checkpoint_every=0 progress=off | tail -3
 g=$r/table1/hopper-btd3+td3  # learns.sh's compare and plot, on the cell's two runs
-$v/bin/python -m jbtd3.compare $g/btd3 $g/td3 | tail -2
-$v/bin/python -m jbtd3.plot $g/btd3 $g/td3 --out $r/plots --smooth 3 | tail -1
-$v/bin/python experiments/bench.py env=hopper --seeds 2 --chunks 2 num_envs=2 eval_every=400 \
+python3 -m jbtd3.compare $g/btd3 $g/td3 | tail -2
+python3 -m jbtd3.plot $g/btd3 $g/td3 --out $r/plots --smooth 3 | tail -1
+python3 experiments/bench.py env=hopper --seeds 2 --chunks 2 num_envs=2 eval_every=400 \
   warmup_steps=200 eval_episodes=2 --dump $r/dump --out $r/bench.json | tail -1
-$v/bin/python experiments/kernels.py $r/dump --out $r/kernels.md | tail -2
+python3 experiments/kernels.py $r/dump --out $r/kernels.md | tail -2
 echo "preflight: passed"
