@@ -97,8 +97,8 @@ class Config:
     """Env steps per seed (paper: 1M; humanoid 2M); training ends at the iteration
     boundary nearest to it."""
     num_envs: int = 1
-    """Envs per seed; each iteration collects num_envs transitions then does as
-    many gradient steps (UTD 1)."""
+    """Envs per seed; each iteration collects num_envs x steps_per_iter
+    transitions then does as many gradient steps (UTD 1)."""
     arch: str = "paper"
     """Network/optimizer preset: paper (400-300, lr 1e-3, batch 100), td3
     (256-256, lr 3e-4, batch 256), sac (256-256, lr 3e-4, batch 256: the default

@@ -6,7 +6,7 @@ import pytest
 from helpers import agent_and_batch, cli
 
 from jbtd3 import beta as beta_lib
-from jbtd3 import networks, resolve, sac
+from jbtd3 import networks, resolve, sac, update
 from jbtd3.train import make_train
 from jbtd3.update import init_agent, sac_critic_step, update_block, update_step
 
@@ -171,8 +171,11 @@ def test_only_bsac_buffers_store_the_entropy_bonus():
 
 
 def test_sac_critic_step_soft_target_oracle():
-    _, agent, batch = setup()
-    agent = agent._replace(log_alpha=jnp.log(jnp.float32(0.3)))
+    """q' from the target critics (another net's here, so the online critics'
+    values would differ), the mixing at beta 0: the min, minus alpha log pi."""
+    cfg, agent, batch = setup()
+    other = init_agent(jax.random.PRNGKey(3), 4, 2, cfg).critic
+    agent = agent._replace(log_alpha=jnp.log(jnp.float32(0.3)), critic_target=other)
     key = jax.random.PRNGKey(7)
     _, m = sac_critic_step(agent, batch, key)
     a, logp = sac.policy_sample(agent.actor, batch.next_obs, jax.random.split(key)[0])
@@ -198,6 +201,24 @@ def test_sac_update_step_moves_actor_temperature_and_targets():
     step, _ = jax.jit(update_step)(agent, batch, jax.random.fold_in(jax.random.PRNGKey(5), 0))
     for x, y in zip(jax.tree_util.tree_leaves(blk), jax.tree_util.tree_leaves(step)):
         np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-6)
+
+
+def test_sac_actor_step_polyak_targets_at_tau_oracle():
+    """After the actor step: critic_target' = tau critic + (1 - tau) critic_target,
+    leaf by leaf (numpy), with tau of the config (and another value of it)."""
+    for tau in (None, 0.3):
+        cfg, agent, batch = setup(**({} if tau is None else {"tau": tau}))
+        tau = cfg.tau if tau is None else tau
+        agent = agent._replace(critic_target=init_agent(jax.random.PRNGKey(3), 4, 2, cfg).critic)
+        new, _ = jax.jit(update.sac_actor_step)(agent, batch.obs, jax.random.PRNGKey(0))
+        leaves = jax.tree_util.tree_leaves
+        for got, online, target in zip(leaves(new.critic_target), leaves(agent.critic),
+                                       leaves(agent.critic_target)):
+            want = tau * np.asarray(online) + (1 - tau) * np.asarray(target)
+            np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-7)
+        # the critics themselves are the actor step's input, unchanged
+        for a, b in zip(leaves(new.critic), leaves(agent.critic)):
+            np.testing.assert_array_equal(a, b)
 
 
 def test_sac_update_step_jit_vmap_over_seeds():

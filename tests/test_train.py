@@ -9,6 +9,7 @@ from jbtd3 import train as train_lib
 from jbtd3.evaluate import evaluate
 from jbtd3.train import make_train
 from jbtd3.types import Transition
+from jbtd3.update import td3_explore
 
 POINT = {"env": "point", "buffer_size": 20_000, "warmup_steps": 500, "eval_every": 1_000}
 
@@ -202,17 +203,23 @@ def oracle_updates(d, critic, U, gamma, beta, lr, soft, check=1, per_threshold=F
     return out
 
 
-@pytest.mark.parametrize("soft", [False, True])
-def test_beta_updates_fire_on_finished_pairs_oracle(soft):
+@pytest.mark.parametrize("soft,buffer_size", [(False, 20_000), (True, 20_000), (False, 50)])
+def test_beta_updates_fire_on_finished_pairs_oracle(soft, buffer_size):
     """Eq. 5's schedule: an update fires when the pairs of the episodes finished
     since the last one reach the threshold (here 12), never on fewer; g is the
-    mean of Q - R over exactly those pairs (soft returns for BSAC's buffer)."""
+    mean of Q - R over exactly those pairs (soft returns for BSAC's buffer), Q
+    from the online critics (the target critics here are another net's). With
+    buffer_size 50 (25 rows, the least that holds the beta window) the 60 rows
+    wrap the ring twice."""
     U, n_rows = 12, 60
     cfg = resolve({**POINT, "num_envs": 2, "episode_length": 9, "beta_update_every": U,
-                   "beta_check_every": 1, "warmup_steps": 64})
+                   "beta_check_every": 1, "warmup_steps": 64, "buffer_size": buffer_size,
+                   "batch_size": 32})
+    assert buffer_size > 50 or cfg.buffer_rows == cfg.beta_window_rows == 25
     state = make_train(cfg).init(jax.random.PRNGKey(0))
     d = episode_rows([[3, 9, 2, 7], [5, 1, 8]], n_rows, seed=1)
-    agent = state.agent._replace(beta=beta_lib.init(0.5, 0))
+    other = make_train(cfg).init(jax.random.PRNGKey(9)).agent.critic
+    agent = state.agent._replace(beta=beta_lib.init(0.5, 0), critic_target=other)
     buf = state.buffer
     if soft:  # a BSAC buffer: the same rows with the entropy bonus stored
         buf = buf._replace(data=buf.data._replace(bonus=jnp.zeros_like(buf.data.reward)))
@@ -370,6 +377,31 @@ def test_variants_run(over):
         assert float(state.agent.beta.value) == 0.25
     if over.get("algo") == "td3":
         assert float(state.agent.beta.value) == 0.0
+
+
+def test_exploration_uniform_in_the_warm_up_then_the_policy_plus_gaussian_noise():
+    """Stored actions: uniform on [-1, 1] for the warm-up's rows, then
+    clip(pi(s) + N(0, expl_noise), -1, 1). lr 0 keeps the actor of every row the
+    initial one, so pi(s) is known for each stored row."""
+    cfg = resolve({**POINT, "total_steps": 1_500, "warmup_steps": 500, "num_envs": 4,
+                   "eval_every": 500, "lr": 0.0})
+    state, _ = jax.jit(make_train(cfg).train)(jax.random.PRNGKey(0))
+    rows, warm = int(state.buffer.rows), cfg.warmup_iters * cfg.steps_per_iter
+    assert (rows, warm) == (375, 125)
+    obs, act = (np.asarray(x[:rows]) for x in (state.buffer.data.obs, state.buffer.data.action))
+    pi = np.asarray(networks.actor_apply(state.agent.actor, jnp.asarray(obs)))
+    assert np.all(np.abs(act) <= 1.0)
+    w = act[:warm]
+    assert abs(w.mean()) < 0.05 and 0.53 < w.std() < 0.63 and w.min() < -0.98 and w.max() > 0.98
+    assert np.std(w - pi[:warm]) > 0.4  # not the policy's
+    inner = np.abs(pi[warm:]) < 0.6  # where the clip at +-1 is 4 std away
+    assert inner.mean() > 0.5
+    noise = (act[warm:] - pi[warm:])[inner]
+    assert abs(noise.mean()) < 0.01 and 0.09 < noise.std() < 0.11, (noise.mean(), noise.std())
+    # the clip: at noise std 2 about 62% of the draws land beyond +-1, each on it
+    big, _ = td3_explore(state.agent, jnp.asarray(obs[warm:]), jax.random.PRNGKey(1), 2.0)
+    big = np.asarray(big)
+    assert np.all(np.abs(big) <= 1.0) and 0.55 < np.mean(np.abs(big) == 1.0) < 0.7
 
 
 def test_btd3_learns_point_env():
