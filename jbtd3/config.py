@@ -118,7 +118,8 @@ class Config:
     batch_size: int | None = None
     """Minibatch size of each gradient step."""
     buffer_size: int = 1_000_000
-    """Replay capacity per seed (transitions)."""
+    """Replay capacity per seed (transitions); with a learned beta (and
+    beta_pairs=replay) at least the beta window."""
     store_sim_state: bool = False
     """Keep each transition's simulator state (qpos, qvel) for the bias probe (Fig. 1)."""
     gamma: float = 0.99
@@ -703,7 +704,8 @@ def validate(cfg: Config) -> None:
         raise ConfigError(
             f"batch_size={cfg.batch_size} is larger than buffer_size={cfg.buffer_size}"
         )
-    if cfg.beta_pairs == "replay" and cfg.buffer_rows < cfg.beta_window_rows:
+    # (only a learned beta reads the window: a fixed one has no beta update in the program)
+    if cfg.beta_pairs == "replay" and cfg.beta_lr > 0 and cfg.buffer_rows < cfg.beta_window_rows:
         raise ConfigError(
             f"buffer_size={cfg.buffer_size}: must hold the beta window of "
             f"{cfg.beta_window_rows * cfg.num_envs} transitions"

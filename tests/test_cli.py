@@ -20,6 +20,7 @@ from jbtd3 import ConfigError, parse_overrides, resolve
     (["num_envs=-2"], "num_envs=-2: must be positive"),
     (["total_steps=1.5"], "expected int"),
     (["batch_size=5000", "buffer_size=4000"], "batch_size=5000 is larger than buffer_size"),
+    (["buffer_size=2000"], "buffer_size=2000: must hold the beta window of 3100 transitions"),
     (["algo=ppo"], "algo='ppo'"),
     (["seeds"], "expected key=value"),
     (["beta=1.5"], "beta=1.5"),

@@ -363,6 +363,9 @@ def test_fixed_beta_never_moves_even_on_a_nan_gradient():
 
 
 @pytest.mark.parametrize("over", [{"algo": "td3"}, {"algo": "ddpg"},
+                                  # a ring below a beta window (250 transitions): a
+                                  # fixed beta reads none, so it is no refusal
+                                  {"algo": "td3", "buffer_size": 200, "batch_size": 64},
                                   {"beta": 0.25, "beta_lr": 0.0},
                                   {"beta_step": "normalized", "num_envs": 3}])
 def test_variants_run(over):
