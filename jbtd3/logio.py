@@ -426,8 +426,27 @@ def parse_metrics(data: bytes, path) -> list[dict]:
             raise RunFolderError(f"{str(path)!r} line {i + 1} is not JSON") from None
         if not isinstance(row, dict) or "seed" not in row or "env_step" not in row:
             raise RunFolderError(f"{str(path)!r}: a row lacks seed or env_step")
+        bad = _not_numeric(row)
+        if bad:
+            raise RunFolderError(f"{str(path)!r} line {i + 1}: {bad}")
         rows.append(_nan_for_null(row))
     return rows
+
+
+def _not_numeric(row: dict) -> str:
+    """Why a metrics row's values are not what MetricsWriter writes (seed and
+    env_step integers, the rest numbers, null or lists of them), or ''."""
+    def number(x, integer=False):
+        return (isinstance(x, int) if integer else isinstance(x, (int, float))) and \
+            not isinstance(x, bool)
+    for k in ("seed", "env_step"):
+        if not number(row[k], integer=True):
+            return f"{k}={row[k]!r} is not an integer"
+    for k, v in row.items():
+        items = v if isinstance(v, list) else [v]
+        if not all(x is None or number(x) for x in items):
+            return f"{k}={v!r} is not a number"
+    return ""
 
 
 def _nan_for_null(record: dict) -> dict:

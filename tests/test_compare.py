@@ -84,6 +84,7 @@ def test_module_runs_as_a_command(tmp_path):
     ("no_config", "not a run folder (no config.json)"),
     ("no_rows", "no evaluation that every seed reached"),
     ("bad_json", "line 1 is not JSON"),
+    ("bad_number", "line 2: eval_return='bad' is not a number"),
     ("envs", "runs of different envs (pendulum and point)"),
     ("reps", "--reps 0: must be from 10 to 1,000,000"),
     ("reps_huge", "--reps 1000000000000: must be from 10"),
@@ -97,10 +98,13 @@ def test_bad_input_one_line_exit_2(tmp_path, capsys, case, needle):
     other = tmp_path / "other"
     if case == "envs":
         fake_run(other, "td3", B, env="point")
-    elif case in ("no_rows", "bad_json"):
+    elif case in ("no_rows", "bad_json", "bad_number"):
         other.mkdir()
         logio.write_config(other, resolve({"env": "pendulum"}))
-        (other / "metrics.jsonl").write_text("" if case == "no_rows" else "{oops\n{}\n")
+        (other / "metrics.jsonl").write_text({
+            "no_rows": "", "bad_json": "{oops\n{}\n",
+            "bad_number": '{"seed": 0, "env_step": 0, "eval_return": 1.0}\n'
+                          '{"seed": 0, "env_step": 1, "eval_return": "bad"}\n'}[case])
     argv = {"missing": [str(good), str(tmp_path / "nope")],
             "no_config": [str(tmp_path / "empty"), str(good)],
             "reps": [str(good), str(good), "--reps", "0"],

@@ -2,6 +2,7 @@
 
 import json
 import math
+import re
 
 import numpy as np
 import pytest
@@ -58,6 +59,16 @@ def test_metrics_written_and_read_back(tmp_path):
     (tmp_path / "metrics.process0.jsonl").write_text('{"seed": 0}\n')
     with pytest.raises(logio.RunFolderError, match="lacks seed or env_step"):
         logio.read_metrics(tmp_path)
+    for line, needle in [('{"seed": 0, "env_step": "x"}', "line 2: env_step='x' is not an integer"),
+                         ('{"seed": 0.5, "env_step": 0}', "line 2: seed=0.5 is not an integer"),
+                         ('{"seed": true, "env_step": 0}', "line 2: seed=True is not an integer"),
+                         ('{"seed": 0, "env_step": 0, "eval_return": "bad"}',
+                          "line 2: eval_return='bad' is not a number"),
+                         ('{"seed": 0, "env_step": 0, "q": [1, "a"]}', "q=[1, 'a'] is not")]:
+        (tmp_path / "metrics.process0.jsonl").write_text(
+            '{"seed": 0, "env_step": 0, "eval_return": 1.5, "q": [1, null]}\n' + line + "\n")
+        with pytest.raises(logio.RunFolderError, match=re.escape(needle)):
+            logio.read_metrics(tmp_path)
 
 
 def test_config_and_summary_round_trip(tmp_path):
