@@ -26,6 +26,7 @@ import json
 import os
 import sys
 import time
+from pathlib import Path
 
 import jax
 import kernels
@@ -204,7 +205,9 @@ def main(argv=None) -> int:
     p.add_argument("--seeds", default="1,10", type=seed_counts,
                    help="comma list of positive seed counts")
     p.add_argument("--chunks", type=positive_int, default=3)
-    p.add_argument("--out", default="")
+    p.add_argument("--out", default="",
+                   help="a .json file for the rows (and a .md table beside it)")
+    p.add_argument("--force", action="store_true", help="replace an --out file already there")
     p.add_argument("--overlap", action="store_true",
                    help="compile the chunk program while the init program compiles and runs")
     p.add_argument("--init-o0", action="store_true",
@@ -222,6 +225,14 @@ def main(argv=None) -> int:
         if args.out and (not args.out.endswith(".json") or os.path.isdir(args.out)
                          or not os.path.isdir(os.path.dirname(os.path.abspath(args.out)))):
             raise ValueError(f"--out {args.out!r}: expected a .json file in an existing folder")
+        if args.out and os.path.exists(args.out) and not args.force:
+            raise ValueError(f"--out {args.out!r} exists (use --force to replace it)")
+        if args.out:
+            try:  # before the compiles and timings a read-only folder would lose
+                logio.check_writable(Path(os.path.dirname(os.path.abspath(args.out))))
+            except OSError as e:
+                raise ValueError(f"--out {args.out!r}: cannot write there "
+                                 f"({e.strerror or e})") from None
     except (config.ConfigError, ValueError) as e:
         print(f"bench.py: error: {e}", file=sys.stderr)
         return 2

@@ -271,6 +271,10 @@ def plan(out: Path, env: str, algos: list[str], together: list[str]) -> list[tup
 def check(envs, algos, together: str, extra: list[str]) -> None:
     """ConfigError (one line) for an env, algorithm, --together name or jbtd3.run
     key that a cell would refuse, before any cell runs."""
+    for flag, names in (("--envs", envs), ("--algos", algos)):
+        twice = sorted({n for n in names if names.count(n) > 1})
+        if twice:
+            raise config.ConfigError(f"{flag}: {twice[0]!r} given twice")
     unknown = [a for a in together.split(",") if a and a not in config.ALGOS]
     if together != "auto" and unknown:
         raise config.ConfigError(f"--together {together!r}: unknown algorithm "
@@ -312,11 +316,12 @@ def main(argv=None) -> int:
         print(f"table1.py: error: --aggregate-only: no cells of these envs and algorithms "
               f"under {out}", file=sys.stderr)
         return 2
-    try:
+    try:  # a folder that cannot take the cells and the table fails before any cell runs
         out.mkdir(parents=True, exist_ok=True)
+        logio.check_writable(out)
     except OSError as e:
         print(f"table1.py: error: --out {str(out)!r}: not a folder that can be made "
-              f"({e.strerror or e})", file=sys.stderr)
+              f"or written ({e.strerror or e})", file=sys.stderr)
         return 2
     failed = []
     if not args.aggregate_only:
@@ -340,9 +345,16 @@ def main(argv=None) -> int:
     except logio.RunFolderError as e:  # a cell's summary.json damaged
         print(f"table1.py: error: {e}", file=sys.stderr)
         return 2
-    (out / "table1.md").write_text(md)
-    (out / "table1.json").write_text(logio.dumps(data, indent=1) + "\n")
-    figures(out, envs, algos)
+    try:
+        (out / "table1.md").write_text(md)
+        (out / "table1.json").write_text(logio.dumps(data, indent=1) + "\n")
+        figures(out, envs, algos)
+    except OSError as e:  # e.g. the folder made read-only or the disk full since the check
+        print(md)
+        print(f"table1.py: error: cannot write the table or figures in {str(out)!r} "
+              f"({e.strerror or e}); the cells are kept: rerun with --aggregate-only",
+              file=sys.stderr)
+        return 1
     print(md)
     if failed:
         print(f"table1: failed cells: {', '.join(failed)}", file=sys.stderr)

@@ -69,6 +69,7 @@ def parse(argv, description: str, default_out: str, **extra):
               file=sys.stderr)
     try:  # made now, so a path that cannot hold results fails before any training
         out.mkdir(parents=True, exist_ok=True)
+        logio.check_writable(out)
     except OSError as e:
         fail(f"--out {str(out)!r}: cannot make the folder ({e.strerror or e})")
     args.overrides = over

@@ -68,6 +68,14 @@ def write_json(path: Path, obj) -> None:
     os.replace(tmp, path)
 
 
+def check_writable(folder: Path) -> None:
+    """Raise OSError unless a file can be made in `folder` (an existing folder):
+    a read-only one fails here, before the work whose results it would hold."""
+    probe = Path(folder) / f".jbtd3-write-check-{os.getpid()}"
+    probe.write_bytes(b"")
+    probe.unlink()
+
+
 def dumps(obj, indent: int | None = 2) -> str:
     """obj as strict JSON text (what every JSON file of the project is): JSON has no
     NaN or infinity, so they are written null (see strict)."""

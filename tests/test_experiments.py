@@ -242,6 +242,8 @@ def test_bench_dump_feeds_the_kernel_split(tmp_path):
                                                    "(algo=td3, beta_lr=0)"),
     (["--algos", "btd3,ddpg", "--together", "btd3,ddpg"], "btd3 and ddpg cannot share one "
                                                           "program"),
+    (["--algos", "btd3,td3,btd3"], "--algos: 'btd3' given twice"),
+    (["--envs", "pendulum,pendulum"], "--envs: 'pendulum' given twice"),
 ])
 def test_table1_refuses_bad_input_before_any_cell(tmp_path, capsys, args, msg):
     import table1
@@ -270,6 +272,42 @@ def test_table1_out_a_file_and_a_damaged_summary_are_one_line(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "summary.json: unreadable" in err[0], err
     assert not (tmp_path / "t" / "table1.md").exists()
+
+
+def _read_only(folder, *args):
+    raise PermissionError(13, "Permission denied", str(folder))
+
+
+def test_an_out_that_cannot_be_written_fails_before_any_training(tmp_path, capsys,
+                                                                  monkeypatch):
+    """A read-only --out (simulated: root writes anywhere) is one line, exit 2, and
+    no run: the figure scripts, table1.py and bench.py check before they train."""
+    import table1
+
+    def trains(*a, **k):
+        raise AssertionError("trained before the check")
+
+    monkeypatch.setattr(logio, "check_writable", _read_only)
+    monkeypatch.setattr(table1, "run_cell", trains)
+    monkeypatch.setattr(bench, "bench_one", trains)
+    out = tmp_path / "ro"
+    with pytest.raises(SystemExit) as e:
+        beta_step.main(["--envs", "point", *TINY, "--out", str(out)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert e.value.code == 2 and len(err) == 1 and "Permission denied" in err[0], err
+    assert table1.main(["--envs", "point", "--algos", "btd3", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"table1.py: error: --out {str(out)!r}: not a folder that can be made or "
+                   "written (Permission denied)"]
+    assert bench.main(["env=point", "--out", str(tmp_path / "b.json")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "cannot write there (Permission denied)" in err[0], err
+    taken = tmp_path / "taken.json"  # an earlier result: kept unless --force
+    taken.write_text("{}")
+    assert bench.main(["env=point", "--out", str(taken)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"bench.py: error: --out {str(taken)!r} exists (use --force to replace it)"]
+    assert taken.read_text() == "{}"
 
 
 def test_table1_resumes_a_stopped_cell_with_the_resume_keys(tmp_path, capsys):

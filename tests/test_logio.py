@@ -170,3 +170,13 @@ def test_load_actors_of_a_run_and_of_a_group_algorithm(tmp_path):
     assert jax.tree_util.tree_leaves(got)[0].shape[0] == 4
     with pytest.raises(logio.RunFolderError, match="not this config's run"):
         logio.load_actors(tmp_path / "g" / "td3", abstract, 3)
+
+
+def test_check_writable_leaves_nothing_and_raises_where_no_file_can_be_made(tmp_path):
+    logio.check_writable(tmp_path)
+    assert list(tmp_path.iterdir()) == []
+    (tmp_path / "afile").write_text("x")
+    for where in (tmp_path / "afile", tmp_path / "missing"):
+        with pytest.raises(OSError):
+            logio.check_writable(where)
+    assert list(tmp_path.iterdir()) == [tmp_path / "afile"]
