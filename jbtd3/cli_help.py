@@ -80,6 +80,26 @@ def validated_ranges() -> dict[str, str]:
     return out
 
 
+_NEGATED = {ast.Lt: ">=", ast.LtE: ">", ast.Gt: "<=", ast.GtE: "<"}
+
+
+def validated_relations() -> dict[str, str]:
+    """{field: ">= other"} from `if cfg.<field> < cfg.<other>: raise ...` in
+    validate (another key on the right; the constraint shown is the negation)."""
+    tree = ast.parse(textwrap.dedent(inspect.getsource(config.validate)))
+    keys = {f.name for f in dataclasses.fields(config.Config)}
+    out = {}
+    for node in ast.walk(tree):
+        test = getattr(node, "test", None)
+        if (isinstance(node, ast.If) and isinstance(test, ast.Compare) and len(test.ops) == 1
+                and type(test.ops[0]) in _NEGATED
+                and all(isinstance(x, ast.Attribute) and x.attr in keys
+                        for x in (test.left, test.comparators[0]))
+                and any(isinstance(x, ast.Raise) for x in node.body)):
+            out[test.left.attr] = f"{_NEGATED[type(test.ops[0])]} {test.comparators[0].attr}"
+    return out
+
+
 def allowed(name: str, kind: str) -> str:
     """The allowed values or constraint of a key, '' if none is known."""
     choices = {"env": config.ENVS, "algo": config.ALGOS, "arch": tuple(config.ARCHS),
@@ -91,11 +111,13 @@ def allowed(name: str, kind: str) -> str:
         return "{" + ranges[name] + "}"
     if kind == "bool":
         return "{true, false}"
-    if name in getattr(config, "_POSITIVE", ()):
-        return "{> 0}"
-    if name in getattr(config, "_NONNEG", ()):
-        return "{>= 0}"
-    return ""
+    sign = ("> 0" if name in getattr(config, "_POSITIVE", ()) else
+            ">= 0" if name in getattr(config, "_NONNEG", ()) else "")
+    relation = validated_relations().get(name, "")
+    if relation.startswith(">") and sign:  # e.g. >= batch_size, itself > 0
+        sign = ""
+    both = ", ".join(x for x in (sign, relation) if x)
+    return "{" + both + "}" if both else ""
 
 
 def show(value) -> str:

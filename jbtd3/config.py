@@ -410,7 +410,8 @@ INT_MAX = 2**31 - 1  # counts index int32 arrays and step counters
 # from episode_length) comes after it, so the error names the key that was given.
 _POSITIVE = ("seeds", "total_steps", "num_envs", "batch_size", "buffer_size", "train_frequency",
              "policy_delay", "episode_length", "beta_update_every", "beta_check_every",
-             "beta_envs", "eval_every", "eval_episodes", "alpha", "target_every")
+             "beta_envs", "eval_every", "eval_episodes", "alpha", "target_every",
+             "eps_decay_steps")  # (eps_decay_steps: None, or positive)
 _NONNEG = ("checkpoint_every", "time_limit", "warmup_steps", "lr", "beta_lr", "tau",
            "expl_noise", "policy_noise", "noise_clip", "conv", "reset_pool")
 
@@ -641,10 +642,8 @@ def validate(cfg: Config) -> None:
         if type(value) is int and abs(value) > INT_MAX:
             raise ConfigError(f"{f.name}={value}: too large (at most {INT_MAX:,})")
     for name in _POSITIVE:
-        if getattr(cfg, name) <= 0:
+        if getattr(cfg, name) is not None and getattr(cfg, name) <= 0:
             raise ConfigError(f"{name}={getattr(cfg, name)}: must be positive")
-    if cfg.eps_decay_steps is not None and cfg.eps_decay_steps <= 0:
-        raise ConfigError(f"eps_decay_steps={cfg.eps_decay_steps}: must be positive")
     for name in _NONNEG:
         if getattr(cfg, name) < 0:
             raise ConfigError(f"{name}={getattr(cfg, name)}: must be >= 0")

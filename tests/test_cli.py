@@ -205,6 +205,10 @@ def test_help_is_a_reference_of_every_field(capsys):
     assert line["gamma"].endswith("{(0.0, 1.0]}")
     assert "(set by algo; not a key)" in line["n_critics"]
     assert line["matmul_precision"].endswith("{default, float32, bf16}")
+    # constraints between keys, read from validate (warmup_steps=0 is refused)
+    assert line["warmup_steps"].endswith("{>= batch_size}")
+    assert line["batch_size"].endswith("{> 0, <= buffer_size}")
+    assert line["eps_decay_steps"].endswith("{> 0}")
     # the docstring under each field, as one wrapped paragraph
     i = lines.index(line["tau"])
     assert lines[i + 1].strip() == "Target network Polyak rate."
