@@ -333,14 +333,20 @@ def has_checkpoint(folder, name: str = CHECKPOINT) -> bool:
     return (Path(folder) / name / "state").is_dir()
 
 
+def read_progress(folder: Path, name: str = CHECKPOINT) -> dict:
+    """The host loop's progress.json of checkpoint <folder>/<name> (RunFolderError
+    if it is missing or damaged): readable without building any program."""
+    return _read_object(Path(folder) / name / "progress.json",
+                        "an incomplete or damaged checkpoint")
+
+
 def load_checkpoint(folder: Path, like_state, name: str = CHECKPOINT) -> tuple[object, dict]:
     """Restore <folder>/<name> (e.g. checkpoint_last_finite) onto the structure,
     shapes and shardings of `like_state`."""
     import jax
     import orbax.checkpoint as ocp
 
-    progress = _read_object(folder / name / "progress.json",
-                            "an incomplete or damaged checkpoint")
+    progress = read_progress(folder, name)
     # the metrics rows of evaluations not yet written: strict JSON too, null read as NaN
     try:
         if "pending" in progress:

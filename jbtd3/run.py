@@ -313,6 +313,14 @@ def start(argv: list[str], stop: Interrupts) -> int:
         f"runs/{cfg.env}-{label.replace(',', '+')}-%Y%m%d-%H%M%S"))
     if resume is not None and not os.access(folder, os.W_OK | os.X_OK):
         return fail(f"resume={str(folder)!r}: the folder is not writable")
+    if resume is not None:  # from disk, before the minutes of a compile
+        try:
+            done = finished_on_disk(cfg, cfgs, resume)
+        except logio.RunFolderError as e:
+            return fail(str(e))
+        if done:
+            print(f"jbtd3: {folder} is already complete; nothing to resume")
+            return 0
     if resume is None and logio.folder_taken(folder):
         what = "is a file" if not folder.is_dir() else "already exists and is not empty"
         return fail(f"out={str(folder)!r} {what}; choose another out")
@@ -483,6 +491,22 @@ class NonFinite:
     def shown(self, seeds: int) -> list[int]:
         """The seeds progress is reported over: the finite ones (all, if none is)."""
         return self.finite(seeds) or list(range(seeds))
+
+
+def finished_on_disk(cfg, cfgs, resume) -> bool:
+    """Whether a resumed run has nothing left to do (not extended, its checkpoint
+    past the last training call, every evaluation and summary written), read from
+    progress.json and the metrics files; RunFolderError if the checkpoint's
+    progress is missing or damaged."""
+    from jbtd3 import logio
+
+    progress = logio.read_progress(resume.folder)
+    folders = algo_folders(resume.folder, cfgs)
+    if resume.extended or not isinstance(progress.get("next_call"), int):
+        return False  # (a damaged value: the restore names it)
+    written = min(len(logio.read_curves(f, c.seeds)[0]) for c, f in zip(cfgs, folders))
+    return (is_complete(cfg, progress["next_call"], written)
+            and all(logio.has_summary(f) for f in folders))
 
 
 def is_complete(cfg, next_call: int, evaluations_written: int) -> bool:

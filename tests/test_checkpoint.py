@@ -47,9 +47,10 @@ def test_stopped_and_resumed_equals_straight(tmp_path):
     assert r.returncode == 0, r.stderr
     assert "resuming at call" in r.stdout
     same_runs(straight, split)
-    # a finished run has nothing to resume
+    # a finished run has nothing to resume: said from disk, before any compile
     r = cli(f"resume={split}")
     assert r.returncode == 0 and "already complete" in r.stdout
+    assert "compiled in" not in r.stdout
     # one killed after its last evaluation, before its summary: resuming writes the summary
     (split / "summary.json").unlink()
     r = cli(f"resume={split}")
@@ -285,6 +286,16 @@ def test_damaged_checkpoint_one_line_and_folder_kept(tmp_path):
         assert r.returncode == 2 and len(lines) == 1, r.stderr
         assert "checkpoint" in lines[0] and "Traceback" not in r.stderr
         assert (bad / "config.json").read_bytes() == config_before  # not extended
+        if damage == "progress":  # read before the compile
+            assert "compiled in" not in r.stdout and "progress.json" in lines[0]
+    empty = tmp_path / "no_progress"  # a checkpoint folder without progress.json
+    shutil.copytree(run, empty)
+    (empty / "checkpoint" / "progress.json").unlink()
+    r = cli(f"resume={empty}")
+    assert r.returncode == 2 and "compiled in" not in r.stdout
+    assert r.stderr.strip().splitlines() == [
+        f"jbtd3: error: {str(empty / 'checkpoint')!r}: an incomplete or damaged checkpoint "
+        "(no progress.json)"]
     for key, value, needle in (("hidden", None, "KeyError"), ("seeds", "x", "TypeError"),
                                ("env", "nope", "env='nope': unknown")):
         bad = tmp_path / f"config_{key}"
