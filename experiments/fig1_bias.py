@@ -53,13 +53,13 @@ def main(argv=None) -> int:
         pairs=(int, 1000, "(s, a) pairs per member and probe"),
         horizon=(int, 1000, "rollout steps (gamma**horizon of the tail is left out)"))
     if args.probe_every <= 0 or args.pairs <= 0 or args.horizon <= 0:
-        print("fig1_bias: error: --probe-every, --pairs and --horizon must be positive",
+        print("fig1_bias.py: error: --probe-every, --pairs and --horizon must be positive",
               file=sys.stderr)
         return 2
     try:
         plan = {env: groups(args, env, cfg) for env, cfg in cfgs.items()}
     except config.ConfigError as e:
-        print(f"fig1_bias: error: {e}", file=sys.stderr)
+        print(f"fig1_bias.py: error: {e}", file=sys.stderr)
         return 2
     out = Path(args.out)
     command = grid.command("fig1_bias.py", argv)

@@ -576,10 +576,15 @@ def _key_name(key):
 
 
 class OneLineParser(argparse.ArgumentParser):
-    """argparse whose usage errors are one line ('<prog>: error: ...'), exit 2."""
+    """argparse whose usage errors are one line ('<name>: error: ...'), exit 2;
+    name: the prefix of the program's other errors (default: prog)."""
+
+    def __init__(self, *args, name: str | None = None, **kw):
+        super().__init__(*args, **kw)
+        self.name = name or self.prog
 
     def error(self, message):
-        print(f"{self.prog}: error: {message}", file=sys.stderr)
+        print(f"{self.name}: error: {message}", file=sys.stderr)
         raise SystemExit(2)
 
 

@@ -170,8 +170,9 @@ def main(argv: list[str] | None = None) -> int:
             raise PlotError(f"--out {str(out)!r} is not a folder")
         try:
             out.mkdir(parents=True, exist_ok=True)
+            logio.check_writable(out)
         except OSError as e:
-            raise PlotError(f"--out {str(out)!r}: cannot make the folder "
+            raise PlotError(f"--out {str(out)!r}: cannot make or write the folder "
                             f"({e.strerror or e})") from None
         for run in runs:  # a window as wide as the curve flattens it
             if args.smooth > 1 and args.smooth >= len(run["steps"]):

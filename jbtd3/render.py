@@ -420,7 +420,7 @@ def parse_args(argv):
     from jbtd3 import logio
 
     p = logio.OneLineParser(
-        prog="python -m jbtd3.render", epilog=USAGE_EXAMPLES,
+        prog="python -m jbtd3.render", name="jbtd3.render", epilog=USAGE_EXAMPLES,
         formatter_class=argparse.RawDescriptionHelpFormatter,
         description="Roll out a run's trained policy; write a video and Brax's HTML viewer.")
     p.add_argument("run", type=Path, help="a run folder (python -m jbtd3.run ... out=FOLDER)")

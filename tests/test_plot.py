@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from jbtd3 import plot
+from jbtd3 import logio, plot
 
 PNG = b"\x89PNG\r\n\x1a\n"
 
@@ -152,10 +152,15 @@ def test_main_default_out_is_first_run(tmp_path):
     ("smooth_text", "--smooth"),
     ("no_args", "required"),
     ("bad_band", "--band: invalid choice: 'half'"),
-    ("out_under_a_file", "cannot make the folder (Not a directory)"),
+    ("out_under_a_file", "cannot make or write the folder (Not a directory)"),
+    ("read_only", "cannot make or write the folder (Permission denied)"),
 ])
-def test_bad_input_one_line_exit_2(tmp_path, capsys, case, needle):
+def test_bad_input_one_line_exit_2(tmp_path, capsys, monkeypatch, case, needle):
     good = fake_run(tmp_path / "good")
+    if case == "read_only":  # simulated (root writes anywhere)
+        def denied(folder):
+            raise PermissionError(13, "Permission denied", str(folder))
+        monkeypatch.setattr(logio, "check_writable", denied)
     (tmp_path / "empty").mkdir()
     argv = {"missing": [str(good), str(tmp_path / "nope")],
             "no_metrics": [str(tmp_path / "empty")],
@@ -163,7 +168,8 @@ def test_bad_input_one_line_exit_2(tmp_path, capsys, case, needle):
             "smooth_text": [str(good), "--smooth", "x"],
             "no_args": [],
             "bad_band": [str(good), "--band", "half"],
-            "out_under_a_file": [str(good), "--out", str(good / "config.json" / "x")]}[case]
+            "out_under_a_file": [str(good), "--out", str(good / "config.json" / "x")],
+            "read_only": [str(good)]}[case]
     assert plot.main(argv) == 2
     err = capsys.readouterr().err
     lines = err.strip().splitlines()
