@@ -56,6 +56,24 @@ def test_termination_keeps_true_next_obs_and_fresh_reset():
         np.testing.assert_array_equal(fin_early, [0, 0])
 
 
+def test_episodes_after_a_reset_restart_the_simulator_and_the_return_oracle():
+    """Three episodes in a row of the counter env (ends at count 3), as a plain
+    loop: each starts from a fresh state (counts 0, 1, 2 again, s' = s + 1, the
+    reset's tag carried by the state through the episode) and each finished
+    return is 1 + 2 + 3, not a running sum over episodes."""
+    steps = run(counter_env(3), length=10, n_steps=9)
+    tags = []
+    for i, (_, new, tr, fin) in enumerate(steps):
+        k = i % 3  # the step's count within its episode
+        np.testing.assert_array_equal(tr.obs[:, 0], [k, k])
+        np.testing.assert_array_equal(tr.next_obs[:, 0], [k + 1, k + 1])
+        np.testing.assert_array_equal(tr.next_obs[:, 1], tr.obs[:, 1])  # the state's own tag
+        np.testing.assert_allclose(fin, [6.0, 6.0] if k == 2 else [0.0, 0.0])
+        if k == 0:
+            tags.append(np.asarray(tr.obs[:, 1]))
+    assert len({float(t[0]) for t in tags}) == 3  # each episode's reset drew its own noise
+
+
 def test_time_limit_is_truncation_not_termination():
     steps = run(counter_env(100), length=2, n_steps=4)
     dones = [np.asarray(s[2].done) for s in steps]

@@ -99,3 +99,22 @@ def test_actor_loss_is_minus_weighted_mean_of_critics(weights):
     np.testing.assert_allclose(q_pi, q, rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(loss, want, rtol=1e-5, atol=1e-7)
     assert abs(want) > 1e-3  # a sign flip shows
+
+
+def test_smoothed_target_action_clips_noise_then_action_oracle():
+    """clip(pi'(s') + clip(N(0, std), -c, c), -1, 1), in numpy from the same normal
+    draws; an actor pushed near +-1 (output biases +-3) so the outer clip binds."""
+    from helpers import agent_and_batch
+
+    from jbtd3 import networks
+    from jbtd3.losses import smoothed_target_action
+
+    _, agent, batch = agent_and_batch("btd3", B=512)
+    actor = [*agent.actor_target[:-1], dict(agent.actor_target[-1], b=jnp.array([3.0, -3.0]))]
+    key = jax.random.PRNGKey(4)
+    got = np.asarray(smoothed_target_action(actor, batch.next_obs, key, 0.4, 0.5))
+    pi = np.asarray(networks.actor_apply(actor, batch.next_obs), np.float64)
+    eps = np.clip(0.4 * np.asarray(jax.random.normal(key, pi.shape), np.float64), -0.5, 0.5)
+    np.testing.assert_allclose(got, np.clip(pi + eps, -1, 1), atol=1e-6)
+    assert np.mean(np.abs(got) == 1.0) > 0.3  # the outer clip was exercised
+    assert np.mean(np.abs(eps) == 0.5) > 0.1  # and the noise clip

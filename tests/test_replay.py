@@ -58,3 +58,27 @@ def test_add_rejects_a_row_of_another_shape():
         replay.add(buf, row(1, e=3))
     with pytest.raises(AssertionError):
         replay.recent(buf, 5)
+
+
+def test_sample_is_uniform_over_every_stored_env_transition_oracle():
+    """Every (row, env) transition stored is drawn, equally often, and nothing else:
+    each one's reward names it (10 x add number + env), 3 envs, a ring of 5 rows,
+    before it is full and after it wrapped."""
+    E, R, B = 3, 5, 30_000
+
+    def distinct(v):
+        x = 10.0 * v + jnp.arange(E, dtype=jnp.float32)
+        return Transition(x[:, None], x[:, None], x, x[:, None], x, x)
+
+    buf = replay.init(distinct(0), R)
+    draw = jax.jit(replay.sample, static_argnums=2)
+    for n_adds in (1, 3, 8):
+        while int(buf.rows) < n_adds:
+            buf = replay.add(buf, distinct(int(buf.rows) + 1))
+        kept = range(max(1, n_adds - R + 1), n_adds + 1)  # the adds the ring still holds
+        want = {10.0 * v + e for v in kept for e in range(E)}
+        values, counts = np.unique(np.asarray(draw(buf, jax.random.PRNGKey(n_adds), B).reward),
+                                   return_counts=True)
+        assert set(values) == want, n_adds
+        expected = B / len(want)
+        assert np.all(np.abs(counts - expected) < 0.1 * expected), counts
