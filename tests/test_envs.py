@@ -63,7 +63,7 @@ def test_episodes_after_a_reset_restart_the_simulator_and_the_return_oracle():
     return is 1 + 2 + 3, not a running sum over episodes."""
     steps = run(counter_env(3), length=10, n_steps=9)
     tags = []
-    for i, (_, new, tr, fin) in enumerate(steps):
+    for i, (_, _, tr, fin) in enumerate(steps):
         k = i % 3  # the step's count within its episode
         np.testing.assert_array_equal(tr.obs[:, 0], [k, k])
         np.testing.assert_array_equal(tr.next_obs[:, 0], [k + 1, k + 1])
