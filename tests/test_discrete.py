@@ -275,3 +275,87 @@ def test_train_frequency_runs_one_round_of_updates_every_f_iterations():
     assert np.array_equal(np.asarray(acts), np.asarray(networks.greedy_action(agent.critic, obs)))
     with pytest.raises(ConfigError, match="train_frequency=0: must be positive"):
         resolve({**SMALL, "algo": "dqn", "train_frequency": 0})
+
+
+# ------------------------------------------------------------ the update's parts
+def _dqn_agent(**over):
+    from jbtd3 import resolve, update
+
+    cfg = resolve({**SMALL, "algo": "dqn", **over})
+    return cfg, update.init_agent(jax.random.PRNGKey(0), 4, 2, cfg)
+
+
+def _discrete_batch(n=64, seed=1):
+    from jbtd3.types import Transition
+
+    k = jax.random.split(jax.random.PRNGKey(seed), 4)
+    action = jax.nn.one_hot(jax.random.randint(k[1], (n,), 0, 2), 2)
+    return Transition(jax.random.normal(k[0], (n, 4)), action, jax.random.normal(k[2], (n,)),
+                      jax.random.normal(k[3], (n, 4)), jnp.zeros((n,)), jnp.zeros((n,)))
+
+
+def test_q_loss_huber_delta_1_and_squared_oracle():
+    """Per net the batch mean of 0.5 e^2 (|e| <= 1) or |e| - 0.5 (huber), or e^2;
+    summed over nets. Errors from -3 to 3, so both pieces of the Huber count."""
+    from jbtd3 import networks
+
+    q_params = networks.q_init(jax.random.PRNGKey(0), 4, 2, (8,), 2)
+    batch = _discrete_batch()
+    q = np.asarray(networks.critic_apply(q_params, batch.obs, batch.action), np.float64)
+    e = np.linspace(-3, 3, q.size).reshape(q.shape)
+    target = jnp.asarray(q - e, jnp.float32)
+    huber = np.where(np.abs(e) <= 1, 0.5 * e**2, np.abs(e) - 0.5)
+    for flag, per in ((True, huber), (False, e**2)):
+        loss, _ = dqn.q_loss(q_params, target, batch.obs, batch.action, jnp.bool_(flag))
+        assert float(loss) == pytest.approx(per.mean(axis=1).sum(), rel=1e-5)
+    assert np.mean(np.abs(e) > 1) > 0.5
+
+
+def test_hard_target_copies_every_target_every_gradient_steps_oracle():
+    """target_every=3: the target nets become the online nets exactly after
+    gradient steps 3 and 6, and stay as they were after the others; polyak:
+    target' = tau online + (1 - tau) target at every step."""
+    from jbtd3 import update
+
+    leaves = jax.tree_util.tree_leaves
+    for mode in ("hard", "polyak"):
+        cfg, agent = _dqn_agent(target_every=3, target_update=mode, tau=0.1)
+        step = jax.jit(lambda a, b: update.dqn_target_step(update.dqn_critic_step(a, b)[0])[0])
+        for i in range(1, 8):
+            before = agent.critic_target
+            agent = step(agent, _discrete_batch(seed=i))
+            assert int(agent.updates) == i
+            for got, online, old in zip(leaves(agent.critic_target), leaves(agent.critic),
+                                        leaves(before)):
+                if mode == "polyak":
+                    want = 0.1 * np.asarray(online) + 0.9 * np.asarray(old)
+                    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-7)
+                else:
+                    np.testing.assert_array_equal(got, online if i % 3 == 0 else old)
+            if mode == "hard" and i % 3:  # the online nets did move away
+                assert not np.array_equal(leaves(agent.critic)[0], leaves(agent.critic_target)[0])
+
+
+def test_epsilon_counts_the_warm_up_env_steps():
+    """dqn_explore's epsilon is at env step step0 + updates x train_frequency, step0
+    the warm-up's env steps: with the decay as long as the warm-up, the first
+    action after it is already at eps_end (0 here: every action greedy)."""
+    from jbtd3 import networks, update
+
+    cfg, agent = _dqn_agent(warmup_steps=1_000, eps_decay_steps=1_000, eps_end=0.0)
+    assert int(agent.hyper.step0) == 1_000
+    obs = jax.random.normal(jax.random.PRNGKey(1), (512, 4))
+    greedy = np.asarray(networks.greedy_action(agent.critic, obs))
+    acts = np.asarray(update.dqn_explore(agent, obs, jax.random.PRNGKey(2))[0])
+    np.testing.assert_array_equal(acts, greedy)
+    early = agent._replace(hyper=agent.hyper._replace(step0=jnp.int32(0)))  # epsilon 1
+    acts = np.asarray(update.dqn_explore(early, obs, jax.random.PRNGKey(2))[0])
+    assert 0.35 < np.mean(np.all(acts == greedy, axis=-1)) < 0.65  # uniform over 2 actions
+
+
+def test_double_selection_for_every_algorithm_but_dqn():
+    """ddqn, cdqn and bdqn select a' with the online nets (docs: section 6);
+    only dqn maximizes each target net."""
+    for algo, double in (("dqn", False), ("ddqn", True), ("cdqn", True), ("bdqn", True)):
+        _, agent = _dqn_agent(algo=algo)
+        assert bool(agent.hyper.double) == double, algo

@@ -135,3 +135,12 @@ def test_summarize_is_the_paper_statistic():
     assert s["per_seed_max"] == [5.0, 4.0] and s["per_seed_final"] == [3.0, 4.0]
     assert s["table1_mean"] == 4.5 and s["table1_std"] == 0.5
     assert s["max_of_mean"] == 3.5 and s["final_mean"] == 3.5 and s["final_std"] == 0.5
+
+
+def test_default_resamples_are_the_documented_10000():
+    """Every interval without `reps` is the 10,000-resample one (README, compare)."""
+    x = np.random.default_rng(3).normal(size=12)
+    assert stats.iqm_with_ci(x) == stats.iqm_with_ci(x, reps=10_000)
+    assert stats.iqm_with_ci(x) != stats.iqm_with_ci(x, reps=1_000)
+    y = x + 0.3
+    assert stats.improvement_with_ci(x, y) == stats.improvement_with_ci(x, y, reps=10_000)
