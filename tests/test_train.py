@@ -407,6 +407,19 @@ def test_exploration_uniform_in_the_warm_up_then_the_policy_plus_gaussian_noise(
     assert np.all(np.abs(big) <= 1.0) and 0.55 < np.mean(np.abs(big) == 1.0) < 0.7
 
 
+def test_every_evaluation_episode_starts_from_its_own_reset():
+    """With lr 0 the policy never changes, so only the starts tell evaluations
+    apart: each episode of an evaluation starts elsewhere (distinct returns of
+    the deterministic policy), and each evaluation draws new starts."""
+    cfg = resolve({**POINT, "total_steps": 2_000, "eval_every": 500, "lr": 0.0,
+                   "eval_episodes": 6})
+    _, out = jax.jit(make_train(cfg).train)(jax.random.PRNGKey(0))
+    ret = np.asarray(out["eval_returns"])  # [evaluations, episodes]
+    assert ret.shape == (5, 6)
+    assert all(len(set(row.tolist())) == 6 for row in ret), ret
+    assert len({tuple(row.tolist()) for row in ret}) == 5, ret
+
+
 def test_btd3_learns_point_env():
     """BTD3 on the 2-D point env: the untrained policy scores about -40 to -60;
     within 10,000 env steps both seeds' final evaluation is above -12."""
