@@ -86,6 +86,14 @@ def test_training_stores_the_state_behind_each_obs():
     assert np.isfinite([out.q_mean, out.q_min, out.true_return]).all()
     # point rewards are -distance, at most 20 steps: the truth lies in (-20 * 3, 0]
     assert -60.0 < float(out.true_return) <= 0.0
+    # the estimates: the ONLINE critics (the targets here another net's) at the
+    # probe's draws, their mean and their min (TD3's convention), averaged
+    agent = state.agent._replace(critic=make_train(cfg).init(jax.random.PRNGKey(7)).agent.critic)
+    out = bias.probe(envs.make_env("point"), agent, state.buffer, jax.random.PRNGKey(1), 64, 20)
+    batch = replay.sample(state.buffer, jax.random.PRNGKey(1), 64)
+    q = np.asarray(networks.critic_apply(agent.critic, batch.obs, batch.action), np.float64)
+    assert q.shape[0] == 2 and not np.allclose(q[0], q[1])
+    np.testing.assert_allclose([out.q_mean, out.q_min], [q.mean(), q.min(0).mean()], rtol=1e-5)
 
 
 def test_probe_without_sim_state_is_refused():

@@ -170,6 +170,19 @@ def test_only_bsac_buffers_store_the_entropy_bonus():
         assert (state.buffer.data.bonus is not None) == stored, over
 
 
+def test_sac_explore_samples_the_policy_and_its_entropy_bonus():
+    """a ~ pi(.|s) and the bonus -alpha log pi(a|s) stored for BSAC's soft returns
+    (the sign matters: R_t gains the entropy, as the soft target does)."""
+    _, agent, batch = setup()
+    agent = agent._replace(log_alpha=jnp.log(jnp.float32(0.3)))
+    key = jax.random.PRNGKey(3)
+    a, bonus = update.sac_explore(agent, batch.obs, key)
+    want_a, log_prob = sac.policy_sample(agent.actor, batch.obs, key)
+    np.testing.assert_array_equal(a, want_a)
+    np.testing.assert_allclose(bonus, -0.3 * np.asarray(log_prob), rtol=1e-5)
+    assert np.ptp(np.asarray(log_prob)) > 0  # a batch of distinct log-probabilities
+
+
 def test_sac_critic_step_soft_target_oracle():
     """q' from the target critics (another net's here, so the online critics'
     values would differ), the mixing at beta 0: the min, minus alpha log pi."""

@@ -203,18 +203,20 @@ def oracle_updates(d, critic, U, gamma, beta, lr, soft, check=1, per_threshold=F
     return out
 
 
-@pytest.mark.parametrize("soft,buffer_size", [(False, 20_000), (True, 20_000), (False, 50)])
-def test_beta_updates_fire_on_finished_pairs_oracle(soft, buffer_size):
+@pytest.mark.parametrize("soft,buffer_size,steps", [
+    (False, 20_000, "per_threshold"), (True, 20_000, "per_threshold"),
+    (False, 50, "per_threshold"), (False, 20_000, "per_check")])
+def test_beta_updates_fire_on_finished_pairs_oracle(soft, buffer_size, steps):
     """Eq. 5's schedule: an update fires when the pairs of the episodes finished
     since the last one reach the threshold (here 12), never on fewer; g is the
     mean of Q - R over exactly those pairs (soft returns for BSAC's buffer), Q
     from the online critics (the target critics here are another net's). With
     buffer_size 50 (25 rows, the least that holds the beta window) the 60 rows
-    wrap the ring twice."""
+    wrap the ring twice. A check every row: both beta_steps rules agree."""
     U, n_rows = 12, 60
     cfg = resolve({**POINT, "num_envs": 2, "episode_length": 9, "beta_update_every": U,
                    "beta_check_every": 1, "warmup_steps": 64, "buffer_size": buffer_size,
-                   "batch_size": 32})
+                   "batch_size": 32, "beta_steps": steps})
     assert buffer_size > 50 or cfg.buffer_rows == cfg.beta_window_rows == 25
     state = make_train(cfg).init(jax.random.PRNGKey(0))
     d = episode_rows([[3, 9, 2, 7], [5, 1, 8]], n_rows, seed=1)
@@ -237,13 +239,33 @@ def test_beta_updates_fire_on_finished_pairs_oracle(soft, buffer_size):
         else:
             assert np.isnan(g) and float(new.value) == float(agent.beta.value)
         agent = agent._replace(beta=new)
-    for steps in ("per_threshold", "per_check"):  # a check every row: the two agree
+    for rule in ("per_threshold", "per_check"):
         want = oracle_updates(d, state.agent.critic, U, 0.99, 0.5, 0.05, soft,
-                              per_threshold=steps == "per_threshold")
+                              per_threshold=rule == "per_threshold")
         assert len(want) >= 3 and all(len(w[1]) == 1 for w in want)
         assert [w[0] for w in got] == [w[0] for w in want]
         np.testing.assert_allclose([w[1:] for w in got], [(w[2], w[3]) for w in want],
                                    rtol=1e-4, atol=1e-5)
+
+
+@pytest.mark.parametrize("steps", ["per_threshold", "per_check"])
+def test_beta_update_fires_at_exactly_the_threshold(steps):
+    """One env whose episodes have exactly U = 6 pairs: each one's end brings the
+    count to the threshold, and an update fires there (>=, not >)."""
+    cfg = resolve({**POINT, "num_envs": 1, "episode_length": 9, "beta_update_every": 6,
+                   "beta_check_every": 1, "warmup_steps": 64, "beta_steps": steps})
+    state = make_train(cfg).init(jax.random.PRNGKey(0))
+    d = episode_rows([[6, 6, 6]], 18, seed=3)
+    agent, buf, fired = state.agent._replace(beta=beta_lib.init(0.5, 0)), state.buffer, []
+    update = jax.jit(lambda a, b: beta_lib.maybe_update(a, b, cfg))
+    for t in range(18):
+        buf = replay.add(buf, Transition(d["obs"][t], d["action"][t], d["reward"][t],
+                                         d["obs"][t], d["done"][t], d["done"][t]))
+        new, _ = update(agent, buf)
+        if int(new.updates) > int(agent.beta.updates):
+            fired.append(t + 1)
+        agent = agent._replace(beta=new)
+    assert fired == [6, 12, 18]
 
 
 @pytest.mark.parametrize("steps,rule,lengths", [
