@@ -71,7 +71,7 @@ def parse(argv, description: str, default_out: str, **extra):
         out.mkdir(parents=True, exist_ok=True)
         logio.check_writable(out)
     except OSError as e:
-        fail(f"--out {str(out)!r}: cannot make the folder ({e.strerror or e})")
+        fail(f"--out {str(out)!r}: cannot make or write the folder ({e.strerror or e})")
     args.overrides = over
     return args, cfgs
 

@@ -116,7 +116,7 @@ def test_scripts_never_write_into_a_non_empty_folder(tmp_path, capsys):
     afile = tmp_path / "afile"  # a file as --out: refused before training, even with --force
     afile.write_text("x")
     for where, needle in ((afile, "is a file, not a folder"),
-                          (afile / "sub", "cannot make the folder")):
+                          (afile / "sub", "cannot make or write the folder")):
         with pytest.raises(SystemExit) as e:
             bias_script.main(["--envs", "point", *TINY, "--out", str(where), "--force"])
         err = capsys.readouterr().err.strip()
