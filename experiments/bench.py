@@ -225,9 +225,9 @@ def main(argv=None) -> int:
         if args.out and (not args.out.endswith(".json") or os.path.isdir(args.out)
                          or not os.path.isdir(os.path.dirname(os.path.abspath(args.out)))):
             raise ValueError(f"--out {args.out!r}: expected a .json file in an existing folder")
-        if args.out and os.path.exists(args.out) and not args.force:
-            raise ValueError(f"--out {args.out!r} exists (use --force to replace it)")
         if args.out:
+            if os.path.exists(args.out) and not args.force:
+                raise ValueError(f"--out {args.out!r} exists (use --force to replace it)")
             try:  # before the compiles and timings a read-only folder would lose
                 logio.check_writable(Path(os.path.dirname(os.path.abspath(args.out))))
             except OSError as e:

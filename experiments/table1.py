@@ -317,8 +317,7 @@ def main(argv=None) -> int:
               f"under {out}", file=sys.stderr)
         return 2
     try:  # a folder that cannot take the cells and the table fails before any cell runs
-        out.mkdir(parents=True, exist_ok=True)
-        logio.check_writable(out)
+        logio.make_output_folder(out)
     except OSError as e:
         print(f"table1.py: error: --out {str(out)!r}: not a folder that can be made "
               f"or written ({e.strerror or e})", file=sys.stderr)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import ast
 import dataclasses
+import functools
 import inspect
 import textwrap
 
@@ -48,6 +49,7 @@ def field_types() -> dict[str, str]:
             for n in tree.body[0].body if isinstance(n, ast.AnnAssign)}
 
 
+@functools.cache  # validate's source, parsed once per process (not per key)
 def validated_choices() -> dict[str, tuple]:
     """{field: allowed values} from `cfg.<field> not in (<constants>)` in validate."""
     tree = ast.parse(textwrap.dedent(inspect.getsource(config.validate)))
@@ -63,6 +65,7 @@ def validated_choices() -> dict[str, tuple]:
     return out
 
 
+@functools.cache  # validate's source, parsed once per process (not per key)
 def validated_ranges() -> dict[str, str]:
     """{field: "[0.0, 1.0]"-style interval} from `not a <= cfg.<field> <= b` in validate."""
     tree = ast.parse(textwrap.dedent(inspect.getsource(config.validate)))
@@ -83,6 +86,7 @@ def validated_ranges() -> dict[str, str]:
 _NEGATED = {ast.Lt: ">=", ast.LtE: ">", ast.Gt: "<=", ast.GtE: "<"}
 
 
+@functools.cache  # validate's source, parsed once per process (not per key)
 def validated_relations() -> dict[str, str]:
     """{field: ">= other"} from `if cfg.<field> < cfg.<other>: raise ...` in
     validate (another key on the right; the constraint shown is the negation)."""

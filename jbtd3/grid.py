@@ -68,8 +68,7 @@ def parse(argv, description: str, default_out: str, **extra):
         print(f"{p.prog}: note: no compilation cache ({e.filename}: {e.strerror or e})",
               file=sys.stderr)
     try:  # made now, so a path that cannot hold results fails before any training
-        out.mkdir(parents=True, exist_ok=True)
-        logio.check_writable(out)
+        logio.make_output_folder(out)
     except OSError as e:
         fail(f"--out {str(out)!r}: cannot make or write the folder ({e.strerror or e})")
     args.overrides = over

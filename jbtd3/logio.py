@@ -76,6 +76,13 @@ def check_writable(folder: Path) -> None:
     probe.unlink()
 
 
+def make_output_folder(folder: Path) -> None:
+    """Make `folder` (and its parents) if needed and check_writable it: OSError
+    if it cannot hold results, raised before the work that would make them."""
+    Path(folder).mkdir(parents=True, exist_ok=True)
+    check_writable(folder)
+
+
 def dumps(obj, indent: int | None = 2) -> str:
     """obj as strict JSON text (what every JSON file of the project is): JSON has no
     NaN or infinity, so they are written null (see strict)."""

@@ -169,8 +169,7 @@ def main(argv: list[str] | None = None) -> int:
         if out.exists() and not out.is_dir():
             raise PlotError(f"--out {str(out)!r} is not a folder")
         try:
-            out.mkdir(parents=True, exist_ok=True)
-            logio.check_writable(out)
+            logio.make_output_folder(out)
         except OSError as e:
             raise PlotError(f"--out {str(out)!r}: cannot make or write the folder "
                             f"({e.strerror or e})") from None

@@ -664,10 +664,9 @@ def run_training(cfgs, argv, resume, folder, env, layout, main_process,
         progress["compile_s"].append(compile_s)
         saved["at"] = progress.pop("saved_at")
         if is_complete(cfg, progress["next_call"], len(steps)):
+            # (one with every summary written was answered before the compile:
+            # start's finished_on_disk)
             missing = [f for f in folders if not logio.has_summary(f)]
-            if not missing:
-                print(f"jbtd3: {folder} is already complete; nothing to resume")
-                return 0, {}
             summaries_only = True
             print(f"jbtd3: {folder} finished training but has no summary in "
                   f"{', '.join(map(str, missing))}; writing it from the checkpoint and "
