@@ -64,7 +64,7 @@ ENV_PRESETS = {
     "point": dict(arch="tiny", total_steps=20_000, eval_every=2_000, episode_length=50),
     "pendulum": dict(arch="tiny", total_steps=20_000, eval_every=2_000, episode_length=200),
     # gymnax classic control with CleanRL dqn_jax.py's CartPole-v1 protocol:
-    # 500k steps, buffer 10k, 10k random steps before learning (README_DISC.md).
+    # 500k steps, buffer 10k, 10k random steps before learning (README.md, "Discrete actions").
     "cartpole": dict(arch="dqn", total_steps=500_000, eval_every=10_000, episode_length=500,
                      buffer_size=10_000, warmup_steps=10_000),
     "acrobot": dict(arch="dqn", total_steps=500_000, eval_every=10_000, episode_length=500,
