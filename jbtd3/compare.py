@@ -7,7 +7,8 @@ of improvement P(A > B) = P(X > Y) + 0.5 P(X = Y) for a seed X of A and a seed Y
 B, of the max and of the final returns, with its interval (Agarwal et al. 2021;
 jbtd3.stats). The returns are the seed-mean evaluation returns in metrics*.jsonl at
 the env steps every seed of the run reached (as in summary.json); seeds whose
-returns are not finite are left out, and the output says so. Percentile bootstrap
+returns are not finite, and seeds of config.json with no rows in the metrics files,
+are left out, and the output says so. Percentile bootstrap
 with --reps resamples (default 10000) from --seed (default 0), each run's seeds
 resampled on their own. Bad input (a missing or non-run folder, runs of different
 envs, no evaluation) gets one line on stderr and exit status 2.
@@ -48,8 +49,11 @@ def load(folder) -> dict:
     if "eval_return" not in ev.metrics or not len(ev.steps):
         raise CompareError(f"{str(folder)!r}: no evaluation that every seed reached "
                            "(metrics*.jsonl)")
+    n = cfg.get("seeds")
+    missing = sorted(set(range(n)) - set(ev.seeds.tolist())) if isinstance(n, int) else []
     return {"folder": str(folder), "env": cfg["env"], "algo": cfg["algo"],
-            "curves": ev.metrics["eval_return"], "env_steps": int(ev.steps[-1])}
+            "curves": ev.metrics["eval_return"], "env_steps": int(ev.steps[-1]),
+            "missing_seeds": missing}
 
 
 def run_record(run: dict, reps: int, seed: int) -> dict:
@@ -57,6 +61,7 @@ def run_record(run: dict, reps: int, seed: int) -> dict:
     c = run["curves"]
     ok = np.isfinite(c.max(axis=1)) & np.isfinite(c[:, -1])
     rec = {k: run[k] for k in ("folder", "env", "algo", "env_steps")}
+    rec["missing_seeds"] = run.get("missing_seeds", [])
     rec.update(seeds=len(c), seeds_used=int(ok.sum()))
     if not ok.any():
         raise CompareError(f"{run['folder']!r}: no seed has finite returns")
@@ -79,6 +84,12 @@ def compare(a: dict, b: dict, reps: int = stats.REPS, seed: int = 0) -> dict:
            for k in ("max", "final")}
     notes = []
     for name, r in (("A", ra), ("B", rb)):
+        if r["missing_seeds"]:
+            m = r["missing_seeds"]
+            notes.append(f"{name}: seed{'s' * (len(m) > 1)} {', '.join(map(str, m))} of "
+                         f"{r['seeds'] + len(m)} ha{'ve' if len(m) > 1 else 's'} no rows in "
+                         "metrics*.jsonl (a process's metrics file missing?) and "
+                         f"{'are' if len(m) > 1 else 'is'} left out")
         if r["seeds_used"] < r["seeds"]:
             notes.append(f"{name}: {r['seeds'] - r['seeds_used']} of {r['seeds']} seeds have "
                          "non-finite returns and are left out")

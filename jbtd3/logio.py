@@ -163,7 +163,8 @@ class MetricsWriter:
     (`tb/seed<k>/<metric>` against env step); flushed after every chunk. A row
     whose (seed, env_step) the file already holds is not written again (a resumed
     run repeats the calls after its checkpoint), and a last line cut by an
-    interrupted write is removed before anything is appended."""
+    interrupted write is removed before anything is appended (one cut just before
+    its newline is whole, read as a row, and kept)."""
 
     def __init__(self, folder: Path, process: int | None = None, tensorboard: bool = False):
         name = "metrics.jsonl" if process is None else f"metrics.process{process}.jsonl"
@@ -174,7 +175,10 @@ class MetricsWriter:
                 data = f.read()
                 self.seen = {(r["seed"], r["env_step"]) for r in parse_metrics(data, path)}
                 if data and not data.endswith(b"\n"):
-                    f.truncate(data.rfind(b"\n") + 1)
+                    if _parses(data[data.rfind(b"\n") + 1:]):
+                        f.write(b"\n")  # cut just before its newline: the row is whole
+                    else:
+                        f.truncate(data.rfind(b"\n") + 1)
         self.file = open(path, "a")
         self.tb = None
         if tensorboard:
@@ -434,15 +438,18 @@ def read_metrics_file(path) -> list[dict]:
 def parse_metrics(data: bytes, path) -> list[dict]:
     """read_metrics_file's rows of a metrics file's bytes (path: for the messages)."""
     try:
-        lines = [x for x in data.decode().splitlines() if x.strip()]
+        lines = data.decode().splitlines()
     except UnicodeDecodeError as e:
         raise RunFolderError(f"{str(path)!r}: unreadable ({e})") from None
+    last = max((i for i, x in enumerate(lines) if x.strip()), default=-1)
     rows = []
-    for i, line in enumerate(lines):
+    for i, line in enumerate(lines):  # i + 1: the file's line number
+        if not line.strip():
+            continue
         try:
             row = json.loads(line)
         except json.JSONDecodeError:
-            if i == len(lines) - 1:
+            if i == last:  # a last line cut by an interrupted write
                 break
             raise RunFolderError(f"{str(path)!r} line {i + 1} is not JSON") from None
         if not isinstance(row, dict) or "seed" not in row or "env_step" not in row:
@@ -452,6 +459,14 @@ def parse_metrics(data: bytes, path) -> list[dict]:
             raise RunFolderError(f"{str(path)!r} line {i + 1}: {bad}")
         rows.append(_nan_for_null(row))
     return rows
+
+
+def _parses(line: bytes) -> bool:
+    try:
+        json.loads(line)
+    except ValueError:
+        return False
+    return True
 
 
 def _not_numeric(row: dict) -> str:

@@ -78,6 +78,9 @@ def test_out_that_cannot_be_made_one_line(tmp_path):
     r = cli("env=point", f"out={tmp_path / 'afile' / 'run'}")
     assert r.returncode == 2 and "cannot make the folder" in r.stderr, r.stderr
     assert len(r.stderr.strip().splitlines()) == 1 and (tmp_path / "afile").read_text() == "x"
+    r = cli("env=point", f"out={tmp_path / 'afile'}")  # out= an existing file
+    assert r.returncode == 2 and "is a file; choose another out" in r.stderr, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and (tmp_path / "afile").read_text() == "x"
 
 
 def test_folder_that_cannot_be_written_one_line(tmp_path, monkeypatch, capsys):

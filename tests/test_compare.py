@@ -118,3 +118,21 @@ def test_bad_input_one_line_exit_2(tmp_path, capsys, case, needle):
     assert len(lines) == 1 and lines[0].startswith("jbtd3.compare: error: ")
     assert needle in lines[0], lines[0]
     assert "Traceback" not in cap.err and cap.out == ""
+
+
+def test_seeds_without_rows_are_named_and_left_out(tmp_path):
+    """A run whose config.json has more seeds than its metrics files (a multi-host
+    run missing a process's file) is compared over the seeds present, with a note."""
+    a = fake_run(tmp_path / "a", "btd3", A[:8])
+    logio.write_config(a, resolve({"env": "pendulum", "algo": "btd3", "seeds": 10}))
+    b = fake_run(tmp_path / "b", "td3", B)
+    rec = compare.compare(compare.load(a), compare.load(b))
+    assert rec["a"]["missing_seeds"] == [8, 9] and rec["b"]["missing_seeds"] == []
+    assert rec["a"]["seeds_used"] == 8
+    assert rec["notes"] == ["A: seeds 8, 9 of 10 have no rows in metrics*.jsonl (a process's "
+                            "metrics file missing?) and are left out"]
+    assert rec["a"]["paper"]["table1_mean"] == pytest.approx(np.mean(A[:8]))
+    logio.write_config(a, resolve({"env": "pendulum", "algo": "btd3", "seeds": 9}))
+    assert compare.compare(compare.load(a), compare.load(b))["notes"] == [
+        "A: seed 8 of 9 has no rows in metrics*.jsonl (a process's metrics file missing?) "
+        "and is left out"]

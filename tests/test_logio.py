@@ -180,3 +180,84 @@ def test_check_writable_leaves_nothing_and_raises_where_no_file_can_be_made(tmp_
         with pytest.raises(OSError):
             logio.check_writable(where)
     assert list(tmp_path.iterdir()) == [tmp_path / "afile"]
+
+
+def test_a_last_row_cut_before_its_newline_is_kept(tmp_path):
+    """A write cut just before its newline leaves a whole row: a resumed run keeps
+    it (and the rows after it) instead of dropping it as already seen."""
+    w = logio.MetricsWriter(tmp_path)
+    w.write(rows_of(1, (0, 100)))
+    w.close()
+    p = tmp_path / "metrics.jsonl"
+    p.write_bytes(p.read_bytes()[:-1])  # cut before the last "\n"
+    w = logio.MetricsWriter(tmp_path)
+    w.write(rows_of(1, (100, 200)))  # the resumed run repeats step 100
+    w.close()
+    assert [r["env_step"] for r in logio.read_metrics(tmp_path)] == [0, 100, 200]
+    assert p.read_text().count("\n") == 3 and p.read_text().endswith("\n")
+    with open(p, "a") as f:
+        f.write('{"seed": 0, "env_st')  # cut mid-row: removed, then written again
+    w = logio.MetricsWriter(tmp_path)
+    w.write(rows_of(1, (300,)))
+    w.close()
+    assert [r["env_step"] for r in logio.read_metrics(tmp_path)] == [0, 100, 200, 300]
+
+
+def test_metrics_rows_unflushed_are_on_disk_after_each_write(tmp_path):
+    w = logio.MetricsWriter(tmp_path)
+    w.write(rows_of(2, (0,)))  # no close: a run killed now keeps these rows
+    assert len(logio.read_metrics(tmp_path)) == 2
+    w.close()
+
+
+def test_metrics_errors_name_the_files_line_blank_lines_counted(tmp_path):
+    (tmp_path / "metrics.jsonl").write_text(
+        '\n\n{"seed": 0, "env_step": 0}\n{oops\n{"seed": 0, "env_step": 1}\n')
+    with pytest.raises(logio.RunFolderError, match="line 4 is not JSON"):
+        logio.read_metrics(tmp_path)
+    (tmp_path / "metrics.jsonl").write_text('{"seed": 0, "env_step": 0}\n{oops\n\n\n')
+    assert len(logio.read_metrics(tmp_path)) == 1  # the last non-blank line: a cut write
+
+
+def test_small_helpers_by_hand(tmp_path):
+    assert logio.first_line(ValueError("first\nsecond")) == "first"
+    assert logio.first_line(ValueError("")) == "ValueError"
+    f = tmp_path / "a_file"
+    f.write_text("x")
+    (tmp_path / "empty").mkdir()
+    assert logio.folder_taken(f) and not logio.folder_taken(tmp_path / "empty")
+    assert not logio.folder_taken(tmp_path / "missing")
+    assert logio.scalars([{"seed": 0, "env_step": 0, "a": 1.0, "b": float("nan")}]) == {
+        "seed0/a": 1.0}
+    rows = [{"seed": 1, "env_step": 0, "eval_return": 5.0},
+            {"seed": 0, "env_step": 0, "eval_return": 3.0}]
+    ev = logio.eval_table(rows)  # seeds sorted, whatever the rows' order
+    np.testing.assert_array_equal(ev.seeds, [0, 1])
+    np.testing.assert_array_equal(ev.metrics["eval_return"], [[3.0], [5.0]])
+
+
+def test_the_last_finite_checkpoint_is_copied_once(tmp_path):
+    assert logio.keep_last_finite(tmp_path) is None
+    (tmp_path / "checkpoint").mkdir()
+    (tmp_path / "checkpoint" / "a.txt").write_text("1")
+    kept = logio.keep_last_finite(tmp_path)
+    (tmp_path / "checkpoint" / "a.txt").write_text("2")  # later checkpoints hold NaN
+    assert logio.keep_last_finite(tmp_path) == kept
+    assert (kept / "a.txt").read_text() == "1"
+
+
+def test_output_into_a_closed_pipe_ends_quietly_with_status_0():
+    """`python -m jbtd3.compare ... | head -1`: the reader stops early; cli_exit ends
+    with status 0 and no BrokenPipeError traceback."""
+    import subprocess
+    import sys
+
+    code = ("from jbtd3 import logio\n"
+            "def main():\n    print('x\\n' * 200000)\n    return 0\n"
+            "logio.cli_exit(main)\n")
+    p = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE)
+    p.stdout.readline()
+    p.stdout.close()  # as head does after its line
+    err = p.stderr.read().decode()
+    assert p.wait(timeout=60) == 0 and "Error" not in err, err
