@@ -24,6 +24,18 @@ def fake_run(folder, algo, finals, env="pendulum", steps=3, nan_seed=None):
     return folder
 
 
+def curve_run(folder, algo, curves, env="pendulum"):
+    """A run folder whose seed s returns curves[s][t] at eval t (env step 1000 t)."""
+    folder.mkdir(parents=True)
+    logio.write_config(folder, resolve({"env": env, "algo": algo, "seeds": len(curves)}))
+    writer = logio.MetricsWriter(folder)
+    for t in range(len(curves[0])):
+        writer.write([{"seed": s, "env_step": 1000 * t, "eval_return": c[t], "beta": 0.5}
+                      for s, c in enumerate(curves)])
+    writer.close()
+    return folder
+
+
 A = [10.0, 12.0, 9.0, 15.0, 11.0, 30.0, 10.0, 13.0, 0.0, 12.0]
 B = [9.0, 10.0, 8.0, 12.0, 11.0, 9.0, 10.0, 7.0, 14.0, 10.0]
 
@@ -91,6 +103,10 @@ def test_module_runs_as_a_command(tmp_path):
     ("a_file", "not a run folder (a file, not a folder)"),
     ("reps_text", "--reps"),
     ("one_arg", "required"),
+    ("seed", "--seed -1: must be >= 0"),
+    ("no_algo", "config.json: no env or algo: not a jbtd3 run"),
+    ("disjoint", "no evaluation that every seed reached"),
+    ("newline", "unrecognized arguments: x y"),  # whitespace collapsed: still one line
 ])
 def test_bad_input_one_line_exit_2(tmp_path, capsys, case, needle):
     good = fake_run(tmp_path / "good", "btd3", A)
@@ -98,6 +114,16 @@ def test_bad_input_one_line_exit_2(tmp_path, capsys, case, needle):
     other = tmp_path / "other"
     if case == "envs":
         fake_run(other, "td3", B, env="point")
+    elif case == "no_algo":
+        other.mkdir()
+        (other / "config.json").write_text(json.dumps({"env": "pendulum", "seeds": 1}))
+        (other / "metrics.jsonl").write_text('{"seed": 0, "env_step": 0, "eval_return": 1.0}\n')
+    elif case == "disjoint":  # seed 0 evaluated at step 0 only, seed 1 at 1000 only
+        other.mkdir()
+        logio.write_config(other, resolve({"env": "pendulum", "seeds": 2}))
+        (other / "metrics.jsonl").write_text(
+            '{"seed": 0, "env_step": 0, "eval_return": 1.0}\n'
+            '{"seed": 1, "env_step": 1000, "eval_return": 2.0}\n')
     elif case in ("no_rows", "bad_json", "bad_number"):
         other.mkdir()
         logio.write_config(other, resolve({"env": "pendulum"}))
@@ -111,7 +137,9 @@ def test_bad_input_one_line_exit_2(tmp_path, capsys, case, needle):
             "reps_text": [str(good), str(good), "--reps", "x"],
             "reps_huge": [str(good), str(good), "--reps", "1000000000000"],
             "a_file": [str(good), str(good / "config.json")],
-            "one_arg": [str(good)]}.get(case, [str(good), str(other)])
+            "one_arg": [str(good)],
+            "seed": [str(good), str(good), "--seed", "-1"],
+            "newline": [str(good), str(good), "x\ny"]}.get(case, [str(good), str(other)])
     assert compare.main(argv) == 2
     cap = capsys.readouterr()
     lines = cap.err.strip().splitlines()
@@ -136,3 +164,98 @@ def test_seeds_without_rows_are_named_and_left_out(tmp_path):
     assert compare.compare(compare.load(a), compare.load(b))["notes"] == [
         "A: seed 8 of 9 has no rows in metrics*.jsonl (a process's metrics file missing?) "
         "and is left out"]
+
+def text_rows(out):
+    """The text output's table rows: {label: the cells after it, single-spaced}."""
+    rows = {}
+    for line in out.splitlines():
+        label, _, cells = line.partition("  ")
+        rows[label] = " ".join(cells.split())
+    return rows
+
+
+# per seed: [0, max, final], final < max (fake_run's seeds peak at their final evaluation)
+A_MAX, A_FINAL = [10.0, 20.0, 30.0, 100.0], [1.0, 2.0, 3.0, 10.0]
+B_MAX, B_FINAL = [12.0, 12.0, 50.0, 8.0], [2.5, 2.5, 0.5, 8.0]
+
+
+def test_max_and_final_returns_are_kept_apart(tmp_path, capsys):
+    """Seeds that peak before the end: the paper's statistic, the IQMs and P(A > B)
+    of the max returns differ from those of the final returns, by hand."""
+    a = curve_run(tmp_path / "a", "btd3", [[0.0, m, f] for m, f in zip(A_MAX, A_FINAL)])
+    b = curve_run(tmp_path / "b", "td3", [[0.0, m, f] for m, f in zip(B_MAX, B_FINAL)])
+    assert compare.main([str(a), str(b), "--json", "--reps", "200"]) == 0
+    rec = json.loads(capsys.readouterr().out)
+    ra = rec["a"]
+    assert ra["paper"]["table1_mean"] == pytest.approx(np.mean(A_MAX))  # 40
+    assert ra["paper"]["table1_std"] == pytest.approx(np.std(A_MAX))
+    assert ra["paper"]["final_mean"] == pytest.approx(np.mean(A_FINAL))  # 4
+    assert ra["paper"]["final_std"] == pytest.approx(np.std(A_FINAL))
+    assert ra["per_seed_max"] == A_MAX and ra["per_seed_final"] == A_FINAL
+    assert ra["iqm_max"]["value"] == pytest.approx(hand_iqm(A_MAX))  # 25
+    assert ra["iqm_final"]["value"] == pytest.approx(hand_iqm(A_FINAL))  # 2.5
+    assert ra["iqm_max"] == stats.iqm_with_ci(A_MAX, reps=200, seed=0)
+    assert ra["iqm_final"] == stats.iqm_with_ci(A_FINAL, reps=200, seed=0)
+    p = rec["p_a_over_b"]
+    assert hand_poi(A_MAX, B_MAX) != hand_poi(A_FINAL, B_FINAL)
+    assert p["max"]["value"] == pytest.approx(hand_poi(A_MAX, B_MAX))
+    assert p["final"]["value"] == pytest.approx(hand_poi(A_FINAL, B_FINAL))
+    assert p["max"] == stats.improvement_with_ci(A_MAX, B_MAX, reps=200, seed=0)
+    assert compare.main([str(a), str(b), "--reps", "200"]) == 0
+    rows = text_rows(capsys.readouterr().out)
+    assert rows["paper: max eval, mean +- std"] == \
+        f"{np.mean(A_MAX):.1f} +- {np.std(A_MAX):.1f} {np.mean(B_MAX):.1f} +- {np.std(B_MAX):.1f}"
+    assert rows["final eval, mean +- std"] == f"{np.mean(A_FINAL):.1f} +- " \
+        f"{np.std(A_FINAL):.1f} {np.mean(B_FINAL):.1f} +- {np.std(B_FINAL):.1f}"
+    assert rows["IQM of max returns [95% CI]"].startswith(f"{hand_iqm(A_MAX):.1f} [")
+    assert rows["IQM of final returns [95% CI]"].startswith(f"{hand_iqm(A_FINAL):.1f} [")
+    assert rows["P(A > B), max returns [95% CI]"].startswith(f"{hand_poi(A_MAX, B_MAX):.2f} [")
+    assert rows["P(A > B), final returns [95% CI]"].startswith(
+        f"{hand_poi(A_FINAL, B_FINAL):.2f} [")
+
+
+def test_a_seed_nan_before_its_final_evaluation_is_left_out(tmp_path, capsys):
+    """Seed 3 of B diverged mid-run (NaN at the middle evaluation) but ends finite:
+    its max is not finite, so it is left out of everything, and the header counts
+    the seeds used."""
+    a = fake_run(tmp_path / "a", "btd3", A)
+    curves = [[0.0, f / 2, f] for f in B]
+    curves[3][1] = float("nan")
+    b = curve_run(tmp_path / "b", "td3", curves)
+    b_ok = B[:3] + B[4:]
+    assert compare.main([str(a), str(b), "--json", "--reps", "200"]) == 0
+    rb = json.loads(capsys.readouterr().out)
+    assert rb["notes"] == ["B: 1 of 10 seeds have non-finite returns and are left out"]
+    rb = rb["b"]
+    assert rb["seeds"] == 10 and rb["seeds_used"] == 9
+    assert rb["paper"]["table1_mean"] == pytest.approx(np.mean(b_ok))
+    assert rb["paper"]["final_mean"] == pytest.approx(np.mean(b_ok))
+    assert rb["per_seed_final"] == b_ok
+    assert compare.main([str(a), str(b), "--reps", "200"]) == 0
+    out = capsys.readouterr().out
+    assert f"B: {b}  td3 on pendulum, 9 seeds, 2,000 env steps per seed" in out
+    assert f"A: {a}  btd3 on pendulum, 10 seeds," in out
+    assert text_rows(out)["paper: max eval, mean +- std"].endswith(
+        f"{np.mean(b_ok):.1f} +- {np.std(b_ok):.1f}")
+
+
+def test_a_run_with_more_steps_than_b_is_noted(tmp_path, capsys):
+    a = fake_run(tmp_path / "a", "btd3", A[:4], steps=3)
+    b = fake_run(tmp_path / "b", "td3", B[:4], steps=2)
+    assert compare.main([str(a), str(b), "--reps", "10"]) == 0  # 10: the least allowed
+    out = capsys.readouterr().out
+    assert "note: A reached 2,000 env steps per seed, B 1,000: unequal training" in out
+    assert "10 resamples" in out
+
+
+def test_one_seed_per_run_has_no_interval(tmp_path, capsys):
+    """One seed: the bootstrap has nothing to resample, so the bounds are n/a."""
+    a, b = fake_run(tmp_path / "a", "btd3", [10.0]), fake_run(tmp_path / "b", "td3", [9.0])
+    assert compare.main([str(a), str(b), "--reps", "100"]) == 0
+    out = capsys.readouterr().out
+    rows = text_rows(out)
+    assert rows["IQM of max returns [95% CI]"] == "10.0 [n/a, n/a] 9.0 [n/a, n/a]", out
+    assert rows["IQM of final returns [95% CI]"] == "10.0 [n/a, n/a] 9.0 [n/a, n/a]"
+    assert "P(A > B), max returns [95% CI]    1.00 [n/a, n/a]" in out
+    assert "P(A > B), final returns [95% CI]  1.00 [n/a, n/a]" in out
+    assert "nan" not in out.split("\n", 2)[2].lower()  # below the header's folders

@@ -106,3 +106,72 @@ def test_eval_index_maps_calls_to_evaluations(eval_every, slots):
     assert cfg.eval_slots == slots
     got = [parallel.eval_index(cfg, c) for c in range(cfg.num_calls)]
     assert got == [None] * (slots - 1) + list(range(cfg.num_chunks + 1))
+
+
+def test_resolve_devices_accepts_every_device():
+    import jax
+
+    from jbtd3 import parallel
+
+    n = jax.device_count()
+    assert parallel.resolve_devices(str(n)) == n == parallel.resolve_devices("auto")
+    assert parallel.resolve_devices("1") == 1
+    for bad in ("0", str(n + 1)):
+        with pytest.raises(ValueError, match=f"devices={bad}: must be between 1 and {n}"):
+            parallel.resolve_devices(bad)
+
+
+def test_seed_keys_fold_the_seed_index_into_the_base_key():
+    """Seed i's key is fold_in(PRNGKey(base), i) (the module doc): seed 0 included,
+    and the first n keys are the same whatever n (padding only appends)."""
+    import jax
+
+    from jbtd3 import parallel
+
+    keys = np.asarray(parallel.seed_keys(5, 3))
+    for i in range(3):
+        np.testing.assert_array_equal(keys[i], jax.random.fold_in(jax.random.PRNGKey(5), i))
+    np.testing.assert_array_equal(np.asarray(parallel.seed_keys(5, 8))[:3], keys)
+
+
+def test_own_seeds_of_a_process_drop_the_padding(monkeypatch):
+    """Two processes, 4 devices [p0, p0, p1, p1], 6 seeds padded to 8 (2 per
+    device): process 0 owns seeds 0-3, process 1 owns 4 and 5 (6, 7 are padding)."""
+    from types import SimpleNamespace
+
+    import jax
+
+    from jbtd3 import parallel
+
+    devices = np.array([SimpleNamespace(process_index=p) for p in (0, 0, 1, 1)], dtype=object)
+    layout = parallel.Layout(SimpleNamespace(devices=devices, size=4), seeds=6, padded=8)
+    monkeypatch.setattr(jax, "process_count", lambda: 2)
+    for me, want in ((0, [0, 1, 2, 3]), (1, [4, 5])):
+        monkeypatch.setattr(jax, "process_index", lambda me=me: me)
+        assert parallel.own_seeds(layout) == want
+    monkeypatch.setattr(jax, "process_count", lambda: 1)
+    assert parallel.own_seeds(layout) == list(range(6))
+
+
+def test_distributed_init_needs_all_three_variables(monkeypatch):
+    import jax
+
+    from jbtd3 import parallel
+
+    calls = []
+    monkeypatch.setattr(jax.distributed, "initialize", lambda **kw: calls.append(kw))
+    full = {"JAX_COORDINATOR_ADDRESS": "10.0.0.1:1234", "JAX_NUM_PROCESSES": "2",
+            "JAX_PROCESS_ID": "1"}
+    for present in (["JAX_COORDINATOR_ADDRESS"], ["JAX_NUM_PROCESSES", "JAX_PROCESS_ID"], []):
+        for k, v in full.items():
+            if k in present:
+                monkeypatch.setenv(k, v)
+            else:
+                monkeypatch.delenv(k, raising=False)
+        assert parallel.maybe_initialize_distributed() is False
+    assert calls == []
+    for k, v in full.items():
+        monkeypatch.setenv(k, v)
+    assert parallel.maybe_initialize_distributed() is True
+    assert calls == [{"coordinator_address": "10.0.0.1:1234", "num_processes": 2,
+                      "process_id": 1}]

@@ -116,6 +116,9 @@ def test_small_and_bad_samples():
     with pytest.raises(ValueError, match="tasks"):
         stats.improvement_with_ci([[1.0, 2.0]], [[1.0, 2.0], [3.0, 4.0]])
     np.testing.assert_array_equal(stats.finite([1.0, np.nan, np.inf, -2.0]), [1.0, -2.0])
+    for empty in ([], np.array([]), [[1.0, 2.0], []]):
+        with pytest.raises(ValueError, match="an empty sample"):
+            stats.iqm_with_ci(empty)
 
 
 def test_reliable_uses_the_finite_seeds():
@@ -127,6 +130,12 @@ def test_reliable_uses_the_finite_seeds():
     assert r["iqm_max"]["value"] == pytest.approx(hand_iqm([2, 3, 5, 6]))
     assert r["iqm_max"] == stats.iqm_with_ci([2.0, 3.0, 5.0, 6.0], reps=200, seed=0)
     assert stats.reliable([np.nan], [np.nan])["seeds_used"] == 0
+    # a seed whose max is NaN (diverged mid-run) but whose final value is finite
+    r = stats.reliable([1.0, 2.0, 3.0, 4.0], [2.0, np.nan, 4.0, 5.0], reps=200, seed=0)
+    assert r["seeds_used"] == 3
+    assert r["iqm_final"]["value"] == pytest.approx((1 + 3 + 4) / 3)  # n = 3: nothing cut
+    assert r["iqm_max"]["value"] == pytest.approx((2 + 4 + 5) / 3)
+    assert r["iqm_final"] == stats.iqm_with_ci([1.0, 3.0, 4.0], reps=200, seed=0)
 
 
 def test_summarize_is_the_paper_statistic():
