@@ -165,6 +165,7 @@ def test_seeds_without_rows_are_named_and_left_out(tmp_path):
         "A: seed 8 of 9 has no rows in metrics*.jsonl (a process's metrics file missing?) "
         "and is left out"]
 
+
 def text_rows(out):
     """The text output's table rows: {label: the cells after it, single-spaced}."""
     rows = {}
