@@ -133,3 +133,54 @@ def test_brax_hopper_restore_reproduces_state():
     # warm start); the first reward is taken from the buffer (see bias.true_returns)
     np.testing.assert_allclose(o2, o1, atol=2e-3)
     assert float(d1) == float(d2)
+
+
+def test_true_returns_never_revive_a_terminated_episode():
+    """Counter env whose termination flag is a one-step pulse (at x=3, then 0 again):
+    the rewards after it still count for nothing."""
+
+    def step(x, a):
+        return x + 1, jnp.stack([x + 1]), jnp.float32(1.0), (x + 1 == 3).astype(jnp.float32)
+
+    env = envs.Env("pulse", 1, 1, None, step, lambda x: jnp.stack([x]), lambda s: (s[0], s))
+    actor = networks.actor_init(jax.random.PRNGKey(0), 1, 1, (4,))
+    got = bias.true_returns(env, actor, jnp.array([[0.0]]), jnp.zeros((1, 1)), jnp.ones(1),
+                            jnp.zeros(1), 0.5, 8)
+    np.testing.assert_allclose(got, [1.75])  # 1 + .5 + .25, ended at x=3
+
+
+def test_probe_oracle_on_a_hand_filled_buffer():
+    """No training: 5 point-env transitions written by hand. The probe's truth is
+    the mean of direct rollouts of its draws with the AGENT's gamma (0.5 here) and
+    the stored first reward; its estimates the online critics' at the same draws.
+    A buffer with no rows counts nothing (0 pairs, zeros), whatever its storage."""
+    cfg = resolve({"env": "point", "total_steps": 2_000, "eval_every": 1_000,
+                   "buffer_size": 4_000, "store_sim_state": True, "gamma": 0.5})
+    env = envs.make_env("point")
+    agent = make_train(cfg, env).init(jax.random.PRNGKey(0)).agent
+    states, obs = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(1), 5))
+    actions = jax.random.uniform(jax.random.PRNGKey(2), (5, 2), minval=-1, maxval=1)
+    _, next_obs, r, term = jax.vmap(env.step)(states, actions)
+    sim = jax.vmap(env.sim_state)(states)
+    rows = Transition(obs, actions, r, next_obs, term, term, sim)
+    one = jax.tree_util.tree_map(lambda x: x[:1], rows)
+    buf = replay.init(one, 8)
+    for i in range(5):
+        buf = replay.add(buf, jax.tree_util.tree_map(lambda x, i=i: x[i:i + 1], rows))
+    key, pairs, horizon = jax.random.PRNGKey(3), 6, 8
+    out = bias.probe(env, agent, buf, key, pairs, horizon)
+    batch = replay.sample(buf, key, pairs)
+    want = []
+    for i in range(pairs):
+        s_i, _ = env.restore(batch.sim[i])
+        ret, (r0, _) = direct_return(env, agent.actor, s_i, batch.action[i], 0.5, horizon)
+        assert r0 == pytest.approx(float(batch.reward[i]), abs=1e-6)
+        want.append(ret)
+    q = np.asarray(networks.critic_apply(agent.critic, batch.obs, batch.action), np.float64)
+    assert int(out.pairs) == pairs
+    np.testing.assert_allclose([out.q_mean, out.q_min, out.true_return],
+                               [q.mean(), q.min(0).mean(), np.mean(want)], rtol=1e-5, atol=1e-6)
+    assert abs(np.mean(want) - float(batch.reward.mean())) > 1e-3  # the tail counts
+    empty = bias.probe(env, agent, buf._replace(rows=jnp.int32(0)), key, pairs, horizon)
+    assert int(empty.pairs) == 0
+    assert [float(x) for x in empty[:3]] == [0.0, 0.0, 0.0]

@@ -235,6 +235,23 @@ def test_help_docs_come_from_the_source():
         "acrobot 10,000, breakout_minatar 5000, asterix_minatar 5000, "
         "space_invaders_minatar 5000, freeway_minatar 5000")
     assert cli_help.allowed("tensorboard", "bool") == "{true, false}"
+    # a docstring over several source lines is one line, single spaces
+    assert docs["num_envs"] == ("Envs per seed; each iteration collects num_envs x "
+                                "steps_per_iter transitions then does as many gradient "
+                                "steps (UTD 1).")
+    assert all("\n" not in d and "  " not in d for d in docs.values())
+
+
+def test_help_shows_values_as_they_are_typed():
+    from jbtd3 import cli_help
+
+    assert [cli_help.show(v) for v in (True, False, "", "x", (400, 300), 5000, 10_000,
+                                       -12_345, 0.5)] == [
+        "true", "false", '""', "x", "400,300", "5000", "10,000", "-12,345", "0.5"]
+    line = {x.split(":")[0].strip(): x for x in cli_help.help_text().splitlines()
+            if x.startswith("  ") and ": " in x}
+    assert line["out"].startswith('  out: str = ""')
+    assert line["tensorboard"] == "  tensorboard: bool = true  {true, false}"
 
 
 @pytest.mark.parametrize("typo,key", [("total_step", "total_steps"), ("num_env", "num_envs"),

@@ -1,5 +1,6 @@
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -184,3 +185,90 @@ def test_smoothing_as_wide_as_a_curve_is_noted(tmp_path, capsys):
     assert capsys.readouterr().err == (f"jbtd3.plot: note: --smooth 3 is as wide as the 3 "
                                        f"evaluations of {a}: its return curve is close to "
                                        "flat\n")
+
+
+def test_smooth_wide_window_repeats_the_ends_and_a_lone_value_fills_its_windows():
+    x = np.array([1.0, 2.0, 4.0, 8.0, 16.0])
+    # width 5, edges repeated (not reflected): [1,1,1,2,4], [1,1,2,4,8], ..., [4,8,16,16,16]
+    np.testing.assert_allclose(plot.smooth(x, 5), [9 / 5, 16 / 5, 31 / 5, 46 / 5, 60 / 5])
+    # one finite value in a width-3 window is that window's average; none gives NaN
+    got = plot.smooth(np.array([np.nan, np.nan, 3.0, np.nan, np.nan]), 3)
+    assert np.isnan(got[[0, 4]]).all()
+    np.testing.assert_allclose(got[1:4], [3.0, 3.0, 3.0])
+
+
+def hand_run(returns, name="h"):
+    """A run dict as load_run returns it, from eval returns [seeds, evals]."""
+    returns = np.asarray(returns, float)
+    return {"steps": np.arange(returns.shape[1]) * 1000, "seeds": np.arange(returns.shape[0]),
+            "metrics": {"eval_return": returns}, "config": {}, "folder": Path(name)}
+
+
+def test_curves_smooth_the_return_std_too():
+    # seeds 0 and 2*t: mean t, std t (ddof 0); width 2 averages [x[i-1], x[i]]
+    (d,) = plot.curves([hand_run([[0, 0, 0, 0], [0, 2, 4, 6]])], 2)
+    mean, std = d["stats"]["eval_return"]
+    np.testing.assert_allclose(mean, [0, 0.5, 1.5, 2.5])
+    np.testing.assert_allclose(std, [0, 0.5, 1.5, 2.5])
+    assert d["seeds"] == 2 and d["label"] == "h"
+    # without smoothing: the per-step values
+    np.testing.assert_allclose(plot.curves([hand_run([[0, 0, 0, 0], [0, 2, 4, 6]])])[0]
+                               ["stats"]["eval_return"][1], [0, 1, 2, 3])
+
+
+def test_titles_name_the_moving_average_only_when_smoothing(tmp_path, monkeypatch):
+    import matplotlib.axes
+
+    titles = []
+    real = matplotlib.axes.Axes.set_title
+
+    def spy(self, label, *a, **kw):
+        titles.append(label)
+        return real(self, label, *a, **kw)
+
+    monkeypatch.setattr(matplotlib.axes.Axes, "set_title", spy)
+    a = fake_run(tmp_path / "a")
+    assert plot.main([str(a), "--out", str(tmp_path / "f1")]) == 0
+    assert titles == ["Evaluation return, mean +- std over seeds",
+                      "beta (eq. 4), mean +- std over seeds",
+                      "Critic estimate on training batches, mean +- std over seeds"]
+    titles.clear()
+    assert plot.main([str(a), "--out", str(tmp_path / "f2"), "--smooth", "2"]) == 0
+    assert titles[0] == "Evaluation return (moving average 2), mean +- std over seeds"
+    assert "moving average" not in titles[1] + titles[2]
+
+
+def test_default_out_of_two_runs_is_the_first(tmp_path):
+    a, b = fake_run(tmp_path / "a"), fake_run(tmp_path / "b")
+    assert plot.main([str(a), str(b)]) == 0
+    assert (a / "plot_data.json").is_file() and not (b / "plot_data.json").exists()
+    data = json.loads((a / "plot_data.json").read_text())
+    assert [r["seeds"] for r in data["runs"]] == [3, 3]
+
+
+def test_plot_data_records_the_seed_count(tmp_path):
+    a = fake_run(tmp_path / "a", seeds=2, evals=4)  # 2 seeds, 3 shared steps
+    assert plot.main([str(a), "--out", str(tmp_path / "f")]) == 0
+    (ra,) = json.loads((tmp_path / "f" / "plot_data.json").read_text())["runs"]
+    assert ra["seeds"] == 2 and ra["steps"] == [0, 1000, 2000]
+
+
+def test_no_note_without_smoothing_even_for_one_evaluation(tmp_path, capsys):
+    a = fake_run(tmp_path / "a", seeds=2, evals=2)  # 1 shared step
+    assert plot.main([str(a)]) == 0
+    assert capsys.readouterr().err == ""
+
+
+def test_seeds_sharing_no_step_and_out_a_file_are_one_line_errors(tmp_path, capsys):
+    f = tmp_path / "disjoint"
+    f.mkdir()
+    (f / "metrics.jsonl").write_text('{"seed": 0, "env_step": 0, "eval_return": 1.0}\n'
+                                     '{"seed": 1, "env_step": 1000, "eval_return": 2.0}\n')
+    assert plot.main([str(f)]) == 2
+    assert capsys.readouterr().err == (
+        f"jbtd3.plot: error: {str(f)!r}: the seeds share no env step\n")
+    a = fake_run(tmp_path / "a")
+    assert plot.main([str(a), "--out", str(a / "config.json")]) == 2
+    assert capsys.readouterr().err == (
+        f"jbtd3.plot: error: --out {str(a / 'config.json')!r} is not a folder\n")
+    assert not (a / "returns.png").exists()
