@@ -61,7 +61,8 @@ if [ "$mode" = profile ] || [ "$mode" = bases ]; then  # short chunks (eval_ever
     local d=.base/$1
     [ -d "$d/jbtd3" ] || { echo "no $d/jbtd3: skipped"; return; }
     cp "$d/COMMIT" $R/base_$1.commit
-    PYTHONPATH=/tmp/site:$PWD/$d row base_$1 $P
+    B="python3 $d/experiments/bench.py env=hopper --seeds 10 --chunks 3" \
+      PYTHONPATH=/tmp/site:$PWD/$d row base_$1 $P  # its own bench: today's needs today's jbtd3
   }
 fi
 if [ "$mode" = profile ]; then  # ~9 minutes: a profile of ~50 iterations, then timing rows
