@@ -29,9 +29,14 @@ Bad input: one line on stderr, exit status 2.
 Keys: type = default for env={env} algo={algo} [presets per env, arch, algo] {{allowed}}"""
 
 
+def _source_tree(obj) -> ast.Module:
+    """The parsed source of a class or function of config (Config, validate)."""
+    return ast.parse(textwrap.dedent(inspect.getsource(obj)))
+
+
 def field_docs() -> dict[str, str]:
     """{field: its docstring as one line}, from the class body's source."""
-    tree = ast.parse(textwrap.dedent(inspect.getsource(config.Config)))
+    tree = _source_tree(config.Config)
     body = tree.body[0].body
     docs = {}
     for node, after in zip(body, body[1:]):
@@ -44,15 +49,15 @@ def field_docs() -> dict[str, str]:
 
 def field_types() -> dict[str, str]:
     """{field: its annotation as written, without `| None` (filled by presets)}."""
-    tree = ast.parse(textwrap.dedent(inspect.getsource(config.Config)))
+    tree = _source_tree(config.Config)
     return {n.target.id: ast.unparse(n.annotation).replace(" | None", "")
             for n in tree.body[0].body if isinstance(n, ast.AnnAssign)}
 
 
-@functools.cache  # validate's source, parsed once per process (not per key)
+@functools.cache  # validate's source, walked once per process (not per key)
 def validated_choices() -> dict[str, tuple]:
     """{field: allowed values} from `cfg.<field> not in (<constants>)` in validate."""
-    tree = ast.parse(textwrap.dedent(inspect.getsource(config.validate)))
+    tree = _source_tree(config.validate)
     out = {}
     for node in ast.walk(tree):
         if (isinstance(node, ast.Compare) and len(node.ops) == 1
@@ -65,10 +70,10 @@ def validated_choices() -> dict[str, tuple]:
     return out
 
 
-@functools.cache  # validate's source, parsed once per process (not per key)
+@functools.cache  # validate's source, walked once per process (not per key)
 def validated_ranges() -> dict[str, str]:
     """{field: "[0.0, 1.0]"-style interval} from `not a <= cfg.<field> <= b` in validate."""
-    tree = ast.parse(textwrap.dedent(inspect.getsource(config.validate)))
+    tree = _source_tree(config.validate)
     out = {}
     for node in ast.walk(tree):
         if (isinstance(node, ast.Compare) and len(node.ops) == 2
@@ -86,11 +91,11 @@ def validated_ranges() -> dict[str, str]:
 _NEGATED = {ast.Lt: ">=", ast.LtE: ">", ast.Gt: "<=", ast.GtE: "<"}
 
 
-@functools.cache  # validate's source, parsed once per process (not per key)
+@functools.cache  # validate's source, walked once per process (not per key)
 def validated_relations() -> dict[str, str]:
     """{field: ">= other"} from `if cfg.<field> < cfg.<other>: raise ...` in
     validate (another key on the right; the constraint shown is the negation)."""
-    tree = ast.parse(textwrap.dedent(inspect.getsource(config.validate)))
+    tree = _source_tree(config.validate)
     keys = {f.name for f in dataclasses.fields(config.Config)}
     out = {}
     for node in ast.walk(tree):
