@@ -18,7 +18,8 @@
 # /tmp/res into $OUT/results.tgz after every row, so a time-out keeps what finished.
 source "$(dirname "$0")/common.sh"
 versions
-B="python3 experiments/bench.py env=hopper --seeds 10 --chunks 3"
+BA="env=hopper --seeds 10 --chunks 3"  # every row's bench arguments
+B="python3 experiments/bench.py $BA"
 CB="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL --xla_gpu_graph_min_graph_size=1"
 row() {  # name, then bench args
   local name=$1; shift
@@ -59,9 +60,9 @@ if [ "$mode" = profile ] || [ "$mode" = bases ]; then  # short chunks (eval_ever
   base() {  # the package of an older commit (.base/NAME/jbtd3: `bash
     # experiments/gpu/make_base.sh COMMIT NAME`, carried as ".base"), same rows
     local d=.base/$1
-    [ -d "$d/jbtd3" ] || { echo "no $d/jbtd3: skipped"; return; }
+    [ -f "$d/experiments/bench.py" ] || { echo "no $d/experiments/bench.py: skipped"; return; }
     cp "$d/COMMIT" $R/base_$1.commit
-    B="python3 $d/experiments/bench.py env=hopper --seeds 10 --chunks 3" \
+    B="python3 $d/experiments/bench.py $BA" \
       PYTHONPATH=/tmp/site:$PWD/$d row base_$1 $P  # its own bench: today's needs today's jbtd3
   }
 fi
