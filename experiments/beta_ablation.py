@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jbtd3 import config, grid, stats
+from jbtd3 import config, grid, plot, stats
 
 SETTINGS = [("beta=0 (TD3 target)", 0.0, 0.0), ("beta=0.25", 0.25, 0.0), ("beta=0.5", 0.5, 0.0),
             ("beta=0.75", 0.75, 0.0), ("beta=1", 1.0, 0.0), ("learned", 0.5, 0.05)]
@@ -60,10 +60,7 @@ def main(argv=None) -> int:
 
 
 def draw(records: dict, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = plot.pyplot()
 
     fig, axes = plt.subplots(1, len(records), figsize=(5 * len(records), 4), squeeze=False)
     for ax, (env, rec) in zip(axes[0], records.items()):

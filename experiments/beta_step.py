@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jbtd3 import grid, stats
+from jbtd3 import grid, plot, stats
 
 SETTINGS = [("literal step", 0.5, 0.05, "literal"), ("normalized step", 0.5, 0.05, "normalized")]
 
@@ -63,10 +63,7 @@ def main(argv=None) -> int:
 
 
 def draw(records: dict, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = plot.pyplot()
 
     fig, axes = plt.subplots(2, len(records), figsize=(5 * len(records), 7), squeeze=False)
     for j, (env, rec) in enumerate(records.items()):

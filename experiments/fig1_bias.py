@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jbtd3 import config, grid
+from jbtd3 import config, grid, plot
 
 SETTINGS = [("DDPG-style (beta=1)", 1.0, 0.0), ("TD3 (beta=0)", 0.0, 0.0),
             ("BTD3 (learned beta)", 0.5, 0.05)]
@@ -95,10 +95,7 @@ def main(argv=None) -> int:
 def draw(records: dict, path: Path) -> None:
     """Top: estimate (mean of critics) and true return; bottom: their difference,
     with the min-of-critics estimate's dashed."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = plot.pyplot()
 
     fig, axes = plt.subplots(2, len(records), figsize=(5 * len(records), 7), squeeze=False)
     for j, (env, rec) in enumerate(records.items()):

@@ -203,10 +203,7 @@ def improvement(cells: dict, envs, algos, reps: int, seed: int) -> dict:
 
 def figures(out: Path, envs, algos, width: int = 15) -> list[Path]:
     """fig3.png (returns) and fig2.png (BTD3 beta) from the cells that have evaluations."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = plot.pyplot()
 
     runs = {}
     for e in envs:

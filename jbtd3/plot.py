@@ -112,11 +112,19 @@ def curves(runs: list[dict], n: int = 1) -> list[dict]:
     return out
 
 
-def draw(data: list[dict], out: Path, n: int, band: str = "std") -> list[Path]:
+def pyplot():
+    """matplotlib's pyplot on the Agg backend (files only, no display), imported only
+    when a figure is drawn."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    return plt
+
+
+def draw(data: list[dict], out: Path, n: int, band: str = "std") -> list[Path]:
+    plt = pyplot()
 
     factor, band_label = BANDS[band]
     written = []
