@@ -17,6 +17,7 @@ import re
 import typing
 from dataclasses import dataclass, field
 
+from jbtd3 import envs as envs_lib
 from jbtd3.envs import BRAX_ENVS, DISCRETE_ENVS, GRID_ENVS, TOY_ENVS
 
 
@@ -81,7 +82,10 @@ class Config:
     env: str = "hopper"
     """Environment: a Brax env (MJX backend), a toy pure-JAX env, or a gymnax
     discrete-action env (cartpole, acrobot, and MinAtar's breakout_minatar,
-    asterix_minatar, space_invaders_minatar, freeway_minatar; with the dqn family)."""
+    asterix_minatar, space_invaders_minatar, freeway_minatar; with the dqn family).
+    Your own: module:factory or path/to/file.py:factory, a function giving a
+    jbtd3.envs.Env, an unwrapped Brax env or a gymnax env (README, "Your own env");
+    no preset applies (set episode_length, total_steps, ...)."""
     algo: str = "btd3"
     """btd3 (learned beta), td3 (beta fixed at 0, actor on Q1), ddpg (one critic),
     sac (tanh-Gaussian actor, learned temperature; beta fixed at 0 unless set);
@@ -513,15 +517,26 @@ def _typed(key: str, value):
 
 
 def _known(env, algo) -> None:
-    if env not in ENVS:
-        raise ConfigError(f"env={env!r}: unknown; allowed: {', '.join(ENVS)}")
+    if not envs_lib.is_custom(env) and env not in ENVS:
+        raise ConfigError(f"env={env!r}: unknown; allowed: {', '.join(ENVS)}, or your own "
+                          "env as module:factory")
     if algo not in ALGOS:
         raise ConfigError(f"algo={algo!r}: unknown; allowed: {', '.join(ALGOS)}")
-    if (env in DISCRETE_ENVS) != (algo in DISCRETE_ALGOS):
-        kind, allowed = (("discrete", DISCRETE_ALGOS) if env in DISCRETE_ENVS
+    discrete = _traits(env)[0]
+    if discrete != (algo in DISCRETE_ALGOS):
+        kind, allowed = (("discrete", DISCRETE_ALGOS) if discrete
                          else ("continuous", CONTINUOUS_ALGOS))
         raise ConfigError(f"algo={algo!r} does not fit env={env!r} ({kind} actions); "
                           f"allowed: {', '.join(allowed)}")
+
+
+def _traits(env: str) -> tuple[bool, bool]:
+    """(discrete, grid) of env; the user's own env is built here (envs.custom_env,
+    once per process), so a spec that does not resolve is a ConfigError."""
+    try:
+        return envs_lib.traits(env)
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
 
 
 def resolve(overrides: dict | None = None) -> Config:
@@ -659,7 +674,7 @@ def validate(cfg: Config) -> None:
                           f"{', '.join(allowed_q)}")
     if cfg.optimizer not in ("adam", "rmsprop", "adam_flat"):
         raise ConfigError(f"optimizer={cfg.optimizer!r}: allowed: adam, rmsprop, adam_flat")
-    if cfg.conv and cfg.env not in GRID_ENVS:
+    if cfg.conv and not _traits(cfg.env)[1]:
         raise ConfigError(f"conv={cfg.conv} needs grid observations; env={cfg.env!r} has "
                           f"none (grid envs: {', '.join(GRID_ENVS)})")
     if cfg.target_update not in ("hard", "polyak"):
@@ -668,7 +683,7 @@ def validate(cfg: Config) -> None:
         raise ConfigError(f"loss={cfg.loss!r}: allowed: mse, huber")
     if not (0.0 <= cfg.eps_end <= 1.0 and 0.0 <= cfg.eps_start <= 1.0):
         raise ConfigError(f"eps_start={cfg.eps_start}, eps_end={cfg.eps_end}: must be in [0, 1]")
-    if cfg.reset_pool and cfg.env in DISCRETE_ENVS:
+    if cfg.reset_pool and _traits(cfg.env)[0]:
         raise ConfigError(f"reset_pool={cfg.reset_pool} with env={cfg.env!r}: a gymnax state "
                           "carries its PRNG key, so pooled restarts would replay the same "
                           "random stream; reset_pool is for Brax and the toy envs")

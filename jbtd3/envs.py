@@ -12,6 +12,10 @@ truncation separately from termination (truncation bootstraps, docs/algorithm.md
 
 from __future__ import annotations
 
+import functools
+import importlib
+import importlib.util
+import os
 from typing import Any, Callable, NamedTuple
 
 import jax
@@ -73,6 +77,10 @@ class Env(NamedTuple):
 
 
 def make_env(name: str, physics: str = "fast") -> Env:
+    """The env `name`: a built-in one at the physics preset, or the user's own
+    (`module:factory`, custom_env; its own physics settings are kept)."""
+    if is_custom(name):
+        return custom_env(name)
     if name in TOY_ENVS:
         return TOY_ENVS[name]()
     if name in BRAX_ENVS:
@@ -113,14 +121,26 @@ def raw_brax_env(name: str):
 
 
 def brax_env(name: str, physics: str = "fast", solver: dict | None = None) -> Env:
-    """The raw Brax env (no wrappers: Brax's AutoResetWrapper would replace the
-    terminal observation and reuse the first reset state). `solver` ({"iterations",
+    """Brax's env `name` as an Env, at the physics preset. `solver` ({"iterations",
     "ls_iterations"}) replaces the preset's settings (to check a candidate preset)."""
     env = raw_brax_env(name)
     settings = ({f"opt.{k}": v for k, v in solver.items()} if solver is not None else
                 FAST_PHYSICS.get(name) if physics == "fast" else None)
     if settings:
         env.unwrapped.sys = env.unwrapped.sys.tree_replace(settings)
+    return from_brax(env, name)
+
+
+def from_brax(env, name: str) -> Env:
+    """A Brax env (any `brax.envs.Env`) as an Env. It must be unwrapped: Brax's
+    AutoResetWrapper would replace the terminal observation and reuse the first
+    reset state, and auto_reset keeps the time limit. The bias probe's
+    sim_state / restore need a pipeline env with generalized coordinates (MJX's
+    q / qd); other envs get none."""
+    if env.unwrapped is not env:
+        raise ValueError(f"a wrapped Brax env ({type(env).__name__}); pass the "
+                         "unwrapped env: jbtd3 keeps the time limit and the auto-reset "
+                         "itself (an auto-reset wrapper would replace s' at episode ends)")
 
     # One jit object: the chunk resets finished training envs and the evaluation
     # slots' envs (batches of other sizes); the MJX reset is traced from Python once
@@ -135,29 +155,39 @@ def brax_env(name: str, physics: str = "fast", solver: dict | None = None) -> En
         return s, s.obs, s.reward, s.done
 
     template = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
-    nq = template.pipeline_state.q.shape[-1]
+    if not isinstance(template.obs, jax.ShapeDtypeStruct) or template.obs.ndim != 1:
+        raise ValueError(f"the Brax env's obs is {_shape_text(template.obs)}; "
+                         "jbtd3 needs one flat vector [O]")
+    sim_state = restore = None
+    pipeline = getattr(template, "pipeline_state", None)
+    if (hasattr(env, "pipeline_init") and hasattr(env, "_get_obs")
+            and hasattr(pipeline, "q") and hasattr(pipeline, "qd")):
+        nq = pipeline.q.shape[-1]
 
-    def sim_state(s):
-        return jnp.concatenate([s.pipeline_state.q, s.pipeline_state.qd])
+        def sim_state(s):
+            return jnp.concatenate([s.pipeline_state.q, s.pipeline_state.qd])
 
-    def restore(sim):
-        """qpos/qvel -> a Brax State: positions, velocities and everything mj_forward
-        derives from them are exact; the solver's warm start is not kept (it is
-        a starting guess, so only solver-tolerance differences follow). Where an
-        obs reads body positions (hopper's height), the restored obs is the exact
-        one; after a step Brax's lags q by one physics substep."""
-        ps = env.pipeline_init(sim[:nq], sim[nq:])
-        obs = _brax_obs(env, ps)
-        zero = jnp.zeros_like(template.reward)
-        metrics = jax.tree_util.tree_map(jnp.zeros_like, template.metrics)
-        info = jax.tree_util.tree_map(jnp.zeros_like, template.info)
-        return template.__class__(ps, obs, zero, zero, metrics, info), obs
+        def restore(sim):
+            """qpos/qvel -> a Brax State: positions, velocities and everything
+            mj_forward derives from them are exact; the solver's warm start is not
+            kept (it is a starting guess, so only solver-tolerance differences
+            follow). Where an obs reads body positions (hopper's height), the
+            restored obs is the exact one; after a step Brax's lags q by one
+            physics substep."""
+            ps = env.pipeline_init(sim[:nq], sim[nq:])
+            obs = _brax_obs(env, ps)
+            zero = jnp.zeros_like(template.reward)
+            metrics = jax.tree_util.tree_map(jnp.zeros_like, template.metrics)
+            info = jax.tree_util.tree_map(jnp.zeros_like, template.info)
+            return template.__class__(ps, obs, zero, zero, metrics, info), obs
 
     # env.observation_size would run an un-jitted MJX reset (~30 s on a CPU)
     obs_size = template.obs.shape[-1]
-    opt = env.unwrapped.sys.opt
-    solver = (("iterations", int(opt.iterations)), ("ls_iterations", int(opt.ls_iterations)))
-    return Env(name, obs_size, env.action_size, reset, step, sim_state, restore, solver=solver)
+    opt = getattr(getattr(env, "sys", None), "opt", None)
+    solver = ((("iterations", int(opt.iterations)), ("ls_iterations", int(opt.ls_iterations)))
+              if hasattr(opt, "iterations") and hasattr(opt, "ls_iterations") else None)
+    return Env(name, obs_size, int(env.action_size), reset, step, sim_state, restore,
+               solver=solver)
 
 
 def _brax_obs(env, pipeline_state):
@@ -199,8 +229,19 @@ def gymnax_env(name: str) -> Env:
     import gymnax
 
     genv, params = gymnax.make(GYMNAX_ENVS[name])
-    params = params.replace(max_steps_in_episode=2**30)
-    n_actions = genv.num_actions
+    return from_gymnax(genv, params, name)
+
+
+def from_gymnax(genv, params, name: str) -> Env:
+    """A gymnax env with a discrete action space and its params as an Env (gymnax_env
+    says how)."""
+    space = genv.action_space(params)
+    if not hasattr(space, "n"):
+        raise ValueError(f"the gymnax env's actions are {type(space).__name__}, "
+                         "not Discrete; write it as a jbtd3 Env (actions in [-1, 1])")
+    if hasattr(params, "max_steps_in_episode"):
+        params = params.replace(max_steps_in_episode=2**30)
+    n_actions = int(genv.num_actions)
 
     def flat(obs):
         return obs.reshape(-1).astype(jnp.float32)
@@ -382,3 +423,126 @@ def step_together(env: Env, states, actions):
         jax.tree_util.tree_map(lambda x, lo=lo, hi=hi: x[lo:hi], out)
         for lo, hi in zip(bounds[:-1], bounds[1:])
     ]
+
+
+# --------------------------------------------------------------------- your own env
+def is_custom(name: str) -> bool:
+    """env=module:factory or env=path/to/file.py:factory: the user's own env."""
+    return ":" in name
+
+
+def short_name(name: str) -> str:
+    """A name for folders and labels: `pkg.mod:make` -> pkg.mod.make,
+    `envs/my_env.py:make` -> my_env.make; a built-in env's own name."""
+    if not is_custom(name):
+        return name
+    where, _, attr = name.rpartition(":")
+    if where.endswith(".py"):
+        where = os.path.splitext(os.path.basename(where))[0]
+    return f"{where}.{attr}"
+
+
+def traits(name: str) -> tuple[bool, bool]:
+    """(discrete actions, grid observations) of env `name`, for the config's checks:
+    a built-in env's from the tables, the user's own from its Env (built once)."""
+    if is_custom(name):
+        env = custom_env(name)
+        return env.discrete, env.grid is not None
+    return name in DISCRETE_ENVS, name in GRID_ENVS
+
+
+@functools.lru_cache(maxsize=None)
+def custom_env(spec: str) -> Env:
+    """The env of `module:factory` (a module on the Python path, as `import` finds
+    it) or `path/to/file.py:factory`. `factory` is called with no arguments (an
+    object that is not callable is taken as is) and gives one of:
+      - an Env (this module's protocol: pure reset / step of one env, actions in
+        [-1, 1], or score vectors whose argmax is played where discrete=True);
+      - a Brax env, unwrapped (from_brax), with its own physics settings;
+      - a gymnax env with discrete actions, or its (env, params) pair (from_gymnax).
+    The result is checked by tracing one reset and one step (check_env). Any
+    failure is a one-line ValueError naming the spec."""
+    where, _, attr = spec.rpartition(":")
+    if not where or not attr.isidentifier():
+        raise ValueError(f"env={spec!r}: expected module:factory or path/to/file.py:factory")
+    try:
+        if where.endswith(".py"):
+            if not os.path.isfile(where):
+                raise ValueError(f"env={spec!r}: no file {where!r}")
+            stem = os.path.splitext(os.path.basename(where))[0]
+            found = importlib.util.spec_from_file_location(f"jbtd3_user_env_{stem}", where)
+            module = importlib.util.module_from_spec(found)
+            found.loader.exec_module(module)
+        else:
+            module = importlib.import_module(where)
+    except ValueError:
+        raise
+    except Exception as e:  # the user's module: whatever importing it raises
+        raise ValueError(f"env={spec!r}: importing {where} failed "
+                         f"({type(e).__name__}: {e})") from None
+    if not hasattr(module, attr):
+        raise ValueError(f"env={spec!r}: {where} has no {attr!r}")
+    factory = getattr(module, attr)
+    try:
+        made = factory() if callable(factory) else factory
+        env = _adapt(made, short_name(spec))
+        check_env(env)
+    except ValueError as e:
+        raise ValueError(f"env={spec!r}: {e}") from None
+    except Exception as e:  # the user's factory or env functions
+        raise ValueError(f"env={spec!r}: {type(e).__name__}: {e}") from None
+    return env
+
+
+def _adapt(made, name: str) -> Env:
+    """A factory's result as an Env (custom_env lists what it may be)."""
+    if isinstance(made, Env):
+        return made
+    if isinstance(made, tuple) and len(made) == 2 and hasattr(made[0], "step_env"):
+        return from_gymnax(made[0], made[1], name)
+    if hasattr(made, "step_env") and hasattr(made, "default_params"):
+        return from_gymnax(made, made.default_params, name)
+    if hasattr(made, "unwrapped") and hasattr(made, "action_size") and hasattr(made, "reset"):
+        return from_brax(made, name)
+    raise ValueError(f"the factory gave a value of type {type(made).__name__}; expected a jbtd3.envs.Env, "
+                     "a Brax env or a gymnax env (or its (env, params) pair)")
+
+
+def _shape_text(x) -> str:
+    """How a traced value looks, for the errors of check_env."""
+    if hasattr(x, "shape") and hasattr(x, "dtype"):
+        return f"shape {tuple(x.shape)} {x.dtype}"
+    return type(x).__name__
+
+
+def check_env(env: Env) -> None:
+    """Trace one reset and one step of `env` (jax.eval_shape: nothing runs) and check
+    what the trainer relies on: obs a float vector [obs_size], reward and
+    terminated scalars, a step that keeps the state's structure; a grid that
+    fits obs_size. ValueError, one line, naming what differs."""
+    if not (isinstance(env.obs_size, int) and env.obs_size > 0
+            and isinstance(env.action_size, int) and env.action_size > 0):
+        raise ValueError(f"obs_size={env.obs_size!r}, action_size={env.action_size!r}: "
+                         "need positive ints")
+    state, obs = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
+    if getattr(obs, "shape", None) != (env.obs_size,):
+        raise ValueError(f"reset's obs has {_shape_text(obs)}; expected [{env.obs_size}] "
+                         "(obs_size)")
+    action = jax.ShapeDtypeStruct((env.action_size,), jnp.float32)
+    state2, obs2, reward, terminated = jax.eval_shape(env.step, state, action)
+    for what, x, shape in (("obs", obs2, (env.obs_size,)), ("reward", reward, ()),
+                           ("terminated", terminated, ())):
+        if getattr(x, "shape", None) != shape:
+            raise ValueError(f"step's {what} has {_shape_text(x)}; expected "
+                             f"{'a scalar' if shape == () else list(shape)}")
+    for what, x in (("obs", obs), ("obs", obs2), ("reward", reward)):
+        if not jnp.issubdtype(x.dtype, jnp.floating):
+            raise ValueError(f"{what} is {x.dtype}; expected floats")
+    before = jax.tree_util.tree_structure(state)
+    after = jax.tree_util.tree_structure(state2)
+    if before != after or any(a.shape != b.shape or a.dtype != b.dtype for a, b in zip(
+            jax.tree_util.tree_leaves(state), jax.tree_util.tree_leaves(state2))):
+        raise ValueError("step returns a state of another structure, shape or dtype "
+                         "than reset's (the envs' state is carried through a loop)")
+    if env.grid is not None and int(np.prod(env.grid)) != env.obs_size:
+        raise ValueError(f"grid={env.grid} does not hold obs_size={env.obs_size}")

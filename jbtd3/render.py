@@ -123,8 +123,9 @@ def read_config(folder: Path):
     except (ValueError, KeyError, TypeError) as e:
         raise RenderError(f"{folder / logio.CONFIG}: unreadable config ({e})") from None
     if cfg.env not in config.BRAX_ENVS:
-        raise RenderError(f"env={cfg.env!r} has no MuJoCo model to render; "
-                          f"only {', '.join(config.BRAX_ENVS)}")
+        what = ("is your own env: render draws" if ":" in cfg.env else
+                "has no MuJoCo model to render;")
+        raise RenderError(f"env={cfg.env!r} {what} only {', '.join(config.BRAX_ENVS)}")
     if not logio.has_checkpoint(logio.checkpoint_home(folder)[0]):
         raise RenderError(f"{str(folder)!r}: no checkpoint (checkpoint/state) to render")
     return cfg

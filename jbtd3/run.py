@@ -301,7 +301,7 @@ def main(argv: list[str] | None = None, exit_at_once: bool = False) -> int:
 
 def start(argv: list[str], stop: Interrupts) -> int:
     """main() under its Ctrl-C handler `stop`."""
-    from jbtd3 import config, logio
+    from jbtd3 import config, envs, logio
 
     try:
         cfgs, resume = load_config(argv)
@@ -310,7 +310,7 @@ def start(argv: list[str], stop: Interrupts) -> int:
     cfg = config.program_config(cfgs)  # the schedule and the program; cfgs: per algorithm
     label = ",".join(c.algo for c in cfgs)
     folder = resume.folder if resume else Path(cfg.out or time.strftime(
-        f"runs/{cfg.env}-{label.replace(',', '+')}-%Y%m%d-%H%M%S"))
+        f"runs/{envs.short_name(cfg.env)}-{label.replace(',', '+')}-%Y%m%d-%H%M%S"))
     if resume is not None and not os.access(folder, os.W_OK | os.X_OK):
         return fail(f"resume={str(folder)!r}: the folder is not writable")
     if resume is not None:  # from disk, before the minutes of a compile
@@ -335,7 +335,7 @@ def start(argv: list[str], stop: Interrupts) -> int:
 
     import jax
 
-    from jbtd3 import envs, parallel
+    from jbtd3 import parallel
 
     try:
         cache = logio.use_compile_cache(cfg.compile_cache)

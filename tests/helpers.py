@@ -30,14 +30,15 @@ def agent_and_batch(algo="btd3", B=32, **over):
     return cfg, agent, batch
 
 
-def cli(*args, module="jbtd3.run", env=None, unset=(), timeout=600):
-    """`python -m MODULE ARGS` on the CPU (stdout, stderr captured); env: extra
-    environment variables, unset: ones to remove."""
+def cli(*args, module="jbtd3.run", env=None, unset=(), timeout=600, cwd=None):
+    """`python -m MODULE ARGS` on the CPU (stdout, stderr captured) in folder cwd;
+    env: extra environment variables, unset: ones to remove."""
     full = {**os.environ, "JAX_PLATFORMS": "cpu", **(env or {})}
     for name in unset:
         full.pop(name, None)
     return subprocess.run([sys.executable, "-m", module, *map(str, args)],
-                          capture_output=True, text=True, env=full, timeout=timeout)
+                          capture_output=True, text=True, env=full, timeout=timeout,
+                          cwd=cwd)
 
 
 def with_keys(base: list[str], *over: str) -> list[str]:

@@ -1,0 +1,216 @@
+"""The user's own env (env=module:factory or env=path/to/file.py:factory): one that
+wraps a built-in env trains exactly as the built-in one; Brax and gymnax envs are
+adapted as the built-in ones are; every way a spec can fail is a one-line
+ConfigError (and a one-line CLI error); the run folder, resume and compare work."""
+
+import json
+import textwrap
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from helpers import cli
+
+from jbtd3 import config, envs
+from jbtd3.train import make_train
+
+MODULE = textwrap.dedent('''
+    import jax
+    import jax.numpy as jnp
+    from jbtd3 import envs
+
+    def point():
+        """The built-in point env, as a user would hand it over."""
+        return envs.point_env()
+
+    POINT = envs.point_env()
+
+    def line():
+        """A 1-D point that should stay at 0."""
+        def reset(key):
+            x = jax.random.uniform(key, (1,), minval=-1.0, maxval=1.0)
+            return x, x
+        def step(x, a):
+            x = jnp.clip(x + 0.1 * jnp.clip(a, -1.0, 1.0), -2.0, 2.0)
+            return x, x, -jnp.abs(x[0]), jnp.float32(0.0)
+        return envs.Env("line", 1, 1, reset, step)
+
+    def hopper():
+        return envs.raw_brax_env("hopper")
+
+    def hopper_wrapped():
+        from brax.envs.wrappers.training import EpisodeWrapper
+        return EpisodeWrapper(envs.raw_brax_env("hopper"), 1000, 1)
+
+    def cartpole():
+        import gymnax
+        return gymnax.make("CartPole-v1")
+
+    def cartpole_alone():
+        import gymnax
+        return gymnax.make("CartPole-v1")[0]
+
+    def pendulum_box():
+        import gymnax
+        return gymnax.make("Pendulum-v1")
+
+    def number():
+        return 3
+
+    def raises():
+        raise RuntimeError("no such robot")
+
+    def wrong_size():
+        return line()._replace(obs_size=2)
+
+    def vector_reward():
+        e = line()
+        return e._replace(step=lambda s, a: (*e.step(s, a)[:2], jnp.zeros(2), jnp.float32(0)))
+
+    def growing_state():
+        e = line()
+        return e._replace(step=lambda s, a: (jnp.concatenate([s, s]), *e.step(s, a)[1:]))
+
+    def int_obs():
+        e = line()
+        return e._replace(reset=lambda k: (jnp.zeros(1), jnp.zeros(1, jnp.int32)))
+''')
+
+# the point env's preset, spelled out: a custom env gets no preset
+POINT = {"arch": "tiny", "total_steps": 600, "eval_every": 200, "episode_length": 50,
+         "warmup_steps": 100, "eval_episodes": 2}
+
+
+@pytest.fixture(scope="module")
+def user_module(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("user")
+    (folder / "user_envs.py").write_text(MODULE)
+    (folder / "broken_envs.py").write_text("import no_such_package\n")
+    return folder
+
+
+@pytest.fixture
+def on_path(user_module, monkeypatch):
+    monkeypatch.syspath_prepend(str(user_module))
+    return user_module
+
+
+def test_wrapped_builtin_trains_exactly_as_the_builtin(user_module):
+    """The oracle: env=<file>:point is the point env, so the whole training program
+    (2 seeds under jit(vmap)) gives bitwise the built-in run's outputs."""
+    spec = f"{user_module / 'user_envs.py'}:point"
+    outs = []
+    for name in ("point", spec):
+        cfg = config.resolve({"env": name, **POINT})
+        trainer = make_train(cfg)
+        _, out = jax.jit(jax.vmap(trainer.train))(jax.random.split(jax.random.PRNGKey(0), 2))
+        outs.append(out)
+    assert outs[0]["eval_returns"].shape == (2, 4, 2)
+    for a, b in zip(jax.tree_util.tree_leaves(outs[0]), jax.tree_util.tree_leaves(outs[1])):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_module_form_object_and_no_preset(on_path):
+    """module:attr through the import path; an attribute that is an Env (not a
+    factory) is taken as is; no env preset applies."""
+    env = envs.make_env("user_envs:POINT")
+    assert (env.obs_size, env.action_size) == (4, 2)
+    cfg = config.resolve({"env": "user_envs:line"})
+    assert (cfg.arch, cfg.total_steps, cfg.episode_length) == ("paper", 1_000_000, 1000)
+    assert envs.short_name("user_envs:line") == "user_envs.line"
+    assert envs.short_name("some/dir/user_envs.py:line") == "user_envs.line"
+    assert envs.short_name("hopper") == "hopper"
+
+
+def test_brax_env_adapted_as_the_builtin(on_path):
+    """A raw Brax env from a factory steps as the built-in env at Brax's own solver
+    settings (physics=accurate), bias probe included; a wrapped one is refused."""
+    mine, builtin = envs.make_env("user_envs:hopper"), envs.make_env("hopper", "accurate")
+    assert mine.solver == builtin.solver and mine.restore is not None
+    key, action = jax.random.PRNGKey(3), jnp.full(builtin.action_size, 0.3)
+    outs = []
+    for env in (mine, builtin):
+        s, obs = env.reset(key)
+        s, obs2, r, term = jax.jit(env.step)(s, action)
+        outs.append((obs, obs2, r, term, env.sim_state(s)))
+    for a, b in zip(*outs):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    with pytest.raises(config.ConfigError, match="a wrapped Brax env .*pass the unwrapped"):
+        config.resolve({"env": "user_envs:hopper_wrapped"})
+
+
+@pytest.mark.parametrize("factory", ["cartpole", "cartpole_alone"])
+def test_gymnax_env_adapted_as_the_builtin(on_path, factory):
+    """gymnax's (env, params) pair or the env alone (its default params) is the
+    built-in cartpole: same obs, reward and termination over 30 steps; the dqn
+    family only."""
+    mine, builtin = envs.make_env(f"user_envs:{factory}"), envs.make_env("cartpole")
+    assert mine.discrete and (mine.obs_size, mine.action_size) == (4, 2)
+    rows = []
+    for env in (mine, builtin):
+        s, obs = env.reset(jax.random.PRNGKey(1))
+        out = [obs]
+        for t in range(30):
+            s, obs, r, term = env.step(s, jnp.array([t % 3 == 0, t % 3 != 0], jnp.float32))
+            out += [obs, r, term]
+        rows.append(out)
+    for a, b in zip(*rows):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert config.resolve({"env": f"user_envs:{factory}", "algo": "bdqn"}).algo == "bdqn"
+    with pytest.raises(config.ConfigError, match="does not fit .*discrete actions"):
+        config.resolve({"env": f"user_envs:{factory}", "algo": "btd3"})
+
+
+@pytest.mark.parametrize("spec, message", [
+    ("user_envs:", "expected module:factory or path/to/file.py:factory"),
+    (":line", "expected module:factory"),
+    ("no_such_module:f", "importing no_such_module failed .ModuleNotFoundError"),
+    ("broken_envs:f", "importing broken_envs failed .ModuleNotFoundError: No module named "
+                      "'no_such_package'"),
+    ("no_file.py:f", "no file 'no_file.py'"),
+    ("user_envs:missing", "user_envs has no 'missing'"),
+    ("user_envs:number", "the factory gave a value of type int; expected a jbtd3.envs.Env"),
+    ("user_envs:raises", "RuntimeError: no such robot"),
+    ("user_envs:wrong_size", r"reset's obs has shape \(1,\) float32; expected \[2\]"),
+    ("user_envs:vector_reward", r"step's reward has shape \(2,\) float32; expected a scalar"),
+    ("user_envs:growing_state", "step returns a state of another structure, shape or dtype"),
+    ("user_envs:int_obs", "obs is int32; expected floats"),
+    ("user_envs:pendulum_box", "actions are Box, not Discrete"),
+])
+def test_bad_specs_are_one_line_config_errors(on_path, spec, message):
+    with pytest.raises(config.ConfigError, match=message) as e:
+        config.resolve({"env": spec})
+    assert "\n" not in str(e.value) and str(e.value).startswith(f"env={spec!r}: ")
+
+
+def test_traits_checks_on_own_env(on_path):
+    with pytest.raises(config.ConfigError, match="conv=16 needs grid observations"):
+        config.resolve({"env": "user_envs:line", "conv": 16})
+    with pytest.raises(config.ConfigError, match="reset_pool=4 with env='user_envs:cartpole'"):
+        config.resolve({"env": "user_envs:cartpole", "algo": "dqn", "reset_pool": 4})
+    with pytest.raises(config.ConfigError, match="unknown; allowed: .*or your own env as "
+                                                 "module:factory"):
+        config.resolve({"env": "hoper"})
+
+
+def test_cli_run_resume_and_errors(user_module, tmp_path):
+    """The way a researcher uses it: a run of the file's env on the CLI (default
+    folder named after it, the spec in config.json), extended by resume; a bad
+    spec is one line on stderr and exit 2."""
+    spec = f"{user_module / 'user_envs.py'}:line"
+    args = ("seeds=2", "total_steps=400", "eval_every=200", "episode_length=50",
+            "warmup_steps=100", "arch=tiny", "progress=off", "eval_episodes=2")
+    r = cli(f"env={spec}", *args, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    (folder,) = (tmp_path / "runs").iterdir()
+    assert folder.name.startswith("user_envs.line-btd3-")
+    assert json.loads((folder / "config.json").read_text())["env"] == spec
+    r = cli(f"resume={folder}", "total_steps=800", "progress=off", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    summary = json.loads((folder / "summary.json").read_text())
+    assert summary["env"] == spec and summary["env_steps_per_seed"] == 800
+    r = cli(f"env={user_module / 'user_envs.py'}:raises", *args, cwd=tmp_path)
+    assert r.returncode == 2 and r.stderr.strip().splitlines() == [
+        f"jbtd3: error: env='{user_module / 'user_envs.py'}:raises': RuntimeError: "
+        "no such robot"]
