@@ -111,8 +111,8 @@ def validated_relations() -> dict[str, str]:
 
 def allowed(name: str, kind: str) -> str:
     """The allowed values or constraint of a key, '' if none is known."""
-    choices = {"env": (*config.ENVS, "module:factory"), "algo": config.ALGOS, "arch": tuple(config.ARCHS),
-               **validated_choices()}
+    choices = {"env": (*config.ENVS, "module:factory"), "algo": config.ALGOS,
+               "arch": tuple(config.ARCHS), **validated_choices()}
     if name in choices:
         return "{" + ", ".join(map(str, choices[name])) + "}"
     ranges = validated_ranges()

@@ -504,8 +504,8 @@ def _adapt(made, name: str) -> Env:
         return from_gymnax(made, made.default_params, name)
     if hasattr(made, "unwrapped") and hasattr(made, "action_size") and hasattr(made, "reset"):
         return from_brax(made, name)
-    raise ValueError(f"the factory gave a value of type {type(made).__name__}; expected a jbtd3.envs.Env, "
-                     "a Brax env or a gymnax env (or its (env, params) pair)")
+    raise ValueError(f"the factory gave a value of type {type(made).__name__}; expected a "
+                     "jbtd3.envs.Env, a Brax env or a gymnax env (or its (env, params) pair)")
 
 
 def _shape_text(x) -> str:
