@@ -192,7 +192,8 @@ class Config:
     lever that limits the initial states to N samples; Brax and toy envs only (a
     gymnax state carries its PRNG key, which a pool would replay)."""
     physics: str = "fast"
-    """MJX solver preset: fast (per-env validated settings) or accurate (Brax's)."""
+    """MJX solver preset: fast (per-env validated settings) or accurate (Brax's);
+    your own env (module:factory) keeps its own settings."""
     matmul_precision: str = "default"
     """Precision of the networks' float32 matmuls (forward and gradients): default
     (JAX's setting, i.e. $JAX_DEFAULT_MATMUL_PRECISION, else XLA's choice: TF32 on
