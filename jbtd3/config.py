@@ -523,7 +523,7 @@ def _known(env, algo) -> None:
                           "env as module:factory")
     if algo not in ALGOS:
         raise ConfigError(f"algo={algo!r}: unknown; allowed: {', '.join(ALGOS)}")
-    discrete = _traits(env)[0]
+    discrete = _traits(env).discrete
     if discrete != (algo in DISCRETE_ALGOS):
         kind, allowed = (("discrete", DISCRETE_ALGOS) if discrete
                          else ("continuous", CONTINUOUS_ALGOS))
@@ -531,9 +531,9 @@ def _known(env, algo) -> None:
                           f"allowed: {', '.join(allowed)}")
 
 
-def _traits(env: str) -> tuple[bool, bool]:
-    """(discrete, grid) of env; the user's own env is built here (envs.custom_env,
-    once per process), so a spec that does not resolve is a ConfigError."""
+def _traits(env: str) -> envs_lib.Traits:
+    """envs.traits of env; the user's own env is built here (envs.custom_env, once
+    per process), so a spec that does not resolve is a ConfigError."""
     try:
         return envs_lib.traits(env)
     except ValueError as e:
@@ -675,16 +675,20 @@ def validate(cfg: Config) -> None:
                           f"{', '.join(allowed_q)}")
     if cfg.optimizer not in ("adam", "rmsprop", "adam_flat"):
         raise ConfigError(f"optimizer={cfg.optimizer!r}: allowed: adam, rmsprop, adam_flat")
-    if cfg.conv and not _traits(cfg.env)[1]:
+    if cfg.conv and not _traits(cfg.env).grid:
         raise ConfigError(f"conv={cfg.conv} needs grid observations; env={cfg.env!r} has "
-                          f"none (grid envs: {', '.join(GRID_ENVS)})")
+                          f"none (grid envs: {', '.join(GRID_ENVS)}, or your own Env with "
+                          "grid=(H, W, C))")
+    if cfg.store_sim_state and not _traits(cfg.env).probe:
+        raise ConfigError(f"store_sim_state=true with env={cfg.env!r}: the env has no "
+                          "sim_state / restore (Env fields) to store and rebuild its state")
     if cfg.target_update not in ("hard", "polyak"):
         raise ConfigError(f"target_update={cfg.target_update!r}: allowed: hard, polyak")
     if cfg.loss not in ("mse", "huber"):
         raise ConfigError(f"loss={cfg.loss!r}: allowed: mse, huber")
     if not (0.0 <= cfg.eps_end <= 1.0 and 0.0 <= cfg.eps_start <= 1.0):
         raise ConfigError(f"eps_start={cfg.eps_start}, eps_end={cfg.eps_end}: must be in [0, 1]")
-    if cfg.reset_pool and _traits(cfg.env)[0]:
+    if cfg.reset_pool and _traits(cfg.env).keyed:
         raise ConfigError(f"reset_pool={cfg.reset_pool} with env={cfg.env!r}: a gymnax state "
                           "carries its PRNG key, so pooled restarts would replay the same "
                           "random stream; reset_pool is for Brax and the toy envs")

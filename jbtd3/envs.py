@@ -12,9 +12,11 @@ truncation separately from termination (truncation bootstraps, docs/algorithm.md
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import importlib
 import importlib.util
+import operator
 import os
 from typing import Any, Callable, NamedTuple
 
@@ -74,6 +76,9 @@ class Env(NamedTuple):
     # MJX's constraint solver as set (physics preset), as (name, value) pairs of
     # iterations and ls_iterations (a tuple: an Env is hashable, a cache key)
     solver: tuple[tuple[str, int], ...] | None = None
+    # The state carries a PRNG key that step splits (gymnax): restarts from a reset
+    # pool would replay one random stream, so reset_pool is refused.
+    keyed: bool = False
 
 
 def make_env(name: str, physics: str = "fast") -> Env:
@@ -97,11 +102,11 @@ def make_env(name: str, physics: str = "fast") -> Env:
 _WARP_NOTES = ("Failed to import warp:", "Failed to import mujoco_warp:")
 
 
-def raw_brax_env(name: str):
-    """Brax's env `name` on the MJX backend, unwrapped, made without the notes of
-    parts it does not use (absl's and Python's warnings, MuJoCo Warp's import
-    failures); anything else the import prints is passed on."""
-    import contextlib
+@contextlib.contextmanager
+def _brax_notes_filtered():
+    """Importing mujoco.mjx (brax) inside passes on what it prints on stdout except
+    MuJoCo Warp's import failures, and quiets absl's logging below errors and
+    Brax's note that it is not maintained (a warning at every model load)."""
     import io
     import logging
     import sys
@@ -109,15 +114,27 @@ def raw_brax_env(name: str):
 
     logging.getLogger("absl").setLevel(logging.ERROR)
     printed = io.StringIO()
-    with warnings.catch_warnings(), contextlib.redirect_stdout(printed):
+    try:
+        with warnings.catch_warnings(), contextlib.redirect_stdout(printed):
+            warnings.filterwarnings("ignore", message="Brax System, piplines")
+            yield
+    finally:
+        other = [x for x in printed.getvalue().splitlines() if not x.startswith(_WARP_NOTES)]
+        if other:
+            sys.stdout.write("\n".join(other) + "\n")
+
+
+def raw_brax_env(name: str):
+    """Brax's env `name` on the MJX backend, unwrapped, made without the notes of
+    parts it does not use (absl's and Python's warnings, MuJoCo Warp's import
+    failures); anything else the import prints is passed on."""
+    import warnings
+
+    with warnings.catch_warnings(), _brax_notes_filtered():
         warnings.simplefilter("ignore")
         from brax import envs as brax_envs
 
-        env = brax_envs.get_environment(name, backend="mjx")
-    other = [x for x in printed.getvalue().splitlines() if not x.startswith(_WARP_NOTES)]
-    if other:
-        sys.stdout.write("\n".join(other) + "\n")
-    return env
+        return brax_envs.get_environment(name, backend="mjx")
 
 
 def brax_env(name: str, physics: str = "fast", solver: dict | None = None) -> Env:
@@ -293,7 +310,7 @@ def from_gymnax(genv, params, name: str) -> Env:
     grid = tuple(int(d) for d in shape) if len(shape) == 3 else None
     obs_size = int(np.prod(shape))
     return Env(name, obs_size, n_actions, reset, step, sim_state, restore, discrete=True,
-               grid=grid)
+               grid=grid, keyed=True)
 
 
 # --------------------------------------------------------------------- toy envs
@@ -442,62 +459,103 @@ def short_name(name: str) -> str:
     return f"{where}.{attr}"
 
 
-def traits(name: str) -> tuple[bool, bool]:
-    """(discrete actions, grid observations) of env `name`, for the config's checks:
-    a built-in env's from the tables, the user's own from its Env (built once)."""
+class Traits(NamedTuple):
+    """What the config's checks need to know of an env."""
+
+    discrete: bool  # actions are scores whose argmax is played (the dqn family)
+    grid: bool  # observations are images (Env.grid): conv= applies
+    probe: bool  # sim_state and restore: store_sim_state / the bias probe apply
+    keyed: bool  # the state carries a PRNG key (Env.keyed): reset_pool does not apply
+
+
+def traits(name: str) -> Traits:
+    """The Traits of env `name`: a built-in env's from the tables, the user's own
+    from its Env (built once)."""
     if is_custom(name):
         env = custom_env(name)
-        return env.discrete, env.grid is not None
-    return name in DISCRETE_ENVS, name in GRID_ENVS
+        return Traits(env.discrete, env.grid is not None,
+                      env.sim_state is not None and env.restore is not None, env.keyed)
+    return Traits(name in DISCRETE_ENVS, name in GRID_ENVS, True, name in GYMNAX_ENVS)
 
 
-@functools.lru_cache(maxsize=None)
 def custom_env(spec: str) -> Env:
     """The env of `module:factory` (a module on the Python path, as `import` finds
-    it) or `path/to/file.py:factory`. `factory` is called with no arguments (an
-    object that is not callable is taken as is) and gives one of:
+    it, the current folder first) or `path/to/file.py:factory` (its folder is put
+    on the path, so it may import its neighbours). `factory` is called with no
+    arguments (an object that is not callable is taken as is) and gives one of:
       - an Env (this module's protocol: pure reset / step of one env, actions in
         [-1, 1], or score vectors whose argmax is played where discrete=True);
       - a Brax env, unwrapped (from_brax), with its own physics settings;
       - a gymnax env with discrete actions, or its (env, params) pair (from_gymnax).
     The result is checked by tracing one reset and one step (check_env). Any
-    failure is a one-line ValueError naming the spec."""
+    failure is a one-line ValueError naming the spec. Built once per process and
+    file version (a file's absolute path and modification time)."""
     where, _, attr = spec.rpartition(":")
     if not where or not attr.isidentifier():
         raise ValueError(f"env={spec!r}: expected module:factory or path/to/file.py:factory")
+    if where.endswith(".py"):
+        if not os.path.isfile(where):
+            raise ValueError(f"env={spec!r}: no file {where!r}")
+        path = os.path.abspath(where)
+        return _custom_env(spec, path, os.stat(path).st_mtime_ns)
+    return _custom_env(spec, None, None)
+
+
+def _first_line(e: BaseException) -> str:
+    """An exception as one line: its type and the first line of its message (JAX's
+    tracer errors add paragraphs and links)."""
+    text = (str(e).strip().splitlines() or [""])[0]
+    return f"{type(e).__name__}: {text}" if text else type(e).__name__
+
+
+@functools.lru_cache(maxsize=None)
+def _custom_env(spec: str, path: str | None, version: int | None) -> Env:
+    """custom_env, built: `path` the file's absolute path (None: a module name)."""
+    import sys
+
+    where, _, attr = spec.rpartition(":")
+    folder = os.path.dirname(path) if path else os.getcwd()
+    if folder not in sys.path and not (path is None and "" in sys.path):
+        sys.path.insert(0, folder)
     try:
-        if where.endswith(".py"):
-            if not os.path.isfile(where):
-                raise ValueError(f"env={spec!r}: no file {where!r}")
-            stem = os.path.splitext(os.path.basename(where))[0]
-            found = importlib.util.spec_from_file_location(f"jbtd3_user_env_{stem}", where)
-            module = importlib.util.module_from_spec(found)
-            found.loader.exec_module(module)
-        else:
-            module = importlib.import_module(where)
-    except ValueError:
-        raise
-    except Exception as e:  # the user's module: whatever importing it raises
-        raise ValueError(f"env={spec!r}: importing {where} failed "
-                         f"({type(e).__name__}: {e})") from None
+        with _brax_notes_filtered():
+            if path:
+                name = f"jbtd3_user_env_{os.path.splitext(os.path.basename(path))[0]}"
+                found = importlib.util.spec_from_file_location(name, path)
+                module = importlib.util.module_from_spec(found)
+                sys.modules[name] = module  # (dataclasses look their module up)
+                found.loader.exec_module(module)
+            else:
+                module = importlib.import_module(where)
+    except (Exception, SystemExit) as e:  # the user's module: whatever importing it raises
+        raise ValueError(f"env={spec!r}: importing {where} failed ({_first_line(e)})") from None
     if not hasattr(module, attr):
         raise ValueError(f"env={spec!r}: {where} has no {attr!r}")
     factory = getattr(module, attr)
     try:
-        made = factory() if callable(factory) else factory
-        env = _adapt(made, short_name(spec))
-        check_env(env)
+        with _brax_notes_filtered():
+            made = factory() if callable(factory) else factory
+            env = _adapt(made, short_name(spec))
+            check_env(env)
     except ValueError as e:
-        raise ValueError(f"env={spec!r}: {e}") from None
-    except Exception as e:  # the user's factory or env functions
-        raise ValueError(f"env={spec!r}: {type(e).__name__}: {e}") from None
+        raise ValueError(f"env={spec!r}: {str(e).strip().splitlines()[0]}") from None
+    except (Exception, SystemExit) as e:  # the user's factory or env functions
+        raise ValueError(f"env={spec!r}: {_first_line(e)}") from None
     return env
 
 
 def _adapt(made, name: str) -> Env:
     """A factory's result as an Env (custom_env lists what it may be)."""
     if isinstance(made, Env):
+        if _is_count(made.obs_size) and _is_count(made.action_size):  # (numpy ints too)
+            made = made._replace(obs_size=operator.index(made.obs_size),
+                                 action_size=operator.index(made.action_size))
         return made
+    genv = made[0] if isinstance(made, tuple) and len(made) == 2 else made
+    if hasattr(genv, "step_env") and hasattr(genv, "_env"):
+        raise ValueError(f"a gymnax wrapper ({type(genv).__name__}); pass the env itself: "
+                         "jbtd3 steps it through step_env, which a wrapper passes to the "
+                         "inner env unchanged")
     if isinstance(made, tuple) and len(made) == 2 and hasattr(made[0], "step_env"):
         return from_gymnax(made[0], made[1], name)
     if hasattr(made, "step_env") and hasattr(made, "default_params"):
@@ -515,13 +573,19 @@ def _shape_text(x) -> str:
     return type(x).__name__
 
 
+def _is_count(x) -> bool:
+    try:
+        return operator.index(x) > 0 and not isinstance(x, bool)
+    except TypeError:
+        return False
+
+
 def check_env(env: Env) -> None:
     """Trace one reset and one step of `env` (jax.eval_shape: nothing runs) and check
-    what the trainer relies on: obs a float vector [obs_size], reward and
+    what the trainer relies on: obs a vector [obs_size], reward and
     terminated scalars, a step that keeps the state's structure; a grid that
     fits obs_size. ValueError, one line, naming what differs."""
-    if not (isinstance(env.obs_size, int) and env.obs_size > 0
-            and isinstance(env.action_size, int) and env.action_size > 0):
+    if not (_is_count(env.obs_size) and _is_count(env.action_size)):
         raise ValueError(f"obs_size={env.obs_size!r}, action_size={env.action_size!r}: "
                          "need positive ints")
     state, obs = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
@@ -535,9 +599,6 @@ def check_env(env: Env) -> None:
         if getattr(x, "shape", None) != shape:
             raise ValueError(f"step's {what} has {_shape_text(x)}; expected "
                              f"{'a scalar' if shape == () else list(shape)}")
-    for what, x in (("obs", obs), ("obs", obs2), ("reward", reward)):
-        if not jnp.issubdtype(x.dtype, jnp.floating):
-            raise ValueError(f"{what} is {x.dtype}; expected floats")
     before = jax.tree_util.tree_structure(state)
     after = jax.tree_util.tree_structure(state2)
     if before != after or any(a.shape != b.shape or a.dtype != b.dtype for a, b in zip(

@@ -118,14 +118,15 @@ def read_config(folder: Path):
     hint = logio.group_folder_hint(folder)
     if hint:
         raise RenderError(hint)
+    env = rec.get("env") if isinstance(rec, dict) else None
+    if isinstance(env, str) and env not in config.BRAX_ENVS:  # (before building the env)
+        what = ("is your own env: render draws" if ":" in env else
+                "has no MuJoCo model to render;")
+        raise RenderError(f"env={env!r} {what} only {', '.join(config.BRAX_ENVS)}")
     try:
         cfg = config.from_record(rec)
     except (ValueError, KeyError, TypeError) as e:
         raise RenderError(f"{folder / logio.CONFIG}: unreadable config ({e})") from None
-    if cfg.env not in config.BRAX_ENVS:
-        what = ("is your own env: render draws" if ":" in cfg.env else
-                "has no MuJoCo model to render;")
-        raise RenderError(f"env={cfg.env!r} {what} only {', '.join(config.BRAX_ENVS)}")
     if not logio.has_checkpoint(logio.checkpoint_home(folder)[0]):
         raise RenderError(f"{str(folder)!r}: no checkpoint (checkpoint/state) to render")
     return cfg

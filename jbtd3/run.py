@@ -205,7 +205,7 @@ def load_config(argv):
     """([cfg per algorithm], Resume or None); ConfigError on bad input. With
     resume=, keys other than config.RESUME_KEYS must keep their recorded values;
     total_steps may not drop below the env steps already trained."""
-    from jbtd3 import config, logio
+    from jbtd3 import config, envs, logio
 
     overrides = config.parse_overrides(argv)
     if "resume" in overrides and not str(overrides["resume"]).strip():
@@ -232,6 +232,11 @@ def load_config(argv):
     try:
         olds = [config.from_record(r) for r in recs]
     except config.ConfigError as e:
+        env = rec.get("env")
+        if isinstance(env, str) and envs.is_custom(env) and str(e).startswith(f"env={env!r}"):
+            raise config.ConfigError(
+                f"resume={str(folder)!r}: the run's own env does not build here: {e} (run "
+                "from the folder the run started in, or put its module on PYTHONPATH)") from None
         raise config.ConfigError(f"resume={str(folder)!r}: its config.json is damaged: "
                                  f"{e}") from None
     old = config.program_config(olds)

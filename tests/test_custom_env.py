@@ -72,9 +72,32 @@ MODULE = textwrap.dedent('''
         e = line()
         return e._replace(step=lambda s, a: (jnp.concatenate([s, s]), *e.step(s, a)[1:]))
 
-    def int_obs():
+    def numbers_of_other_types():
+        """numpy int sizes (np.prod's), an int reward and a bool termination."""
+        import numpy as np
         e = line()
-        return e._replace(reset=lambda k: (jnp.zeros(1), jnp.zeros(1, jnp.int32)))
+        def step(s, a):
+            s, obs, r, _ = e.step(s, a)
+            return s, obs, jnp.int32(-1), jnp.bool_(False)
+        return e._replace(obs_size=np.int64(1), action_size=np.prod((1,)), step=step)
+
+    def traced_branch():
+        e = line()
+        def reset(key):
+            s, obs = e.reset(key)
+            if s[0] > 0:  # Python control flow on a traced value
+                s = -s
+            return s, obs
+        return e._replace(reset=reset)
+
+    def exits():
+        raise SystemExit(5)
+
+    def gymnax_wrapped():
+        import gymnax
+        from gymnax.wrappers.purerl import GymnaxWrapper
+        genv, params = gymnax.make("CartPole-v1")
+        return GymnaxWrapper(genv), params
 ''')
 
 # the point env's preset, spelled out: a custom env gets no preset
@@ -87,6 +110,19 @@ def user_module(tmp_path_factory):
     folder = tmp_path_factory.mktemp("user")
     (folder / "user_envs.py").write_text(MODULE)
     (folder / "broken_envs.py").write_text("import no_such_package\n")
+    # a file that defines a dataclass (it looks its module up in sys.modules) and
+    # imports its neighbour
+    (folder / "dataclass_envs.py").write_text(textwrap.dedent('''
+        import dataclasses
+        import user_envs
+
+        @dataclasses.dataclass
+        class Settings:
+            speed: float = 0.1
+
+        def line():
+            return user_envs.line()
+    '''))
     return folder
 
 
@@ -175,7 +211,9 @@ def test_gymnax_env_adapted_as_the_builtin(on_path, factory):
     ("user_envs:wrong_size", r"reset's obs has shape \(1,\) float32; expected \[2\]"),
     ("user_envs:vector_reward", r"step's reward has shape \(2,\) float32; expected a scalar"),
     ("user_envs:growing_state", "step returns a state of another structure, shape or dtype"),
-    ("user_envs:int_obs", "obs is int32; expected floats"),
+    ("user_envs:traced_branch", "TracerBoolConversionError: Attempted boolean conversion"),
+    ("user_envs:exits", "SystemExit: 5"),
+    ("user_envs:gymnax_wrapped", "a gymnax wrapper .GymnaxWrapper.; pass the env itself"),
     ("user_envs:pendulum_box", "actions are Box, not Discrete"),
 ])
 def test_bad_specs_are_one_line_config_errors(on_path, spec, message):
@@ -184,11 +222,49 @@ def test_bad_specs_are_one_line_config_errors(on_path, spec, message):
     assert "\n" not in str(e.value) and str(e.value).startswith(f"env={spec!r}: ")
 
 
+def test_accepted_as_the_trainer_takes_them(user_module):
+    """No false refusals: numpy int sizes, an int reward, a bool termination; a file
+    with a dataclass that imports its neighbour (its folder goes on the path)."""
+    env = envs.make_env(f"{user_module / 'user_envs.py'}:numbers_of_other_types")
+    assert (type(env.obs_size), type(env.action_size)) == (int, int)
+    cfg = config.resolve({"env": f"{user_module / 'user_envs.py'}:numbers_of_other_types",
+                          **POINT, "total_steps": 300})
+    _, out = jax.jit(make_train(cfg).train)(jax.random.PRNGKey(0))
+    assert np.isfinite(np.asarray(out["eval_returns"])).all()
+    assert envs.make_env(f"{user_module / 'dataclass_envs.py'}:line").obs_size == 1
+
+
+def test_file_envs_rebuilt_when_the_file_changes(tmp_path):
+    """A relative path names the file of the current folder, and an edited file is
+    built again (the cache is keyed by absolute path and modification time)."""
+    import os
+
+    src = "from jbtd3 import envs\ndef point():\n    return envs.{}()\n"
+    for name, made in (("a", "point_env"), ("b", "pendulum_env")):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "e.py").write_text(src.format(made))
+    here = os.getcwd()
+    try:
+        for name, size in (("a", 4), ("b", 3)):
+            os.chdir(tmp_path / name)
+            assert envs.make_env("e.py:point").obs_size == size
+        (tmp_path / "b" / "e.py").write_text(src.format("point_env"))
+        os.utime(tmp_path / "b" / "e.py", ns=(0, 10**18))
+        assert envs.make_env("e.py:point").obs_size == 4
+    finally:
+        os.chdir(here)
+
+
 def test_traits_checks_on_own_env(on_path):
     with pytest.raises(config.ConfigError, match="conv=16 needs grid observations"):
         config.resolve({"env": "user_envs:line", "conv": 16})
     with pytest.raises(config.ConfigError, match="reset_pool=4 with env='user_envs:cartpole'"):
         config.resolve({"env": "user_envs:cartpole", "algo": "dqn", "reset_pool": 4})
+    with pytest.raises(config.ConfigError, match="store_sim_state=true with "
+                                                 "env='user_envs:line': the env has no"):
+        config.resolve({"env": "user_envs:line", "store_sim_state": True})
+    assert config.resolve({"env": "user_envs:point", "store_sim_state": True,
+                           "reset_pool": 4}).reset_pool == 4
     with pytest.raises(config.ConfigError, match="unknown; allowed: .*or your own env as "
                                                  "module:factory"):
         config.resolve({"env": "hoper"})
@@ -210,6 +286,21 @@ def test_cli_run_resume_and_errors(user_module, tmp_path):
     assert r.returncode == 0, r.stderr
     summary = json.loads((folder / "summary.json").read_text())
     assert summary["env"] == spec and summary["env_steps_per_seed"] == 800
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    (user_module / "user_envs_moved.py").write_text(MODULE)
+    r = cli("env=user_envs_moved:line", *args, "out=runs/moved", cwd=user_module)
+    assert r.returncode == 0, r.stderr
+    r = cli(f"resume={user_module / 'runs' / 'moved'}", "total_steps=800", cwd=elsewhere)
+    assert r.returncode == 2 and r.stderr.strip().splitlines() == [
+        f"jbtd3: error: resume='{user_module / 'runs' / 'moved'}': the run's own env does not "
+        "build here: env='user_envs_moved:line': importing user_envs_moved failed "
+        "(ModuleNotFoundError: No module named 'user_envs_moved') (run from the folder the "
+        "run started in, or put its module on PYTHONPATH)"]
+    r = cli(user_module / "runs" / "moved", module="jbtd3.render", cwd=elsewhere)
+    assert r.returncode == 2 and r.stderr.strip().splitlines() == [
+        "jbtd3.render: error: env='user_envs_moved:line' is your own env: render draws only "
+        + ", ".join(envs.BRAX_ENVS)]
     r = cli(f"env={user_module / 'user_envs.py'}:raises", *args, cwd=tmp_path)
     assert r.returncode == 2 and r.stderr.strip().splitlines() == [
         f"jbtd3: error: env='{user_module / 'user_envs.py'}:raises': RuntimeError: "
