@@ -573,6 +573,10 @@ def _shape_text(x) -> str:
     return type(x).__name__
 
 
+def _count_text(out) -> str:
+    return f"{len(out)} values" if isinstance(out, tuple) else f"a {type(out).__name__}"
+
+
 def _is_count(x) -> bool:
     try:
         return operator.index(x) > 0 and not isinstance(x, bool)
@@ -588,12 +592,19 @@ def check_env(env: Env) -> None:
     if not (_is_count(env.obs_size) and _is_count(env.action_size)):
         raise ValueError(f"obs_size={env.obs_size!r}, action_size={env.action_size!r}: "
                          "need positive ints")
-    state, obs = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
+    out = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
+    if not (isinstance(out, tuple) and len(out) == 2):
+        raise ValueError(f"reset returns {_count_text(out)}; expected (state, obs)")
+    state, obs = out
     if getattr(obs, "shape", None) != (env.obs_size,):
         raise ValueError(f"reset's obs has {_shape_text(obs)}; expected [{env.obs_size}] "
                          "(obs_size)")
     action = jax.ShapeDtypeStruct((env.action_size,), jnp.float32)
-    state2, obs2, reward, terminated = jax.eval_shape(env.step, state, action)
+    out = jax.eval_shape(env.step, state, action)
+    if not (isinstance(out, tuple) and len(out) == 4):
+        raise ValueError(f"step returns {_count_text(out)}; expected "
+                         "(state, obs, reward, terminated)")
+    state2, obs2, reward, terminated = out
     for what, x, shape in (("obs", obs2, (env.obs_size,)), ("reward", reward, ()),
                            ("terminated", terminated, ())):
         if getattr(x, "shape", None) != shape:

@@ -90,6 +90,10 @@ MODULE = textwrap.dedent('''
             return s, obs
         return e._replace(reset=reset)
 
+    def three_values():
+        e = line()
+        return e._replace(step=lambda s, a: e.step(s, a)[:3])
+
     def exits():
         raise SystemExit(5)
 
@@ -213,6 +217,8 @@ def test_gymnax_env_adapted_as_the_builtin(on_path, factory):
     ("user_envs:growing_state", "step returns a state of another structure, shape or dtype"),
     ("user_envs:traced_branch", "TracerBoolConversionError: Attempted boolean conversion"),
     ("user_envs:exits", "SystemExit: 5"),
+    ("user_envs:three_values", r"step returns 3 values; expected \(state, obs, reward, "
+                               r"terminated\)"),
     ("user_envs:gymnax_wrapped", "a gymnax wrapper .GymnaxWrapper.; pass the env itself"),
     ("user_envs:pendulum_box", "actions are Box, not Discrete"),
 ])
