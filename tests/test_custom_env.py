@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import cli
+from helpers import cli, with_keys
 
 from jbtd3 import config, envs
 from jbtd3.train import make_train
@@ -311,3 +311,21 @@ def test_cli_run_resume_and_errors(user_module, tmp_path):
     assert r.returncode == 2 and r.stderr.strip().splitlines() == [
         f"jbtd3: error: env='{user_module / 'user_envs.py'}:raises': RuntimeError: "
         "no such robot"]
+
+
+def test_readme_example_runs(tmp_path):
+    """The README's "Your own env" example, as written there: its my_env.py and its
+    command (fewer steps), from the folder holding the file."""
+    from pathlib import Path
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    section = readme.split("### Your own env", 1)[1].split("\n### ", 1)[0]
+    code = section.split("```python\n", 1)[1].split("```", 1)[0]
+    assert code.startswith("# my_env.py")
+    (tmp_path / "my_env.py").write_text(code)
+    command = section.split("```\npython -m jbtd3.run ", 1)[1].split("\n", 1)[0].split()
+    r = cli(*with_keys(command, "total_steps=2000", "seeds=2", "progress=off"), cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    (folder,) = (tmp_path / "runs").iterdir()
+    assert folder.name.startswith("my_env.line-btd3-")
+    assert json.loads((folder / "summary.json").read_text())["env_steps_per_seed"] == 2000
