@@ -689,9 +689,10 @@ def validate(cfg: Config) -> None:
     if not (0.0 <= cfg.eps_end <= 1.0 and 0.0 <= cfg.eps_start <= 1.0):
         raise ConfigError(f"eps_start={cfg.eps_start}, eps_end={cfg.eps_end}: must be in [0, 1]")
     if cfg.reset_pool and _traits(cfg.env).keyed:
-        raise ConfigError(f"reset_pool={cfg.reset_pool} with env={cfg.env!r}: a gymnax state "
-                          "carries its PRNG key, so pooled restarts would replay the same "
-                          "random stream; reset_pool is for Brax and the toy envs")
+        raise ConfigError(f"reset_pool={cfg.reset_pool} with env={cfg.env!r}: the env's state "
+                          "carries its PRNG key (gymnax; Env.keyed), so pooled restarts would "
+                          "replay the same random stream; reset_pool is for Brax and the toy "
+                          "envs")
     if cfg.beta_returns not in ("observed", "bootstrap"):
         raise ConfigError(f"beta_returns={cfg.beta_returns!r}: allowed: observed, bootstrap")
     if cfg.beta_pairs not in ("replay", "greedy"):

@@ -18,6 +18,7 @@ import importlib
 import importlib.util
 import operator
 import os
+import zlib
 from typing import Any, Callable, NamedTuple
 
 import jax
@@ -480,8 +481,8 @@ def traits(name: str) -> Traits:
 
 def custom_env(spec: str) -> Env:
     """The env of `module:factory` (a module on the Python path, as `import` finds
-    it, the current folder first) or `path/to/file.py:factory` (its folder is put
-    on the path, so it may import its neighbours). `factory` is called with no
+    it; the current folder is searched too) or `path/to/file.py:factory` (its
+    folder is put on the path, so it may import its neighbours). `factory` is called with no
     arguments (an object that is not callable is taken as is) and gives one of:
       - an Env (this module's protocol: pure reset / step of one env, actions in
         [-1, 1], or score vectors whose argmax is played where discrete=True);
@@ -516,11 +517,12 @@ def _custom_env(spec: str, path: str | None, version: int | None) -> Env:
     where, _, attr = spec.rpartition(":")
     folder = os.path.dirname(path) if path else os.getcwd()
     if folder not in sys.path and not (path is None and "" in sys.path):
-        sys.path.insert(0, folder)
+        sys.path.append(folder)  # (last: the caller's own modules keep their names)
     try:
         with _brax_notes_filtered():
             if path:
-                name = f"jbtd3_user_env_{os.path.splitext(os.path.basename(path))[0]}"
+                stem = os.path.splitext(os.path.basename(path))[0]
+                name = f"jbtd3_user_env_{stem}_{zlib.crc32(path.encode()):08x}"
                 found = importlib.util.spec_from_file_location(name, path)
                 module = importlib.util.module_from_spec(found)
                 sys.modules[name] = module  # (dataclasses look their module up)
@@ -573,6 +575,13 @@ def _shape_text(x) -> str:
     return type(x).__name__
 
 
+def _same_tree(a, b) -> bool:
+    """Two traced pytrees of one structure, shapes and dtypes."""
+    return (jax.tree_util.tree_structure(a) == jax.tree_util.tree_structure(b) and all(
+        x.shape == y.shape and x.dtype == y.dtype
+        for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b))))
+
+
 def _count_text(out) -> str:
     return f"{len(out)} values" if isinstance(out, tuple) else f"a {type(out).__name__}"
 
@@ -610,11 +619,21 @@ def check_env(env: Env) -> None:
         if getattr(x, "shape", None) != shape:
             raise ValueError(f"step's {what} has {_shape_text(x)}; expected "
                              f"{'a scalar' if shape == () else list(shape)}")
-    before = jax.tree_util.tree_structure(state)
-    after = jax.tree_util.tree_structure(state2)
-    if before != after or any(a.shape != b.shape or a.dtype != b.dtype for a, b in zip(
-            jax.tree_util.tree_leaves(state), jax.tree_util.tree_leaves(state2))):
+    if obs2.dtype != obs.dtype:
+        raise ValueError(f"step's obs is {obs2.dtype}, reset's {obs.dtype}: they must match "
+                         "(the obs is carried through a loop)")
+    if not _same_tree(state, state2):
         raise ValueError("step returns a state of another structure, shape or dtype "
                          "than reset's (the envs' state is carried through a loop)")
+    if env.sim_state is not None and env.restore is not None:
+        sim = jax.eval_shape(env.sim_state, state)
+        if getattr(sim, "ndim", None) != 1:
+            raise ValueError(f"sim_state gives {_shape_text(sim)}; expected one flat vector [S]")
+        out = jax.eval_shape(env.restore, sim)
+        if not (isinstance(out, tuple) and len(out) == 2):
+            raise ValueError(f"restore returns {_count_text(out)}; expected (state, obs)")
+        if not _same_tree(state, out[0]) or getattr(out[1], "shape", None) != obs.shape:
+            raise ValueError("restore gives a state or obs of another structure, shape or "
+                             "dtype than reset's")
     if env.grid is not None and int(np.prod(env.grid)) != env.obs_size:
         raise ValueError(f"grid={env.grid} does not hold obs_size={env.obs_size}")

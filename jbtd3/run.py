@@ -234,9 +234,11 @@ def load_config(argv):
     except config.ConfigError as e:
         env = rec.get("env")
         if isinstance(env, str) and envs.is_custom(env) and str(e).startswith(f"env={env!r}"):
+            hint = "" if env.rpartition(":")[0].endswith(".py") else (
+                ", or put its module on PYTHONPATH")
             raise config.ConfigError(
                 f"resume={str(folder)!r}: the run's own env does not build here: {e} (run "
-                "from the folder the run started in, or put its module on PYTHONPATH)") from None
+                f"from the folder the run started in{hint})") from None
         raise config.ConfigError(f"resume={str(folder)!r}: its config.json is damaged: "
                                  f"{e}") from None
     old = config.program_config(olds)

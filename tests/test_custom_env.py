@@ -94,6 +94,18 @@ MODULE = textwrap.dedent('''
         e = line()
         return e._replace(step=lambda s, a: e.step(s, a)[:3])
 
+    def obs_dtype_changes():
+        e = line()
+        return e._replace(step=lambda s, a: (lambda o: (o[0], o[1].astype(jnp.float16),
+                                                        *o[2:]))(e.step(s, a)))
+
+    def scalar_sim_state():
+        return envs.point_env()._replace(sim_state=lambda s: s[0][0])
+
+    def restore_of_another_shape():
+        e = envs.point_env()
+        return e._replace(restore=lambda sim: ((sim[:2], sim[:3]), sim))
+
     def exits():
         raise SystemExit(5)
 
@@ -217,6 +229,9 @@ def test_gymnax_env_adapted_as_the_builtin(on_path, factory):
     ("user_envs:growing_state", "step returns a state of another structure, shape or dtype"),
     ("user_envs:traced_branch", "TracerBoolConversionError: Attempted boolean conversion"),
     ("user_envs:exits", "SystemExit: 5"),
+    ("user_envs:obs_dtype_changes", "step's obs is float16, reset's float32: they must match"),
+    ("user_envs:scalar_sim_state", r"sim_state gives shape \(\) float32; expected one flat"),
+    ("user_envs:restore_of_another_shape", "restore gives a state or obs of another"),
     ("user_envs:three_values", r"step returns 3 values; expected \(state, obs, reward, "
                                r"terminated\)"),
     ("user_envs:gymnax_wrapped", "a gymnax wrapper .GymnaxWrapper.; pass the env itself"),
