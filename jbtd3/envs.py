@@ -449,13 +449,19 @@ def is_custom(name: str) -> bool:
     return ":" in name
 
 
+def spec_parts(spec: str) -> tuple[str, str, bool]:
+    """`where:attr` -> (where, attr, whether where is a .py file rather than a module)."""
+    where, _, attr = spec.rpartition(":")
+    return where, attr, where.endswith(".py")
+
+
 def short_name(name: str) -> str:
     """A name for folders and labels: `pkg.mod:make` -> pkg.mod.make,
     `envs/my_env.py:make` -> my_env.make; a built-in env's own name."""
     if not is_custom(name):
         return name
-    where, _, attr = name.rpartition(":")
-    if where.endswith(".py"):
+    where, attr, is_file = spec_parts(name)
+    if is_file:
         where = os.path.splitext(os.path.basename(where))[0]
     return f"{where}.{attr}"
 
@@ -491,10 +497,10 @@ def custom_env(spec: str) -> Env:
     The result is checked by tracing one reset and one step (check_env). Any
     failure is a one-line ValueError naming the spec. Built once per process and
     file version (a file's absolute path and modification time)."""
-    where, _, attr = spec.rpartition(":")
+    where, attr, is_file = spec_parts(spec)
     if not where or not attr.isidentifier():
         raise ValueError(f"env={spec!r}: expected module:factory or path/to/file.py:factory")
-    if where.endswith(".py"):
+    if is_file:
         if not os.path.isfile(where):
             raise ValueError(f"env={spec!r}: no file {where!r}")
         path = os.path.abspath(where)
@@ -502,10 +508,12 @@ def custom_env(spec: str) -> Env:
     return _custom_env(spec, None, None)
 
 
-def _first_line(e: BaseException) -> str:
-    """An exception as one line: its type and the first line of its message (JAX's
-    tracer errors add paragraphs and links)."""
+def _first_line(e: BaseException, typed: bool = True) -> str:
+    """An exception as one line: its type (unless not `typed`) and the first line of
+    its message (JAX's tracer errors add paragraphs and links)."""
     text = (str(e).strip().splitlines() or [""])[0]
+    if not typed:
+        return text
     return f"{type(e).__name__}: {text}" if text else type(e).__name__
 
 
@@ -514,7 +522,7 @@ def _custom_env(spec: str, path: str | None, version: int | None) -> Env:
     """custom_env, built: `path` the file's absolute path (None: a module name)."""
     import sys
 
-    where, _, attr = spec.rpartition(":")
+    where, attr, _ = spec_parts(spec)
     folder = os.path.dirname(path) if path else os.getcwd()
     if folder not in sys.path and not (path is None and "" in sys.path):
         sys.path.append(folder)  # (last: the caller's own modules keep their names)
@@ -540,7 +548,7 @@ def _custom_env(spec: str, path: str | None, version: int | None) -> Env:
             env = _adapt(made, short_name(spec))
             check_env(env)
     except ValueError as e:
-        raise ValueError(f"env={spec!r}: {str(e).strip().splitlines()[0]}") from None
+        raise ValueError(f"env={spec!r}: {_first_line(e, typed=False)}") from None
     except (Exception, SystemExit) as e:  # the user's factory or env functions
         raise ValueError(f"env={spec!r}: {_first_line(e)}") from None
     return env

@@ -109,7 +109,7 @@ def check_gl(gl: str) -> None:
 def read_config(folder: Path):
     """The run's Config; RenderError unless `folder` is a run folder with a
     checkpoint of a MuJoCo (Brax) env."""
-    from jbtd3 import config, logio
+    from jbtd3 import config, envs, logio
 
     try:
         rec = logio.read_config(folder)
@@ -120,7 +120,7 @@ def read_config(folder: Path):
         raise RenderError(hint)
     env = rec.get("env") if isinstance(rec, dict) else None
     if isinstance(env, str) and env not in config.BRAX_ENVS:  # (before building the env)
-        what = ("is your own env: render draws" if ":" in env else
+        what = ("is your own env: render draws" if envs.is_custom(env) else
                 "has no MuJoCo model to render;")
         raise RenderError(f"env={env!r} {what} only {', '.join(config.BRAX_ENVS)}")
     try:

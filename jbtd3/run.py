@@ -234,7 +234,7 @@ def load_config(argv):
     except config.ConfigError as e:
         env = rec.get("env")
         if isinstance(env, str) and envs.is_custom(env) and str(e).startswith(f"env={env!r}"):
-            hint = "" if env.rpartition(":")[0].endswith(".py") else (
+            hint = "" if envs.spec_parts(env)[2] else (
                 ", or put its module on PYTHONPATH")
             raise config.ConfigError(
                 f"resume={str(folder)!r}: the run's own env does not build here: {e} (run "
