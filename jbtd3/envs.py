@@ -172,7 +172,9 @@ def from_brax(env, name: str) -> Env:
         s = env.step(s, action)
         return s, s.obs, s.reward, s.done
 
-    template = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
+    # through the jit object: its trace is cached for the training program's resets
+    # and check_env's
+    template = jax.eval_shape(reset, jax.random.PRNGKey(0))[0]
     if not isinstance(template.obs, jax.ShapeDtypeStruct) or template.obs.ndim != 1:
         raise ValueError(f"the Brax env's obs is {_shape_text(template.obs)}; "
                          "jbtd3 needs one flat vector [O]")
