@@ -5,7 +5,7 @@
     python experiments/table1.py --aggregate-only      # just rebuild the table
 
 Each (env, algo) is one `python -m jbtd3.run` (all seeds vmapped in one program)
-writing to <out>/<env>-<algo>, except the algorithms of --together (one code
+writing to <out>/<env>-<algo> (<env> an own env's envs.short_name), except the algorithms of --together (one code
 path, e.g. btd3,td3): per env they are ONE program, `jbtd3.run algo=btd3,td3`,
 writing <out>/<env>-btd3+td3/<algo> (the same numbers as separate runs). The
 default, auto, is btd3,td3 on a GPU or TPU, where the second algorithm rides in
@@ -30,11 +30,13 @@ mean over seeds, per env).
 
 from __future__ import annotations
 
+import glob
 import subprocess
 import sys
 from pathlib import Path
 
 from jbtd3 import config, logio, plot
+from jbtd3 import envs as envs_lib  # (main's local `envs` is the --envs list)
 
 ENVS = ["hopper", "walker2d", "halfcheetah", "ant", "humanoid", "reacher"]
 ALGOS = ["btd3", "td3", "ddpg", "sac"]
@@ -42,16 +44,18 @@ ALGOS = ["btd3", "td3", "ddpg", "sac"]
 
 def groups(out: Path, env: str) -> dict[str, list[str]]:
     """The group folders of env under out: {folder name: its algorithms}."""
-    return {g.name: g.name[len(env) + 1:].split("+")
-            for g in sorted(out.glob(f"{env}-*+*")) if g.is_dir()}
+    short = envs_lib.short_name(env)
+    return {g.name: g.name[len(short) + 1:].split("+")
+            for g in sorted(out.glob(f"{glob.escape(short)}-*+*")) if g.is_dir()}
 
 
 def cell_folder(out: Path, env: str, algo: str) -> Path:
     """Where cell (env, algo) lives: <out>/<env>-<algo>, or <algo> inside a group
     folder <out>/<env>-<a>+<b>... that ran it together with others; the first of
-    them with a summary, else the first that exists."""
-    found = [out / f"{env}-{algo}"] + [out / g / algo for g, a in groups(out, env).items()
-                                       if algo in a]
+    them with a summary, else the first that exists. <env> is envs.short_name(env):
+    your own env's folder is inside out as well (env=path/to/file.py:factory)."""
+    found = [out / f"{envs_lib.short_name(env)}-{algo}"] + [
+        out / g / algo for g, a in groups(out, env).items() if algo in a]
     return next((f for f in found if (f / logio.SUMMARY).is_file()),
                 next((f for f in found if f.exists()), found[0]))
 
@@ -258,20 +262,24 @@ def plan(out: Path, env: str, algos: list[str], together: list[str]) -> list[tup
     cells = [(g, ",".join(a)) for g, a in groups(out, env).items() if set(a) & set(algos)]
     done = {a for _, names in cells for a in names.split(",")}
     group = [a for a in together if a not in done]
-    if len(group) < 2 or any((out / f"{env}-{a}").exists() for a in group):
+    short = envs_lib.short_name(env)
+    if len(group) < 2 or any((out / f"{short}-{a}").exists() for a in group):
         group = []
     if group:
-        cells.append((f"{env}-{'+'.join(group)}", ",".join(group)))
-    return cells + [(f"{env}-{a}", a) for a in algos if a not in done and a not in group]
+        cells.append((f"{short}-{'+'.join(group)}", ",".join(group)))
+    return cells + [(f"{short}-{a}", a) for a in algos if a not in done and a not in group]
 
 
 def check(envs, algos, together: str, extra: list[str]) -> None:
     """ConfigError (one line) for an env, algorithm, --together name or jbtd3.run
     key that a cell would refuse, before any cell runs."""
-    for flag, names in (("--envs", envs), ("--algos", algos)):
-        twice = sorted({n for n in names if names.count(n) > 1})
-        if twice:
-            raise config.ConfigError(f"{flag}: {twice[0]!r} given twice")
+    twice = sorted({n for n in algos if algos.count(n) > 1})
+    if twice:
+        raise config.ConfigError(f"--algos: {twice[0]!r} given twice")
+    try:  # their folders' names: an env twice, or two own envs of one short name
+        envs_lib.distinct_short_names(envs)
+    except ValueError as e:
+        raise config.ConfigError(f"--envs: {e}") from None
     unknown = [a for a in together.split(",") if a and a not in config.ALGOS]
     if together != "auto" and unknown:
         raise config.ConfigError(f"--together {together!r}: unknown algorithm "

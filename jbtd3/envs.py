@@ -468,6 +468,19 @@ def short_name(name: str) -> str:
     return f"{where}.{attr}"
 
 
+def distinct_short_names(names) -> None:
+    """ValueError (one line) where two of `names` are the same env or share a
+    short_name, the folder their results go to (a/env.py:make and b/env.py:make)."""
+    seen = {}
+    for n in names:
+        if n in seen.values():
+            raise ValueError(f"{n!r} given twice")
+        other = seen.setdefault(short_name(n), n)
+        if other != n:
+            raise ValueError(f"{other!r} and {n!r} would share the results folder "
+                             f"{short_name(n)!r}: give one at a time (or rename a factory)")
+
+
 class Traits(NamedTuple):
     """What the config's checks need to know of an env."""
 

@@ -50,9 +50,13 @@ def parse(argv, description: str, default_out: str, **extra):
         if fixed:
             fail(f"{', '.join(fixed)}: set by this script's settings, not on the command line")
         names = args.envs.split(",") if args.envs else [over.get("env", "hopper")]
+        try:  # their results' folders
+            envs.distinct_short_names(names)
+        except ValueError as e:
+            fail(f"--envs: {e}")
         cfgs = {e: config.resolve({**over, "env": e, **family(e), **extra_overrides(args)})
                 for e in names}
-    except config.ConfigError as e:
+    except (config.ConfigError, ValueError) as e:
         fail(str(e))
     out = Path(args.out)
     if out.exists() and not out.is_dir():
@@ -84,8 +88,9 @@ def config_for(args, env: str, algo: str):
 
 
 def family(env: str) -> dict:
-    """The code path of the settings: btd3 (the default), bdqn on discrete envs."""
-    return {"algo": "bdqn"} if env in envs.DISCRETE_ENVS else {}
+    """The code path of the settings: btd3 (the default), bdqn on discrete envs
+    (your own env's too). Raises ValueError for an own env that does not resolve."""
+    return {"algo": "bdqn"} if envs.traits(env).discrete else {}
 
 
 def extra_overrides(args) -> dict:
@@ -197,12 +202,14 @@ def record(env: str, cfg, res: dict, cmd: str, **extra) -> dict:
 
 def save(out: Path, env: str, records: dict, title: str, cmd: str, lines: list[str],
          draw, figure: str) -> str:
-    """Write records[env] to <out>/<env>/results.json, then rebuild <out>/summary.md
+    """Write records[env] to <out>/<envs.short_name(env)>/results.json (a folder
+    inside out, also for env=path/to/file.py:factory), then rebuild <out>/summary.md
     (title, card, per-env members / steps / wall time, command, table `lines`)
     and the figure from every record so far, so a run cut short keeps what it
     finished. Records need members, env_steps and wall_s. Returns the summary."""
-    (out / env).mkdir(parents=True, exist_ok=True)
-    (out / env / "results.json").write_text(logio.dumps(records[env], indent=1) + "\n")
+    folder = out / envs.short_name(env)
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "results.json").write_text(logio.dumps(records[env], indent=1) + "\n")
     head = ", ".join(f"{e}: {r['members']} members, {r['env_steps']:,} steps, "
                      f"{r['wall_s']:.0f} s" for e, r in records.items())
     text = f"{title} on {device_kind()} ({head}); `{cmd}`\n\n" + "\n".join(lines) + "\n"

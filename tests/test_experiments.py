@@ -434,3 +434,46 @@ def test_solver_probe_refuses_bad_input_in_one_line(capsys):
         assert solver_probe.main(args) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and "solver_probe.py: error: needs a Brax env" in err[0], err
+
+
+def test_figure_scripts_and_table1_take_your_own_env(tmp_path, capsys):
+    """env=path/to/file.py:factory in --envs: each script writes under --out, in a
+    folder named after the env (envs.short_name), never beside the user's file; a
+    discrete own env gets the bdqn settings; two specs of one folder name, or one
+    spec twice, are refused in one line."""
+    import table1
+
+    from jbtd3 import envs, grid
+
+    user = tmp_path / "user"
+    user.mkdir()
+    (user / "mine.py").write_text("from jbtd3 import envs\n\ndef point():\n"
+                                  "    return envs.point_env()\n\ndef cart():\n"
+                                  "    return envs.gymnax_env('cartpole')\n")
+    spec = f"{user / 'mine.py'}:point"
+    out = tmp_path / "bs"
+    assert beta_step.main(["--envs", spec, *TINY, "arch=tiny", "episode_length=50",
+                           "--out", str(out)]) == 0
+    rec = json.loads((out / "mine.point" / "results.json").read_text())
+    assert rec["env"] == spec and set(rec["settings"]) == {"literal step", "normalized step"}
+    assert [p.name for p in user.iterdir() if p.name != "__pycache__"] == ["mine.py"]
+    assert grid.family(f"{user / 'mine.py'}:cart") == {"algo": "bdqn"}
+    assert grid.family(spec) == {}
+    t = tmp_path / "t1"
+    assert table1.plan(t, spec, ["btd3", "td3", "sac"], ["btd3", "td3"]) == [
+        ("mine.point-btd3+td3", "btd3,td3"), ("mine.point-sac", "sac")]
+    assert table1.cell_folder(t, spec, "sac") == t / "mine.point-sac"
+    (t / "mine.point-btd3+td3" / "btd3").mkdir(parents=True)
+    assert table1.groups(t, spec) == {"mine.point-btd3+td3": ["btd3", "td3"]}
+    assert table1.cell_folder(t, spec, "btd3") == t / "mine.point-btd3+td3" / "btd3"
+    with pytest.raises(ValueError, match=r"^'a:f' given twice$"):
+        envs.distinct_short_names(["a:f", "b:f", "a:f"])
+    clash = f"'{spec}' and 'mine:point' would share the results folder 'mine.point'"
+    both = ["--envs", f"{spec},mine:point", "--out", str(tmp_path / "x")]
+    with pytest.raises(SystemExit) as e:
+        beta_step.main(both)
+    assert e.value.code == 2
+    assert table1.main([*both, "--algos", "btd3"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and all(f"error: --envs: {clash}" in x for x in err), err
+    assert not (tmp_path / "x").exists()
