@@ -5,8 +5,8 @@
     python experiments/table1.py --aggregate-only      # just rebuild the table
 
 Each (env, algo) is one `python -m jbtd3.run` (all seeds vmapped in one program)
-writing to <out>/<env>-<algo> (<env> an own env's envs.short_name), except the algorithms of --together (one code
-path, e.g. btd3,td3): per env they are ONE program, `jbtd3.run algo=btd3,td3`,
+writing to <out>/<env>-<algo> (<env> an own env's envs.short_name), except the
+algorithms of --together (one code path, e.g. btd3,td3): per env they are ONE program, `jbtd3.run algo=btd3,td3`,
 writing <out>/<env>-btd3+td3/<algo> (the same numbers as separate runs). The
 default, auto, is btd3,td3 on a GPU or TPU, where the second algorithm rides in
 the first one's small kernels, and "" (every cell alone) on a CPU, where the
