@@ -6,27 +6,25 @@
 
 Each (env, algo) is one `python -m jbtd3.run` (all seeds vmapped in one program)
 writing to <out>/<env>-<algo> (<env> an own env's envs.short_name), except the
-algorithms of --together (one code path, e.g. btd3,td3): per env they are ONE program, `jbtd3.run algo=btd3,td3`,
-writing <out>/<env>-btd3+td3/<algo> (the same numbers as separate runs). The
-default, auto, is btd3,td3 on a GPU or TPU, where the second algorithm rides in
-the first one's small kernels, and "" (every cell alone) on a CPU, where the
-group was measured slower than two runs (NOTES.md 9). A finished folder is
-skipped, a stopped one is resumed; one started with other learning keys than
-those asked for now (config.learning_differences) is refused in one line before
-any cell runs, and no table is written (never a table of other settings than
-those asked for). --aggregate-only rebuilds the table from whatever is there.
-The table (table1.md, table1.json) reports per cell the paper's statistic
-(mean +- std over seeds of each seed's max evaluation), the TD3 paper's (max
-over time of the seed-mean curve) and the final evaluation; the
-best mean per env is bold. Beside them (Agarwal et al. 2021, jbtd3.stats): the
-interquartile mean of the max and of the final returns with 95% bootstrap
-intervals per cell, and P(BTD3 > baseline) per env and over all envs (seeds
-resampled within each env), of the final and of the max returns. From the same
-run folders: fig3.png (learning curves, mean over seeds with half-std shading,
-uniform filter of 15 (narrower for runs of fewer than 120 evaluations: a eighth
-of their length), every algorithm, a panel per env) and fig2.png (BTD3's beta,
-mean over seeds, per env).
-"""
+algorithms of --together (one code path, e.g. btd3,td3): per env they are ONE
+program, `jbtd3.run algo=btd3,td3`, writing <out>/<env>-btd3+td3/<algo> (the same
+numbers as separate runs). The default, auto, is btd3,td3 on a GPU or TPU, where the
+second algorithm rides in the first one's small kernels, and "" (every cell alone)
+on a CPU, where the group was measured slower than two runs (NOTES.md 9). A finished
+folder is skipped, a stopped one is resumed; one started with other learning keys
+than those asked for now (config.learning_differences) is refused in one line before
+any cell runs, and no table is written (never a table of other settings than those
+asked for). --aggregate-only rebuilds the table from whatever is there. The table
+(table1.md, table1.json) reports per cell the paper's statistic (mean +- std over
+seeds of each seed's max evaluation), the TD3 paper's (max over time of the
+seed-mean curve) and the final evaluation; the best mean per env is bold. Beside
+them (Agarwal et al. 2021, jbtd3.stats): the interquartile mean of the max and of
+the final returns with 95% bootstrap intervals per cell, and P(BTD3 > baseline) per
+env and over all envs (seeds resampled within each env), of the final and of the max
+returns. From the same run folders: fig3.png (learning curves, mean over seeds with
+half-std shading, uniform filter of 15 (narrower for runs of fewer than 120
+evaluations: a eighth of their length), every algorithm, a panel per env) and
+fig2.png (BTD3's beta, mean over seeds, per env). """
 
 from __future__ import annotations
 
