@@ -80,6 +80,8 @@ class Env(NamedTuple):
     # The state carries a PRNG key that step splits (gymnax): restarts from a reset
     # pool would replay one random stream, so reset_pool is refused.
     keyed: bool = False
+    # The Brax env adapted (from_brax): jbtd3.render draws its System (MuJoCo model)
+    brax: Any = None
 
 
 def make_env(name: str, physics: str = "fast") -> Env:
@@ -207,7 +209,7 @@ def from_brax(env, name: str) -> Env:
     solver = ((("iterations", int(opt.iterations)), ("ls_iterations", int(opt.ls_iterations)))
               if hasattr(opt, "iterations") and hasattr(opt, "ls_iterations") else None)
     return Env(name, obs_size, int(env.action_size), reset, step, sim_state, restore,
-               solver=solver)
+               solver=solver, brax=env)
 
 
 def _brax_obs(env, pipeline_state):
@@ -455,6 +457,12 @@ def spec_parts(spec: str) -> tuple[str, str, bool]:
     """`where:attr` -> (where, attr, whether where is a .py file rather than a module)."""
     where, _, attr = spec.rpartition(":")
     return where, attr, where.endswith(".py")
+
+
+def where_to_run_hint(spec: str, verb: str) -> str:
+    """How a run's own env is found again by a later command (resume, render)."""
+    module = "" if spec_parts(spec)[2] else ", or put its module on PYTHONPATH"
+    return f"{verb} from the folder the run started in{module}"
 
 
 def short_name(name: str) -> str:

@@ -2,7 +2,8 @@
 drawn by MuJoCo's renderer and as Brax's interactive HTML viewer.
 
 The actor of one seed is read from the run folder's orbax checkpoint (only its
-leaves), the env is built as training builds it, and one deterministic episode is
+leaves), the env is built as training builds it (a built-in Brax env or your own,
+whose Env.brax holds the System drawn), and one deterministic episode is
 rolled out in one jitted `lax.scan` (cut at the first `done`, at most
 `episode_length` or `--steps` steps). Written to `<run>/render/` (or `--out`):
 
@@ -108,7 +109,8 @@ def check_gl(gl: str) -> None:
 # ------------------------------------------------------------------ run folder
 def read_config(folder: Path):
     """The run's Config; RenderError unless `folder` is a run folder with a
-    checkpoint of a MuJoCo (Brax) env."""
+    checkpoint of a MuJoCo (Brax) env: a built-in one, or your own Brax env
+    (env=module:factory, imported again here)."""
     from jbtd3 import config, envs, logio
 
     try:
@@ -119,14 +121,22 @@ def read_config(folder: Path):
     if hint:
         raise RenderError(hint)
     env = rec.get("env") if isinstance(rec, dict) else None
-    if isinstance(env, str) and env not in config.BRAX_ENVS:  # (before building the env)
-        what = ("is your own env: render draws" if envs.is_custom(env) else
-                "has no MuJoCo model to render;")
-        raise RenderError(f"env={env!r} {what} only {', '.join(config.BRAX_ENVS)}")
+    own = isinstance(env, str) and envs.is_custom(env)
+    if isinstance(env, str) and not own and env not in config.BRAX_ENVS:  # (before building)
+        raise RenderError(f"env={env!r} has no MuJoCo model to render; only "
+                          f"{', '.join(config.BRAX_ENVS)} or your own Brax env")
     try:
         cfg = config.from_record(rec)
+    except config.ConfigError as e:
+        if own and str(e).startswith(f"env={env!r}"):
+            raise RenderError(f"the run's own env does not build here: {e} "
+                              f"({envs.where_to_run_hint(env, 'render')})") from None
+        raise RenderError(f"{folder / logio.CONFIG}: unreadable config ({e})") from None
     except (ValueError, KeyError, TypeError) as e:
         raise RenderError(f"{folder / logio.CONFIG}: unreadable config ({e})") from None
+    if own and getattr(envs.make_env(cfg.env).brax, "sys", None) is None:  # (built once)
+        raise RenderError(f"env={env!r} is your own env but not a Brax env: render draws "
+                          "MuJoCo models (Brax envs) only")
     if not logio.has_checkpoint(logio.checkpoint_home(folder)[0]):
         raise RenderError(f"{str(folder)!r}: no checkpoint (checkpoint/state) to render")
     return cfg
@@ -236,12 +246,10 @@ def rollout(env, actor, key, length: int) -> Rollout:
     return Rollout(q[: t + 1], qd[: t + 1], xpos[: t + 1], xrot[: t + 1], reward[:t])
 
 
-def brax_scene(name: str):
-    """(Brax System, env dt) of a Brax env: the MuJoCo model and geoms to draw."""
-    from jbtd3 import envs
-
-    env = envs.raw_brax_env(name)
-    return env.sys, float(env.dt)
+def brax_scene(env):
+    """(Brax System, env dt) of a jbtd3 Env adapted from a Brax env (Env.brax):
+    the MuJoCo model and geoms to draw."""
+    return env.brax.sys, float(env.brax.dt)
 
 
 # ------------------------------------------------------------------ video
@@ -511,7 +519,7 @@ def render(args) -> int:
           f"{length} steps", flush=True)
     roll = rollout(env, actor, jax.random.PRNGKey(args.reset_seed), length)
     ret = float(roll.reward.sum())
-    sys_, dt = brax_scene(cfg.env)
+    sys_, dt = brax_scene(env)
     out.mkdir(parents=True, exist_ok=True)
     written = []
     if video:

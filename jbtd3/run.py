@@ -234,11 +234,9 @@ def load_config(argv):
     except config.ConfigError as e:
         env = rec.get("env")
         if isinstance(env, str) and envs.is_custom(env) and str(e).startswith(f"env={env!r}"):
-            hint = "" if envs.spec_parts(env)[2] else (
-                ", or put its module on PYTHONPATH")
             raise config.ConfigError(
-                f"resume={str(folder)!r}: the run's own env does not build here: {e} (run "
-                f"from the folder the run started in{hint})") from None
+                f"resume={str(folder)!r}: the run's own env does not build here: {e} "
+                f"({envs.where_to_run_hint(env, 'run')})") from None
         raise config.ConfigError(f"resume={str(folder)!r}: its config.json is damaged: "
                                  f"{e}") from None
     old = config.program_config(olds)

@@ -320,8 +320,14 @@ def test_cli_run_resume_and_errors(user_module, tmp_path):
         "run started in, or put its module on PYTHONPATH)"]
     r = cli(user_module / "runs" / "moved", module="jbtd3.render", cwd=elsewhere)
     assert r.returncode == 2 and r.stderr.strip().splitlines() == [
-        "jbtd3.render: error: env='user_envs_moved:line' is your own env: render draws only "
-        + ", ".join(envs.BRAX_ENVS)]
+        "jbtd3.render: error: the run's own env does not build here: env='user_envs_moved:line"
+        "': importing user_envs_moved failed (ModuleNotFoundError: No module named "
+        "'user_envs_moved') (render from the folder the run started in, or put its module "
+        "on PYTHONPATH)"]
+    r = cli(user_module / "runs" / "moved", module="jbtd3.render", cwd=user_module)
+    assert r.returncode == 2 and r.stderr.strip().splitlines() == [
+        "jbtd3.render: error: env='user_envs_moved:line' is your own env but not a Brax env: "
+        "render draws MuJoCo models (Brax envs) only"]
     r = cli(f"env={user_module / 'user_envs.py'}:raises", *args, cwd=tmp_path)
     assert r.returncode == 2 and r.stderr.strip().splitlines() == [
         f"jbtd3: error: env='{user_module / 'user_envs.py'}:raises': RuntimeError: "

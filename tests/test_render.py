@@ -174,7 +174,7 @@ def test_rollout_and_video(hopper_run, hopper_env, tmp_path):
     t = roll.steps
     assert 0 < t <= EPISODE and roll.qpos.shape == (t + 1, 6) and roll.xpos.shape == (t + 1, 4, 3)
     assert np.all(np.isfinite(roll.qpos)) and np.abs(np.diff(roll.qpos[:, 0])).sum() > 0
-    sys_, dt = render.brax_scene(cfg.env)
+    sys_, dt = render.brax_scene(env)
     stride = render.frame_stride(dt, 30)
     frames = render.render_frames(sys_.mj_model, roll.qpos[::stride], roll.qvel[::stride],
                                   160, 120)
@@ -215,7 +215,7 @@ def test_cli_writes_video_and_page(hopper_run, hopper_env, rendered, capsys, mon
     env = hopper_env
     roll = render.rollout(env, jax.tree_util.tree_map(lambda x: x[1], actors),
                           jax.random.PRNGKey(0), EPISODE)  # seed 1 is the best
-    stride = render.frame_stride(render.brax_scene(cfg.env)[1], 30)
+    stride = render.frame_stride(render.brax_scene(env)[1], 30)
     with Image.open(rendered / "seed1.gif") as gif:
         assert gif.n_frames == math.ceil((roll.steps + 1) / stride) and gif.size == (320, 240)
         gif.seek(gif.n_frames // 2)
@@ -316,3 +316,26 @@ def test_load_actor_of_a_group_runs_algorithm(hopper_env, tmp_path):
     for a, b in zip(jax.tree_util.tree_leaves(got),
                     jax.tree_util.tree_leaves(jax.tree_util.tree_map(lambda x: x[3], actors))):
         np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.slow
+def test_cli_renders_your_own_brax_env(hopper_run, tmp_path, capsys):
+    """A run of env=path/to/file.py:factory on a Brax env renders as a built-in one
+    (its System from Env.brax); the page names the spec."""
+    folder, cfg, _ = hopper_run
+    (tmp_path / "mine.py").write_text("from jbtd3 import envs\n\ndef hopper():\n"
+                                      "    return envs.raw_brax_env('hopper')\n")
+    spec = f"{tmp_path / 'mine.py'}:hopper"
+    run = tmp_path / "run"
+    shutil.copytree(folder, run, ignore=shutil.ignore_patterns("render"))
+    rec = json.loads((run / logio.CONFIG).read_text())
+    (run / logio.CONFIG).write_text(json.dumps({**rec, "env": spec}))
+    only = ["--only", "html"] if gl_error() else []
+    assert render.main([str(run), "--seed-index", "1", "--format", "gif", "--width", "160",
+                        "--height", "120", *only]) == 0
+    page = (run / "render" / "seed1.html").read_text()
+    assert f"btd3 on {spec}, seed 1: return" in page
+    if not only:
+        with Image.open(run / "render" / "seed1.gif") as gif:
+            assert gif.n_frames > 1 and gif.size == (160, 120)
+    assert "episode return" in capsys.readouterr().out
