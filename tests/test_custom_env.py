@@ -312,19 +312,18 @@ def test_cli_run_resume_and_errors(user_module, tmp_path):
     (user_module / "user_envs_moved.py").write_text(MODULE)
     r = cli("env=user_envs_moved:line", *args, "out=runs/moved", cwd=user_module)
     assert r.returncode == 0, r.stderr
-    r = cli(f"resume={user_module / 'runs' / 'moved'}", "total_steps=800", cwd=elsewhere)
+    moved = user_module / "runs" / "moved"
+    missing = ("the run's own env does not build here: env='user_envs_moved:line': importing "
+               "user_envs_moved failed (ModuleNotFoundError: No module named "
+               "'user_envs_moved') ({} from the folder the run started in, or put its module "
+               "on PYTHONPATH)")
+    r = cli(f"resume={moved}", "total_steps=800", cwd=elsewhere)
     assert r.returncode == 2 and r.stderr.strip().splitlines() == [
-        f"jbtd3: error: resume='{user_module / 'runs' / 'moved'}': the run's own env does not "
-        "build here: env='user_envs_moved:line': importing user_envs_moved failed "
-        "(ModuleNotFoundError: No module named 'user_envs_moved') (run from the folder the "
-        "run started in, or put its module on PYTHONPATH)"]
-    r = cli(user_module / "runs" / "moved", module="jbtd3.render", cwd=elsewhere)
+        f"jbtd3: error: resume='{moved}': " + missing.format("run")]
+    r = cli(moved, module="jbtd3.render", cwd=elsewhere)
     assert r.returncode == 2 and r.stderr.strip().splitlines() == [
-        "jbtd3.render: error: the run's own env does not build here: env='user_envs_moved:line"
-        "': importing user_envs_moved failed (ModuleNotFoundError: No module named "
-        "'user_envs_moved') (render from the folder the run started in, or put its module "
-        "on PYTHONPATH)"]
-    r = cli(user_module / "runs" / "moved", module="jbtd3.render", cwd=user_module)
+        "jbtd3.render: error: " + missing.format("render")]
+    r = cli(moved, module="jbtd3.render", cwd=user_module)
     assert r.returncode == 2 and r.stderr.strip().splitlines() == [
         "jbtd3.render: error: env='user_envs_moved:line' is your own env but not a Brax env: "
         "render draws MuJoCo models (Brax envs) only"]
