@@ -43,8 +43,11 @@ ALGOS = ["btd3", "td3", "ddpg", "sac"]
 def groups(out: Path, env: str) -> dict[str, list[str]]:
     """The group folders of env under out: {folder name: its algorithms}."""
     short = envs_lib.short_name(env)
-    return {g.name: g.name[len(short) + 1:].split("+")
-            for g in sorted(out.glob(f"{glob.escape(short)}-*+*")) if g.is_dir()}
+    found = {g.name: g.name[len(short) + 1:].split("+")
+             for g in sorted(out.glob(f"{glob.escape(short)}-*+*")) if g.is_dir()}
+    # only names of algorithms after the dash: point-2d.line-btd3+td3 is the own env
+    # point-2d.py:line's group, not point's
+    return {g: a for g, a in found.items() if all(x in config.ALGOS for x in a)}
 
 
 def cell_folder(out: Path, env: str, algo: str) -> Path:
@@ -268,9 +271,11 @@ def plan(out: Path, env: str, algos: list[str], together: list[str]) -> list[tup
     return cells + [(f"{short}-{a}", a) for a in algos if a not in done and a not in group]
 
 
-def check(envs, algos, together: str, extra: list[str]) -> None:
+def check(envs, algos, together: str, extra: list[str], cells: bool = True) -> None:
     """ConfigError (one line) for an env, algorithm, --together name or jbtd3.run
-    key that a cell would refuse, before any cell runs."""
+    key that a cell would refuse, before any cell runs; without `cells`
+    (--aggregate-only) only the names (nothing is built: an own env is not
+    imported to read its summaries)."""
     twice = sorted({n for n in algos if algos.count(n) > 1})
     if twice:
         raise config.ConfigError(f"--algos: {twice[0]!r} given twice")
@@ -278,6 +283,11 @@ def check(envs, algos, together: str, extra: list[str]) -> None:
         envs_lib.distinct_short_names(envs)
     except ValueError as e:
         raise config.ConfigError(f"--envs: {e}") from None
+    if not cells:
+        for env in envs:
+            for algo in algos:
+                config.check_names(env, algo)
+        return
     unknown = [a for a in together.split(",") if a and a not in config.ALGOS]
     if together != "auto" and unknown:
         raise config.ConfigError(f"--together {together!r}: unknown algorithm "
@@ -310,7 +320,7 @@ def main(argv=None) -> int:
     args, extra = p.parse_known_args(argv)
     envs, algos, out = args.envs.split(","), args.algos.split(","), Path(args.out)
     try:
-        check(envs, algos, args.together, extra)
+        check(envs, algos, args.together, extra, cells=not args.aggregate_only)
     except config.ConfigError as e:
         print(f"table1.py: error: {e}", file=sys.stderr)
         return 2

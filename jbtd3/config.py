@@ -517,12 +517,18 @@ def _typed(key: str, value):
     raise ConfigError(f"{key}={value!r}: expected {tname}")
 
 
-def _known(env, algo) -> None:
+def check_names(env, algo) -> None:
+    """ConfigError unless env is a built-in env or an own env's spec (not built
+    here) and algo a known algorithm."""
     if not envs_lib.is_custom(env) and env not in ENVS:
         raise ConfigError(f"env={env!r}: unknown; allowed: {', '.join(ENVS)}, or your own "
                           "env as module:factory")
     if algo not in ALGOS:
         raise ConfigError(f"algo={algo!r}: unknown; allowed: {', '.join(ALGOS)}")
+
+
+def _known(env, algo) -> None:
+    check_names(env, algo)
     discrete = _traits(env).discrete
     if discrete != (algo in DISCRETE_ALGOS):
         kind, allowed = (("discrete", DISCRETE_ALGOS) if discrete

@@ -54,6 +54,10 @@ def parse(argv, description: str, default_out: str, **extra):
             envs.distinct_short_names(names)
         except ValueError as e:
             fail(f"--envs: {e}")
+        taken = [e for e in names if envs.short_name(e).endswith((".md", ".png"))]
+        if taken:  # (summary.py:md would be a folder where summary.md goes)
+            fail(f"--envs: {taken[0]!r}: its results folder {envs.short_name(taken[0])!r} "
+                 "could take the name of a file the script writes; rename the factory")
         cfgs = {e: config.resolve({**over, "env": e, **family(e), **extra_overrides(args)})
                 for e in names}
     except (config.ConfigError, ValueError) as e:

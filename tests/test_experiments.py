@@ -466,6 +466,12 @@ def test_figure_scripts_and_table1_take_your_own_env(tmp_path, capsys):
     (t / "mine.point-btd3+td3" / "btd3").mkdir(parents=True)
     assert table1.groups(t, spec) == {"mine.point-btd3+td3": ["btd3", "td3"]}
     assert table1.cell_folder(t, spec, "btd3") == t / "mine.point-btd3+td3" / "btd3"
+    # an own env named like a built-in one and a dash: its group is not the built-in's
+    (t / "point-2d.line-btd3+td3" / "td3").mkdir(parents=True)
+    (t / "point-btd3+td3" / "btd3").mkdir(parents=True)
+    assert table1.groups(t, "point") == {"point-btd3+td3": ["btd3", "td3"]}
+    assert table1.groups(t, "point-2d.py:line") == {"point-2d.line-btd3+td3": ["btd3", "td3"]}
+    assert table1.cell_folder(t, "point", "td3") == t / "point-td3"
     with pytest.raises(ValueError, match=r"^'a:f' given twice$"):
         envs.distinct_short_names(["a:f", "b:f", "a:f"])
     clash = f"'{spec}' and 'mine:point' would share the results folder 'mine.point'"
@@ -476,4 +482,17 @@ def test_figure_scripts_and_table1_take_your_own_env(tmp_path, capsys):
     assert table1.main([*both, "--algos", "btd3"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 2 and all(f"error: --envs: {clash}" in x for x in err), err
+    with pytest.raises(SystemExit):  # a folder where the script's summary.md goes
+        beta_step.main(["--envs", "summary.py:md", "--out", str(tmp_path / "x")])
+    assert capsys.readouterr().err.strip().endswith(
+        "--envs: 'summary.py:md': its results folder 'summary.md' could take the name of a "
+        "file the script writes; rename the factory")
+    assert not (tmp_path / "x").exists()
+    # --aggregate-only reads the folders: the own env is not imported (no such file here)
+    assert table1.main(["--envs", "elsewhere/mine.py:point", "--algos", "btd3",
+                        "--aggregate-only", "--out", str(t)]) == 0
+    assert "| elsewhere/mine.py:point | no evaluation yet |" in (t / "table1.md").read_text()
+    assert table1.main(["--envs", "mine:point", "--algos", "btd4", "--aggregate-only",
+                        "--out", str(t)]) == 2
+    assert "algo='btd4': unknown" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
