@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jbtd3 import config, grid, plot, stats
+from jbtd3 import config, envs, grid, plot, stats
 
 SETTINGS = [("beta=0 (TD3 target)", 0.0, 0.0), ("beta=0.25", 0.25, 0.0), ("beta=0.5", 0.5, 0.0),
             ("beta=0.75", 0.75, 0.0), ("beta=1", 1.0, 0.0), ("learned", 0.5, 0.05)]
@@ -71,7 +71,7 @@ def draw(records: dict, path: Path) -> None:
             ax.plot(steps, mu, label=name, lw=2 if name == "learned" else 1.2)
             ax.fill_between(steps, mu - sd / 2, mu + sd / 2, alpha=0.15)
         ax.set(xlabel="env steps", ylabel="eval return",
-               title=f"{env} ({rec['seeds']} seeds, mean +- std/2)")
+               title=f"{envs.short_name(env)} ({rec['seeds']} seeds, mean +- std/2)")
         ax.grid(alpha=0.3)
     axes[0][0].legend(fontsize=8)
     fig.tight_layout()

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jbtd3 import grid, plot, stats
+from jbtd3 import envs, grid, plot, stats
 
 SETTINGS = [("literal step", 0.5, 0.05, "literal"), ("normalized step", 0.5, 0.05, "normalized")]
 
@@ -77,8 +77,8 @@ def draw(records: dict, path: Path) -> None:
             axes[1][j].plot(steps, r.mean(0), label=name)
             axes[1][j].fill_between(steps, r.mean(0) - r.std(0) / 2, r.mean(0) + r.std(0) / 2,
                                     alpha=0.2)
-        axes[0][j].set(title=f"{env}: beta", ylim=(-0.02, 1.02))
-        axes[1][j].set(title=f"{env}: eval return", xlabel="env steps")
+        axes[0][j].set(title=f"{envs.short_name(env)}: beta", ylim=(-0.02, 1.02))
+        axes[1][j].set(title=f"{envs.short_name(env)}: eval return", xlabel="env steps")
         for ax in axes[:, j]:
             ax.grid(alpha=0.3)
     axes[0][0].legend()

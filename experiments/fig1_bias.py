@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jbtd3 import config, grid, plot
+from jbtd3 import config, envs, grid, plot
 
 SETTINGS = [("DDPG-style (beta=1)", 1.0, 0.0), ("TD3 (beta=0)", 0.0, 0.0),
             ("BTD3 (learned beta)", 0.5, 0.05)]
@@ -112,7 +112,7 @@ def draw(records: dict, path: Path) -> None:
             low.plot(steps, (np.array(s["q_min"]) - true).mean(0), ls="--",
                      color=line.get_color(), label=f"{name}: min of critics")
         low.axhline(0.0, color="k", lw=0.8)
-        top.set(ylabel="value", title=f"{env}: critic estimate vs true return")
+        top.set(ylabel="value", title=f"{envs.short_name(env)}: critic estimate vs true return")
         low.set(xlabel="env steps", ylabel="estimate - true (mean +- std/2 over seeds)")
         for ax in (top, low):
             ax.grid(alpha=0.3)

@@ -242,8 +242,10 @@ def figures(out: Path, envs, algos, width: int = 15) -> list[Path]:
                 b, bs = plot.seed_stats(beta)
                 ax2[0][j].plot(run["steps"], b, color="C0")
                 ax2[0][j].fill_between(run["steps"], b - bs / 2, b + bs / 2, alpha=0.2)
-        ax3[0][j].set(title=f"{env} (uniform filter {n})", xlabel="env steps", ylabel="eval return")
-        ax2[0][j].set(title=f"{env}: BTD3 beta", xlabel="env steps", ylim=(-0.02, 1.02))
+        name = envs_lib.short_name(env)  # (a file's env: not its whole path)
+        ax3[0][j].set(title=f"{name} (uniform filter {n})", xlabel="env steps",
+                      ylabel="eval return")
+        ax2[0][j].set(title=f"{name}: BTD3 beta", xlabel="env steps", ylim=(-0.02, 1.02))
         ax3[0][j].grid(alpha=0.3)
         ax2[0][j].grid(alpha=0.3)
     ax3[0][0].legend(fontsize=8)
