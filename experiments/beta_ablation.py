@@ -7,9 +7,10 @@ compiled program of (6 settings x seeds) members (jbtd3/grid.py).
 On a discrete env (cartpole, acrobot, *_minatar) the members run bdqn's code
 path, beta=0 being clipped double DQN.
 
-Writes per env <out>/<env>/results.json (eval and beta curves per setting and
-seed, Table 1 statistics, compile and wall time, card), and <out>/fig4.png (one
-panel per env) with <out>/summary.md, both rebuilt after each env finishes.
+Writes per env <out>/<env>/results.json (<env>: your own env's short name, e.g.
+my_env.line; eval and beta curves per setting and seed, Table 1 statistics, compile
+and wall time, card), and <out>/fig4.png (one panel per env) with <out>/summary.md,
+both rebuilt after each env finishes.
 """
 
 from __future__ import annotations

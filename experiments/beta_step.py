@@ -5,9 +5,10 @@ beta off the bounds, and which learns better.
     python experiments/beta_step.py --envs hopper,walker2d seeds=10 num_envs=16 \
         --out experiments/results/beta_step
 
-Writes <out>/<env>/results.json, <out>/summary.md and <out>/beta_step.png (beta
-and eval return over training, one column per env), rebuilt after each env.
-"Time at a bound" counts chunk ends from each seed's first beta update on.
+Writes <out>/<env>/results.json (<env>: your own env's short name, e.g.
+my_env.line), <out>/summary.md and <out>/beta_step.png (beta and eval return over
+training, one column per env), rebuilt after each env. "Time at a bound" counts
+chunk ends from each seed's first beta update on.
 """
 
 from __future__ import annotations

@@ -8,13 +8,14 @@ pair's stored simulator state (jbtd3/bias.py).
     python experiments/fig1_bias.py --envs hopper,walker2d,halfcheetah seeds=5 \
         num_envs=16 --out experiments/results/fig1
 
-Writes <out>/<env>/results.json, <out>/summary.md and <out>/fig1.png, rebuilt
-after each env. A probe also runs after the last training chunk, so the last
-column of the summary is the end of training. algo is BTD3's code path (the
-settings give beta); SAC's soft Q would not compare with these returns. On a
-discrete env (cartpole, acrobot, *_minatar) it is bdqn's: beta=1, 0 and learned,
-and two more programs run the one-net baselines dqn (max target) and ddqn (online
-argmax), the over-estimating end the question "does bdqn sit between?" needs.
+Writes <out>/<env>/results.json (<env>: your own env's short name, e.g.
+my_env.line), <out>/summary.md and <out>/fig1.png, rebuilt after each env. A probe
+also runs after the last training chunk, so the last column of the summary is the
+end of training. algo is BTD3's code path (the settings give beta); SAC's soft Q
+would not compare with these returns. On a discrete env (cartpole, acrobot,
+*_minatar) it is bdqn's: beta=1, 0 and learned, and two more programs run the
+one-net baselines dqn (max target) and ddqn (online argmax), the over-estimating end
+the question "does bdqn sit between?" needs.
 """
 
 from __future__ import annotations
