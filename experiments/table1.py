@@ -24,7 +24,8 @@ env and over all envs (seeds resampled within each env), of the final and of the
 returns. From the same run folders: fig3.png (learning curves, mean over seeds with
 half-std shading, uniform filter of 15 (narrower for runs of fewer than 120
 evaluations: a eighth of their length), every algorithm, a panel per env) and
-fig2.png (BTD3's beta, mean over seeds, per env). """
+fig2.png (BTD3's beta, mean over seeds, per env).
+"""
 
 from __future__ import annotations
 

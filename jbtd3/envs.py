@@ -459,10 +459,15 @@ def spec_parts(spec: str) -> tuple[str, str, bool]:
     return where, attr, where.endswith(".py")
 
 
-def where_to_run_hint(spec: str, verb: str) -> str:
-    """How a run's own env is found again by a later command (resume, render)."""
+def not_built_here(spec, error: Exception, verb: str) -> str:
+    """'' unless `error` (resolving a run's config.json for a later command: resume,
+    render) is the run's own env `spec` failing to build here; then the line that
+    says so and where to `verb` from."""
+    if not (isinstance(spec, str) and is_custom(spec) and str(error).startswith(f"env={spec!r}")):
+        return ""
     module = "" if spec_parts(spec)[2] else ", or put its module on PYTHONPATH"
-    return f"{verb} from the folder the run started in{module}"
+    return (f"the run's own env does not build here: {error} ({verb} from the folder the "
+            f"run started in{module})")
 
 
 def short_name(name: str) -> str:

@@ -127,13 +127,9 @@ def read_config(folder: Path):
                           f"{', '.join(config.BRAX_ENVS)} or your own Brax env")
     try:
         cfg = config.from_record(rec)
-    except config.ConfigError as e:
-        if own and str(e).startswith(f"env={env!r}"):
-            raise RenderError(f"the run's own env does not build here: {e} "
-                              f"({envs.where_to_run_hint(env, 'render')})") from None
-        raise RenderError(f"{folder / logio.CONFIG}: unreadable config ({e})") from None
-    except (ValueError, KeyError, TypeError) as e:
-        raise RenderError(f"{folder / logio.CONFIG}: unreadable config ({e})") from None
+    except (ValueError, KeyError, TypeError) as e:  # (ConfigError is a ValueError)
+        raise RenderError(envs.not_built_here(env, e, "render")
+                          or f"{folder / logio.CONFIG}: unreadable config ({e})") from None
     if own and getattr(envs.make_env(cfg.env).brax, "sys", None) is None:  # (built once)
         raise RenderError(f"env={env!r} is your own env but not a Brax env: render draws "
                           "MuJoCo models (Brax envs) only")

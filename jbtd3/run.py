@@ -232,11 +232,9 @@ def load_config(argv):
     try:
         olds = [config.from_record(r) for r in recs]
     except config.ConfigError as e:
-        env = rec.get("env")
-        if isinstance(env, str) and envs.is_custom(env) and str(e).startswith(f"env={env!r}"):
-            raise config.ConfigError(
-                f"resume={str(folder)!r}: the run's own env does not build here: {e} "
-                f"({envs.where_to_run_hint(env, 'run')})") from None
+        elsewhere = envs.not_built_here(rec.get("env"), e, "run")
+        if elsewhere:
+            raise config.ConfigError(f"resume={str(folder)!r}: {elsewhere}") from None
         raise config.ConfigError(f"resume={str(folder)!r}: its config.json is damaged: "
                                  f"{e}") from None
     old = config.program_config(olds)
