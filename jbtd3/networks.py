@@ -101,6 +101,9 @@ def critic_apply(params: Params, obs: jax.Array, action: jax.Array) -> jax.Array
     `QEnsemble`, Q_k(s, argmax(action)) (the action as a score vector)."""
     if isinstance(params, QEnsemble):
         q = q_values(params, obs)  # [K, B, A]
+        if action.shape != q.shape[1:]:  # an index vector [B] would argmax over B
+            raise ValueError(f"a Q ensemble reads actions as scores of shape {q.shape[1:]} "
+                             f"(one-hot or noise), got {action.shape}")
         idx = jnp.argmax(action, axis=-1)
         return jnp.take_along_axis(q, jnp.broadcast_to(idx[None, ..., None],
                                                        q.shape[:-1] + (1,)), axis=-1)[..., 0]

@@ -400,8 +400,11 @@ def dqn_init(key, obs_size: int, n_actions: int, cfg, grid=None) -> DQNAgent:
 
 def dqn_explore(agent: DQNAgent, obs, key, noise_std=None):
     """Epsilon-greedy one-hot actions [E, A]; epsilon decays linearly with the
-    env step, which is step0 + updates * train_frequency (one gradient step per
-    train_frequency env steps; exact at each round of gradient steps)."""
+    env step, read as step0 + updates * train_frequency (one gradient step per
+    train_frequency env steps). A round of gradient steps runs every
+    train_frequency-th iteration, so between rounds this leads the true env step by
+    at most (train_frequency - 1) iterations' transitions (CleanRL's protocol: 9
+    steps of a 250k-step decay); it is exact on each round's own iteration."""
     h = agent.hyper
     eps = dqn.epsilon(h.step0 + agent.updates * h.train_frequency, h.eps_start, h.eps_end,
                       h.eps_decay)

@@ -76,8 +76,9 @@ def test_bdqn_target_mixes_own_and_min(beta):
     r, d, on, tg = hand_batch(k=2)
     got = target(r, d, on, tg, beta, True)
     np.testing.assert_allclose(got, oracle(r, d, on, tg, beta, "bdqn"), rtol=1e-5)
-    if beta == 0.0:
-        np.testing.assert_allclose(got, target(r, d, on, tg, 0.0, True))
+    if beta == 0.0:  # cdqn: every net regresses on the min
+        np.testing.assert_allclose(got, oracle(r, d, on, tg, 0.0, "cdqn"), rtol=1e-5)
+        np.testing.assert_allclose(got[0], got[1])
     if beta == 1.0:  # each net its own target value at the shared a*
         a_star = on.mean(0).argmax(-1)
         for k in range(2):

@@ -3,6 +3,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from jbtd3 import networks
 
@@ -43,3 +44,17 @@ def test_gaussian_log_std_squashed_into_minus_5_and_2():
         params = networks.GaussianActor([*actor.layers[:-1], {"w": w, "b": b}])
         _, log_std = networks.gaussian_apply(params, obs)
         np.testing.assert_allclose(log_std, want, atol=1e-5)
+
+
+def test_q_ensemble_reads_each_rows_action_and_refuses_an_index_vector():
+    """critic_apply of a discrete Q ensemble picks Q_k(s_b, a_b) row by row (oracle:
+    indexing q_values); an action index vector [B] instead of scores [B, A] would
+    argmax over the batch, so it is refused."""
+    q = networks.q_init(jax.random.PRNGKey(0), 4, 3, (8,), 2)
+    obs = jax.random.normal(jax.random.PRNGKey(1), (6, 4))
+    idx = np.array([0, 2, 1, 1, 0, 2])
+    got = np.asarray(networks.critic_apply(q, obs, jax.nn.one_hot(idx, 3)))
+    all_q = np.asarray(networks.q_values(q, obs))
+    np.testing.assert_allclose(got, all_q[:, np.arange(6), idx], rtol=1e-6)
+    with pytest.raises(ValueError, match=r"\(6, 3\).*got \(6,\)"):
+        networks.critic_apply(q, obs, jnp.asarray(idx))

@@ -275,7 +275,7 @@ def test_critic_target_reads_terminal_not_done(algo):
         cfg = resolve({"env": "cartpole", "algo": "bdqn", "batch_size": 32})
         agent = init_agent(jax.random.PRNGKey(0), 4, 2, cfg)
         _, _, batch = setup()
-        batch = batch._replace(action=jnp.arange(32) % 2)
+        batch = batch._replace(action=jax.nn.one_hot(jnp.arange(32) % 2, 2))
     else:
         _, agent, batch = setup(algo)
     agent = with_distinct_targets(agent)
