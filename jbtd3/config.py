@@ -202,7 +202,8 @@ class Config:
     sums: JAX's BF16_BF16_F32; a CPU computes it in float32). The env's physics
     is left at JAX's setting either way."""
     out: str = ""
-    """Output folder (default runs/<env>-<algo>-<time>); never overwritten."""
+    """Output folder (default runs/<env>-<algo>-<time>, <time>-2 if a run of the same
+    second took it); never overwritten or shared with another run."""
     devices: str = "auto"
     """Devices to shard the seeds over: auto (all) or a count N; seeds are padded
     up to a multiple of N and the extra seeds' results dropped."""

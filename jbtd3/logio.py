@@ -57,6 +57,22 @@ def folder_taken(path: Path) -> bool:
     return path.exists() and (not path.is_dir() or any(path.iterdir()))
 
 
+def claim_folder(folder: Path) -> bool:
+    """Take the existing `folder` for a new run in one step that two runs started
+    at once cannot both pass: an exclusive create of its config.json (written in
+    full later). False if another run took it first or it holds anything else;
+    OSError if nothing can be made in it."""
+    mark = Path(folder) / "config.json"
+    try:
+        os.close(os.open(mark, os.O_CREAT | os.O_EXCL | os.O_WRONLY))
+    except FileExistsError:
+        return False
+    if any(p.name != mark.name for p in Path(folder).iterdir()):
+        mark.unlink()
+        return False
+    return True
+
+
 def first_line(e: BaseException) -> str:
     """An exception's message cut to its first line (for a one-line error)."""
     return (str(e).strip().splitlines() or [type(e).__name__])[0]

@@ -314,6 +314,7 @@ def start(argv: list[str], stop: Interrupts) -> int:
     label = ",".join(c.algo for c in cfgs)
     folder = resume.folder if resume else Path(cfg.out or time.strftime(
         f"runs/{envs.short_name(cfg.env)}-{label.replace(',', '+')}-%Y%m%d-%H%M%S"))
+    named = resume is None and not cfg.out  # a default name: -2, -3, ... if it is taken
     if resume is not None and not os.access(folder, os.W_OK | os.X_OK):
         return fail(f"resume={str(folder)!r}: the folder is not writable")
     if resume is not None:  # from disk, before the minutes of a compile
@@ -324,7 +325,7 @@ def start(argv: list[str], stop: Interrupts) -> int:
         if done:
             print(f"jbtd3: {folder} is already complete; nothing to resume")
             return 0
-    if resume is None and logio.folder_taken(folder):
+    if resume is None and not named and logio.folder_taken(folder):
         what = "is a file" if not folder.is_dir() else "already exists and is not empty"
         return fail(f"out={str(folder)!r} {what}; choose another out")
     if cfg.wandb and len(cfgs) > 1:
@@ -373,10 +374,9 @@ def start(argv: list[str], stop: Interrupts) -> int:
     existed = folder.exists()
     group = group_record(cfgs)
     if resume is None and main_process:
-        try:
-            folder.mkdir(parents=True, exist_ok=True)
-        except OSError as e:
-            return fail(f"out={str(folder)!r}: cannot make the folder ({e.strerror or e})")
+        folder, existed, error = take_new_folder(folder, named)
+        if error:
+            return fail(error)
         stop.on_leave = lambda: left_new_folder(folder, existed)
         try:
             with stop.writes():
@@ -446,6 +446,37 @@ def start(argv: list[str], stop: Interrupts) -> int:
     if sink is not None:  # a Ctrl-C stop (130) shows as such in W&B
         sink.finish(summary, exit_code=code or None)
     return code
+
+
+def take_new_folder(folder: Path, named: bool) -> tuple[Path, bool, str]:
+    """(folder, whether it existed, error line or ""): the folder of a new run,
+    made and claimed (logio.claim_folder) before anything is written in it. A
+    default name (`named`) that a run started in the same second took becomes
+    <name>-2, -3, ...; an out= that another run took since the up-front check is
+    refused."""
+    from jbtd3 import logio
+
+    base = folder
+    for n in range(2, 100):
+        existed = folder.exists()
+        if not (named and existed and not folder.is_dir()):
+            try:
+                folder.mkdir(parents=True, exist_ok=True)
+            except OSError as e:
+                return folder, existed, (f"out={str(folder)!r}: cannot make the folder "
+                                         f"({e.strerror or e})")
+            try:
+                if logio.claim_folder(folder):
+                    return folder, existed, ""
+            except OSError as e:
+                discard_new_folder(folder, existed)
+                return folder, existed, (f"out={str(folder)!r}: cannot write in it "
+                                         f"({e.strerror or e})")
+            if not named:
+                return folder, existed, (f"out={str(folder)!r} already exists and is not "
+                                         "empty; choose another out")
+        folder = base.with_name(f"{base.name}-{n}")
+    return folder, existed, f"{base}: it and {base.name}-2 to -99 are taken; give out="
 
 
 def left_new_folder(folder: Path, existed: bool) -> str:

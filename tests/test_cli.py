@@ -421,3 +421,32 @@ def test_progress_lines_show_beta_at_the_evaluated_step(tmp_path, capsys, monkey
         assert b == pytest.approx(beta[t], abs=5e-4), t
     # beta moved between evaluations, so the chunk's beta would differ
     assert any(abs(beta[t] - beta[t + 500]) > 1e-3 for t in beta if t + 500 in beta)
+
+
+def test_runs_of_one_second_get_folders_of_their_own(tmp_path, monkeypatch, capsys):
+    """Two runs started in the same second would share the default name: the later
+    one writes in <name>-2 (then -3, ...), and the first run's folder is untouched.
+    An out= that another run took after the up-front check is refused in one line."""
+    from test_nan import FAST
+
+    from jbtd3 import logio, run
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(run.time, "strftime", lambda fmt: fmt.replace("%Y%m%d-%H%M%S", "now"))
+    first = tmp_path / "runs" / "point-btd3-now"
+    first.mkdir(parents=True)
+    (first / "config.json").write_text("{}")  # an earlier run of this second
+    monkeypatch.setattr(run, "run_training", lambda *a: (0, {}))
+    assert run.main(FAST) == 0
+    assert "writing runs/point-btd3-now-2" in capsys.readouterr().out
+    assert (first / "config.json").read_text() == "{}"
+    assert (tmp_path / "runs" / "point-btd3-now-2" / "config.json").is_file()
+
+    taken = tmp_path / "taken"
+    real = logio.claim_folder
+    monkeypatch.setattr(logio, "claim_folder",  # another run claims it first
+                        lambda f: (f / "config.json").write_text("{}") and real(f))
+    assert run.main([*FAST, f"out={taken}"]) == 2
+    assert capsys.readouterr().err.strip().splitlines() == [
+        f"jbtd3: error: out={str(taken)!r} already exists and is not empty; choose another out"]
+    assert (taken / "config.json").read_text() == "{}"

@@ -261,3 +261,17 @@ def test_output_into_a_closed_pipe_ends_quietly_with_status_0():
     p.stdout.close()  # as head does after its line
     err = p.stderr.read().decode()
     assert p.wait(timeout=60) == 0 and "Error" not in err, err
+
+
+def test_claim_folder_lets_one_of_two_runs_take_a_folder(tmp_path):
+    """The first claim of an empty folder wins (its config.json made at once); a
+    second, or a folder holding anything else, is refused and left as it was."""
+    free = tmp_path / "free"
+    free.mkdir()
+    assert logio.claim_folder(free) and [p.name for p in free.iterdir()] == ["config.json"]
+    assert not logio.claim_folder(free)
+    used = tmp_path / "used"
+    used.mkdir()
+    (used / "mine.txt").write_text("x")
+    assert not logio.claim_folder(used)
+    assert [p.name for p in used.iterdir()] == ["mine.txt"]
