@@ -11,7 +11,9 @@ returns are not finite, and seeds of config.json with no rows in the metrics fil
 are left out, and the output says so. Percentile bootstrap
 with --reps resamples (default 10000) from --seed (default 0), each run's seeds
 resampled on their own. Bad input (a missing or non-run folder, runs of different
-envs, no evaluation) gets one line on stderr and exit status 2.
+envs or episode lengths, no evaluation) gets one line on stderr and exit status 2;
+runs of one env under other physics (physics=, or MJX solver settings of another
+version) are compared with a note.
 """
 
 from __future__ import annotations
@@ -51,7 +53,7 @@ def load(folder) -> dict:
                            "(metrics*.jsonl)")
     n = cfg.get("seeds")
     missing = sorted(set(range(n)) - set(ev.seeds.tolist())) if isinstance(n, int) else []
-    return {"folder": str(folder), "env": cfg["env"], "algo": cfg["algo"],
+    return {"folder": str(folder), "env": cfg["env"], "algo": cfg["algo"], "config": cfg,
             "curves": ev.metrics["eval_return"], "env_steps": int(ev.steps[-1]),
             "missing_seeds": missing}
 
@@ -79,6 +81,10 @@ def compare(a: dict, b: dict, reps: int = stats.REPS, seed: int = 0) -> dict:
     if a["env"] != b["env"]:
         raise CompareError(f"runs of different envs ({a['env']} and {b['env']}): "
                            "compare runs of one env")
+    task = logio.task_differences([a.get("config", {}), b.get("config", {})])
+    if "episode_length" in task:
+        raise CompareError(f"runs of different episode lengths ({task['episode_length']}): "
+                           "their returns sum over other horizons; compare runs of one task")
     ra, rb = run_record(a, reps, seed), run_record(b, reps, seed)
     poi = {k: stats.improvement_with_ci(ra[f"per_seed_{k}"], rb[f"per_seed_{k}"], reps, seed)
            for k in ("max", "final")}
@@ -93,6 +99,7 @@ def compare(a: dict, b: dict, reps: int = stats.REPS, seed: int = 0) -> dict:
         if r["seeds_used"] < r["seeds"]:
             notes.append(f"{name}: {r['seeds'] - r['seeds_used']} of {r['seeds']} seeds have "
                          "non-finite returns and are left out")
+    notes += [f"A and B differ in {k} ({v}): not quite one task" for k, v in task.items()]
     if ra["env_steps"] != rb["env_steps"]:
         notes.append(f"A reached {ra['env_steps']:,} env steps per seed, B {rb['env_steps']:,}: "
                      "unequal training")

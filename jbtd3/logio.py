@@ -144,6 +144,23 @@ def read_config(folder) -> dict:
     return _read_object(Path(folder) / CONFIG, "not a run folder")
 
 
+def task_differences(records: list[dict]) -> dict[str, str]:
+    """What makes runs (their config.json records) tasks of their own beyond the
+    env name, as {what: "a vs b"}: the episode length (returns sum over another
+    horizon) and the physics (physics= or the MJX solver settings recorded).
+    {} if they agree or a record lacks the field."""
+    out = {}
+    lengths = [str(r.get("episode_length")) for r in records]
+    if len(set(lengths)) > 1 and all("episode_length" in r for r in records):
+        out["episode_length"] = " vs ".join(lengths)
+    names = [str(r.get("physics")) for r in records]
+    solvers = {dumps(r.get("solver")) for r in records}
+    if len(solvers) > 1 and any(r.get("solver") for r in records):
+        out["physics"] = (" vs ".join(names) if len(set(names)) > 1 else
+                          f"{names[0]}, with the MJX solver settings of two versions")
+    return out
+
+
 def write_summary(folder: Path, summary: dict) -> None:
     write_json(Path(folder) / SUMMARY, summary)
 

@@ -7,11 +7,15 @@ are skipped), one line per run, and plot_data.json with the plotted arrays. Only
 that every seed has reached are used, so a partial run plots fine. --smooth N applies a moving
 average of width N to the return curves (mean and std), like the paper's Fig. 3;
 --band half-std shades mean +- std / 2, as that figure does (`--smooth 15 --band half-std`).
+A folder's figures and plot_data.json are replaced only where they are a previous plot's
+(its plot_data.json there) or with --force. Runs of different tasks (env, episode length,
+physics) are drawn with a note.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import warnings
 from pathlib import Path
@@ -21,7 +25,9 @@ from scipy.ndimage import uniform_filter1d
 
 from jbtd3 import logio
 
-USAGE = "python -m jbtd3.plot RUN [RUN ...] [--out DIR] [--smooth N] [--band std|half-std]"
+USAGE = ("python -m jbtd3.plot RUN [RUN ...] [--out DIR] [--smooth N] [--band std|half-std] "
+         "[--force]")
+DATA = "plot_data.json"
 BANDS = {"std": (1.0, "std"), "half-std": (0.5, "std/2")}  # --band -> (factor, label)
 FIGURES = {  # metric key -> (file, y label, title)
     "eval_return": ("returns.png", "eval return", "Evaluation return"),
@@ -123,10 +129,43 @@ def pyplot():
     return plt
 
 
+def check_replaceable(out: Path, force: bool) -> None:
+    """PlotError unless the files plot writes into `out` are absent or a previous
+    plot's (its plot_data.json there, written first) or `force`."""
+    if force:
+        return
+    try:
+        ours = {"smooth", "band", "runs"} <= set(json.loads((out / DATA).read_text()))
+    except (OSError, ValueError, TypeError):
+        ours = False
+    if ours:
+        return
+    for name in [DATA, *(f for f, _, _ in FIGURES.values())]:
+        if (out / name).exists():
+            raise PlotError(f"{out / name} exists and is not a previous plot's; "
+                            "pass --force or choose --out")
+
+
+def different_tasks(runs: list[dict]) -> str:
+    """A note's text where the runs are not all of one task, else ""."""
+    records = [r["config"] for r in runs]
+    diff = logio.task_differences(records)
+    envs = [str(r.get("env")) for r in records]
+    if len(set(envs)) > 1:
+        diff = {"env": " vs ".join(envs), **diff}
+    return "; ".join(f"{k} {v}" for k, v in diff.items())
+
+
 def draw(data: list[dict], out: Path, n: int, band: str = "std") -> list[Path]:
     plt = pyplot()
 
     factor, band_label = BANDS[band]
+    record = {"smooth": n, "band": band, "runs": [
+        {"label": d["label"], "folder": d["folder"], "seeds": d["seeds"],
+         "steps": np.asarray(d["steps"]).tolist(),
+         **{k: {"mean": m, "std": s} for k, (m, s) in d["stats"].items()}}
+        for d in data]}
+    (out / DATA).write_text(logio.dumps(record, indent=1) + "\n")  # first: marks the figures
     written = []
     for key, (fname, ylabel, title) in FIGURES.items():
         fig, ax = plt.subplots(figsize=(7, 4.5))
@@ -145,13 +184,7 @@ def draw(data: list[dict], out: Path, n: int, band: str = "std") -> list[Path]:
         fig.savefig(out / fname, dpi=120)
         plt.close(fig)
         written.append(out / fname)
-    record = {"smooth": n, "band": band, "runs": [
-        {"label": d["label"], "folder": d["folder"], "seeds": d["seeds"],
-         "steps": np.asarray(d["steps"]).tolist(),
-         **{k: {"mean": m, "std": s} for k, (m, s) in d["stats"].items()}}
-        for d in data]}
-    (out / "plot_data.json").write_text(logio.dumps(record, indent=1) + "\n")
-    return written + [out / "plot_data.json"]
+    return written + [out / DATA]
 
 
 class _Parser(argparse.ArgumentParser):
@@ -168,6 +201,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--smooth", type=int, default=1, help="moving-average width for returns")
     p.add_argument("--band", default="std", choices=list(BANDS),
                    help="shaded band: mean +- std (default) or +- std/2 (the paper's Fig. 3)")
+    p.add_argument("--force", action="store_true",
+                   help="replace figure files in --out that a previous plot did not write")
     try:
         args = p.parse_args(argv)
         if args.smooth < 1:
@@ -181,6 +216,10 @@ def main(argv: list[str] | None = None) -> int:
         except OSError as e:
             raise PlotError(f"--out {str(out)!r}: cannot make or write the folder "
                             f"({e.strerror or e})") from None
+        check_replaceable(out, args.force)
+        if different_tasks(runs):
+            print(f"jbtd3.plot: note: the runs are of different tasks ({different_tasks(runs)})",
+                  file=sys.stderr)
         for run in runs:  # a window as wide as the curve flattens it
             if args.smooth > 1 and args.smooth >= len(run["steps"]):
                 print(f"jbtd3.plot: note: --smooth {args.smooth} is as wide as the "

@@ -9,11 +9,14 @@ from helpers import cli
 from jbtd3 import compare, logio, resolve, stats
 
 
-def fake_run(folder, algo, finals, env="pendulum", steps=3, nan_seed=None):
+def fake_run(folder, algo, finals, env="pendulum", steps=3, nan_seed=None, over=None,
+             **record):
     """A run folder whose seed s returns finals[s] * (t + 1) / steps at eval t, so each
-    seed's max and final evaluation are finals[s] (for finals >= 0)."""
+    seed's max and final evaluation are finals[s] (for finals >= 0); `over`: config
+    keys, `record`: more config.json fields (a solver record)."""
     folder.mkdir(parents=True)
-    logio.write_config(folder, resolve({"env": env, "algo": algo, "seeds": len(finals)}))
+    logio.write_config(folder, resolve({"env": env, "algo": algo, "seeds": len(finals),
+                                        **(over or {})}), **record)
     writer = logio.MetricsWriter(folder)
     for t in range(steps):
         writer.write([{"seed": s, "env_step": 1000 * t,
@@ -98,6 +101,7 @@ def test_module_runs_as_a_command(tmp_path):
     ("bad_json", "line 1 is not JSON"),
     ("bad_number", "line 2: eval_return='bad' is not a number"),
     ("envs", "runs of different envs (pendulum and point)"),
+    ("lengths", "runs of different episode lengths (200 vs 100): their returns sum over"),
     ("reps", "--reps 0: must be from 10 to 1,000,000"),
     ("reps_huge", "--reps 1000000000000: must be from 10"),
     ("a_file", "not a run folder (a file, not a folder)"),
@@ -114,6 +118,8 @@ def test_bad_input_one_line_exit_2(tmp_path, capsys, case, needle):
     other = tmp_path / "other"
     if case == "envs":
         fake_run(other, "td3", B, env="point")
+    elif case == "lengths":
+        fake_run(other, "td3", B, over={"episode_length": 100})
     elif case == "no_algo":
         other.mkdir()
         (other / "config.json").write_text(json.dumps({"env": "pendulum", "seeds": 1}))
@@ -260,3 +266,22 @@ def test_one_seed_per_run_has_no_interval(tmp_path, capsys):
     assert "P(A > B), max returns [95% CI]    1.00 [n/a, n/a]" in out
     assert "P(A > B), final returns [95% CI]  1.00 [n/a, n/a]" in out
     assert "nan" not in out.split("\n", 2)[2].lower()  # below the header's folders
+
+
+def test_runs_under_other_physics_are_compared_with_a_note(tmp_path, capsys):
+    """One env under physics=fast and =accurate (or one physics= whose recorded MJX
+    solver settings differ, another version's): compared, with a note saying so."""
+    a = fake_run(tmp_path / "a", "btd3", A, solver={"iterations": 1})
+    b = fake_run(tmp_path / "b", "td3", B, over={"physics": "accurate"},
+                 solver={"iterations": 4})
+    c = fake_run(tmp_path / "c", "td3", B, solver={"iterations": 2})
+    d = fake_run(tmp_path / "d", "td3", B, solver={"iterations": 1})
+    assert compare.main([str(a), str(b), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["notes"] == [
+        "A and B differ in physics (fast vs accurate): not quite one task"]
+    assert compare.main([str(a), str(c), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["notes"] == [
+        "A and B differ in physics (fast, with the MJX solver settings of two versions): "
+        "not quite one task"]
+    assert compare.main([str(a), str(d), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["notes"] == []

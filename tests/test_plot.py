@@ -272,3 +272,38 @@ def test_seeds_sharing_no_step_and_out_a_file_are_one_line_errors(tmp_path, caps
     assert capsys.readouterr().err == (
         f"jbtd3.plot: error: --out {str(a / 'config.json')!r} is not a folder\n")
     assert not (a / "returns.png").exists()
+
+
+def test_figures_replace_a_previous_plots_only_or_with_force(tmp_path, capsys):
+    """plot redraws its own files in a folder (its plot_data.json there) but refuses,
+    in one line and touching nothing, a folder whose returns.png or plot_data.json it
+    did not write; --force replaces them."""
+    a = fake_run(tmp_path / "a")
+    assert plot.main([str(a)]) == 0 and plot.main([str(a), "--smooth", "2"]) == 0
+    assert json.loads((a / "plot_data.json").read_text())["smooth"] == 2
+    for name in ("returns.png", "plot_data.json"):
+        mine = tmp_path / f"mine_{name}"
+        mine.mkdir()
+        (mine / name).write_text("my own figure")
+        capsys.readouterr()
+        assert plot.main([str(a), "--out", str(mine)]) == 2
+        assert capsys.readouterr().err == (f"jbtd3.plot: error: {mine / name} exists and is "
+                                           "not a previous plot's; pass --force or choose --out\n")
+        assert [p.name for p in mine.iterdir()] == [name]
+        assert (mine / name).read_text() == "my own figure"
+        assert plot.main([str(a), "--out", str(mine), "--force"]) == 0
+        assert (mine / name).read_bytes() != b"my own figure"
+
+
+def test_runs_of_different_tasks_are_drawn_with_a_note(tmp_path, capsys):
+    a, b, c = (fake_run(tmp_path / n, env=e) for n, e in zip("abc", ("hopper", "walker2d",
+                                                                      "hopper")))
+    for f, length in ((a, 1000), (b, 1000), (c, 500)):
+        cfg = json.loads((f / "config.json").read_text())
+        (f / "config.json").write_text(json.dumps({**cfg, "episode_length": length}))
+    assert plot.main([str(a), str(tmp_path / "a"), "--out", str(tmp_path / "f")]) == 0
+    assert capsys.readouterr().err == ""
+    assert plot.main([str(a), str(b), str(c), "--out", str(tmp_path / "g")]) == 0
+    assert capsys.readouterr().err == ("jbtd3.plot: note: the runs are of different tasks "
+                                       "(env hopper vs walker2d vs hopper; "
+                                       "episode_length 1000 vs 1000 vs 500)\n")
