@@ -470,6 +470,21 @@ def not_built_here(spec, error: Exception, verb: str) -> str:
             f"run started in{module})")
 
 
+def source_file(spec: str) -> str | None:
+    """The file of the user's own env `spec` (built before: its module imported),
+    the absolute path of a path/to/file.py spec or the module's __file__; None for
+    a built-in env or a module without a file."""
+    if not is_custom(spec):
+        return None
+    where, _, is_file = spec_parts(spec)
+    if is_file:
+        return os.path.abspath(where)
+    import sys
+
+    path = getattr(sys.modules.get(where), "__file__", None)
+    return os.path.abspath(path) if path else None
+
+
 def short_name(name: str) -> str:
     """A name for folders and labels: `pkg.mod:make` -> pkg.mod.make,
     `envs/my_env.py:make` -> my_env.make; a built-in env's own name."""

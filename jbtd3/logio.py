@@ -73,6 +73,13 @@ def claim_folder(folder: Path) -> bool:
     return True
 
 
+def file_digest(path) -> str:
+    """The sha256 of a file's bytes, in hex."""
+    import hashlib
+
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
 def first_line(e: BaseException) -> str:
     """An exception's message cut to its first line (for a one-line error)."""
     return (str(e).strip().splitlines() or [type(e).__name__])[0]

@@ -189,6 +189,17 @@ def solver_record(env) -> dict:
     return {"solver": dict(env.solver)} if env.solver else {}
 
 
+def env_source_record(spec: str) -> dict:
+    """config.json's record of the file that defines the user's own env (its path
+    and sha256), so that a resume can tell an edited env; {} for a built-in env."""
+    from jbtd3 import envs, logio
+
+    path = envs.source_file(spec)
+    if path is None or not os.path.isfile(path):
+        return {}
+    return {"env_source": {"file": path, "sha256": logio.file_digest(path)}}
+
+
 def write_configs(folder: Path, cfg, cfgs, **extra):
     """config.json of the run folder (the program's config) and, for a group, of
     each algorithm's folder (its own config)."""
@@ -380,12 +391,19 @@ def start(argv: list[str], stop: Interrupts) -> int:
         stop.on_leave = lambda: left_new_folder(folder, existed)
         try:
             with stop.writes():
-                write_configs(folder, cfg, cfgs, **solver_record(env))
+                write_configs(folder, cfg, cfgs, **solver_record(env),
+                              **env_source_record(cfg.env))
         except OSError as e:
             discard_new_folder(folder, existed)
             return fail(f"out={str(folder)!r}: cannot write in it ({e.strerror or e})")
     elif resume is not None:
         stop.on_leave = lambda: f"; {folder} keeps its last checkpoint (resume={folder})"
+    source = resume.record.get("env_source") if resume else None
+    now = env_source_record(cfg.env).get("env_source")
+    if isinstance(source, dict) and now and source.get("sha256") != now["sha256"]:
+        print(f"jbtd3: warning: {now['file']} has changed since {folder} started (sha256 "
+              f"{str(source.get('sha256'))[:12]} then, {now['sha256'][:12]} now), so the resumed "
+              "part trains on another env than the one before", file=sys.stderr)
     recorded = resume.record.get("solver") if resume else None
     if recorded and env.solver and recorded != dict(env.solver):
         print(f"jbtd3: warning: {folder} ran physics={cfg.physics} with MJX solver "
@@ -694,7 +712,8 @@ def run_training(cfgs, argv, resume, folder, env, layout, main_process,
             extended_from = [*resume.record.get("extended_from", []), resume.old.total_steps]
             with stop.writes():
                 write_configs(folder, cfg, cfgs, extended_from=extended_from,
-                              **{k: resume.record[k] for k in ("solver",) if k in resume.record})
+                              **{k: resume.record[k] for k in ("solver", "env_source")
+                                 if k in resume.record})
         progress["compile_s"].append(compile_s)
         saved["at"] = progress.pop("saved_at")
         if is_complete(cfg, progress["next_call"], len(steps)):

@@ -3,6 +3,7 @@ wraps a built-in env trains exactly as the built-in one; Brax and gymnax envs ar
 adapted as the built-in ones are; every way a spec can fail is a one-line
 ConfigError (and a one-line CLI error); the run folder, resume and compare work."""
 
+import hashlib
 import json
 import textwrap
 
@@ -303,16 +304,32 @@ def test_cli_run_resume_and_errors(user_module, tmp_path):
     (folder,) = (tmp_path / "runs").iterdir()
     assert folder.name.startswith("user_envs.line-btd3-")
     assert json.loads((folder / "config.json").read_text())["env"] == spec
+    source = {"file": str(user_module / "user_envs.py"),
+              "sha256": hashlib.sha256((user_module / "user_envs.py").read_bytes()).hexdigest()}
+    assert json.loads((folder / "config.json").read_text())["env_source"] == source
     r = cli(f"resume={folder}", "total_steps=800", "progress=off", cwd=tmp_path)
-    assert r.returncode == 0, r.stderr
+    assert r.returncode == 0 and "warning" not in r.stderr, r.stderr
     summary = json.loads((folder / "summary.json").read_text())
     assert summary["env"] == spec and summary["env_steps_per_seed"] == 800
+    assert json.loads((folder / "config.json").read_text())["env_source"] == source
+    with open(user_module / "user_envs.py", "a") as f:  # the env edited between sessions
+        f.write("\nEDITED = True\n")
+    now = hashlib.sha256((user_module / "user_envs.py").read_bytes()).hexdigest()
+    r = cli(f"resume={folder}", "total_steps=1000", "progress=off", cwd=tmp_path)
+    assert r.returncode == 0 and [line for line in r.stderr.splitlines() if "warning" in line] == [
+        f"jbtd3: warning: {user_module / 'user_envs.py'} has changed since {folder} started "
+        f"(sha256 {source['sha256'][:12]} then, {now[:12]} now), so the resumed part trains "
+        "on another env than the one before"], r.stderr
+    (user_module / "user_envs.py").write_text(MODULE)  # (the module's other tests)
+    assert json.loads((folder / "config.json").read_text())["env_source"] == source
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
     (user_module / "user_envs_moved.py").write_text(MODULE)
     r = cli("env=user_envs_moved:line", *args, "out=runs/moved", cwd=user_module)
     assert r.returncode == 0, r.stderr
     moved = user_module / "runs" / "moved"
+    assert json.loads((moved / "config.json").read_text())["env_source"]["file"] == str(
+        user_module / "user_envs_moved.py")  # a module's file
     missing = ("the run's own env does not build here: env='user_envs_moved:line': importing "
                "user_envs_moved failed (ModuleNotFoundError: No module named "
                "'user_envs_moved') ({} from the folder the run started in, or put its module "
