@@ -85,9 +85,10 @@ def first_line(e: BaseException) -> str:
     return (str(e).strip().splitlines() or [type(e).__name__])[0]
 
 
-def write_json(path: Path, obj) -> None:
+def write_json(path: Path, obj, **kw) -> None:
+    """`obj` as strict JSON (dumps, `kw` to it), replacing `path` in one step."""
     tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(dumps(obj) + "\n")
+    tmp.write_text(dumps(obj, **kw) + "\n")
     os.replace(tmp, path)
 
 
@@ -161,10 +162,13 @@ def task_differences(records: list[dict]) -> dict[str, str]:
     if len(set(lengths)) > 1 and all("episode_length" in r for r in records):
         out["episode_length"] = " vs ".join(lengths)
     names = [str(r.get("physics")) for r in records]
-    solvers = {dumps(r.get("solver")) for r in records}
-    if len(solvers) > 1 and any(r.get("solver") for r in records):
-        out["physics"] = (" vs ".join(names) if len(set(names)) > 1 else
-                          f"{names[0]}, with the MJX solver settings of two versions")
+    solvers = [r.get("solver") for r in records]
+    if not any(solvers):  # physics= means nothing but for an MJX env
+        return out
+    if len(set(names)) > 1 and all("physics" in r for r in records):
+        out["physics"] = " vs ".join(names)
+    elif all(solvers) and len({dumps(x) for x in solvers}) > 1:
+        out["physics"] = f"{names[0]}, with the MJX solver settings of two versions"
     return out
 
 

@@ -135,8 +135,9 @@ def check_replaceable(out: Path, force: bool) -> None:
     if force:
         return
     try:
-        ours = {"smooth", "band", "runs"} <= set(json.loads((out / DATA).read_text()))
-    except (OSError, ValueError, TypeError):
+        record = json.loads((out / DATA).read_text())
+        ours = isinstance(record.get("runs"), list) and "smooth" in record  # (older: no band)
+    except (OSError, ValueError, AttributeError):
         ours = False
     if ours:
         return
@@ -148,10 +149,10 @@ def check_replaceable(out: Path, force: bool) -> None:
 
 def different_tasks(runs: list[dict]) -> str:
     """A note's text where the runs are not all of one task, else ""."""
-    records = [r["config"] for r in runs]
+    records = [r["config"] for r in runs if r["config"]]  # (a run without config.json)
     diff = logio.task_differences(records)
     envs = [str(r.get("env")) for r in records]
-    if len(set(envs)) > 1:
+    if len(set(envs)) > 1 and all("env" in r for r in records):
         diff = {"env": " vs ".join(envs), **diff}
     return "; ".join(f"{k} {v}" for k, v in diff.items())
 
@@ -165,7 +166,7 @@ def draw(data: list[dict], out: Path, n: int, band: str = "std") -> list[Path]:
          "steps": np.asarray(d["steps"]).tolist(),
          **{k: {"mean": m, "std": s} for k, (m, s) in d["stats"].items()}}
         for d in data]}
-    (out / DATA).write_text(logio.dumps(record, indent=1) + "\n")  # first: marks the figures
+    logio.write_json(out / DATA, record, indent=1)  # first: it marks the figures as a plot's
     written = []
     for key, (fname, ylabel, title) in FIGURES.items():
         fig, ax = plt.subplots(figsize=(7, 4.5))

@@ -362,6 +362,9 @@ def start(argv: list[str], stop: Interrupts) -> int:
         print(f"jbtd3: note: no compilation cache ({e.filename}: {e.strerror or e}); "
               "compile_cache=DIR names another folder", file=sys.stderr)
     parallel.maybe_initialize_distributed()
+    if named and jax.process_count() > 1:  # each process would name its own folder
+        return fail(f"a run over {jax.process_count()} processes needs out=: one folder "
+                    "that every process sees")
     try:
         layout = parallel.make_layout(len(cfgs) * cfg.seeds,
                                       parallel.resolve_devices(cfg.devices))
@@ -385,10 +388,12 @@ def start(argv: list[str], stop: Interrupts) -> int:
     existed = folder.exists()
     group = group_record(cfgs)
     if resume is None and main_process:
-        folder, existed, error = take_new_folder(folder, named)
+        with stop.writes():  # a Ctrl-C waits for the claim, then left_new_folder cleans up
+            folder, existed, error = take_new_folder(folder, named)
+            if not error:
+                stop.on_leave = lambda: left_new_folder(folder, existed)
         if error:
             return fail(error)
-        stop.on_leave = lambda: left_new_folder(folder, existed)
         try:
             with stop.writes():
                 write_configs(folder, cfg, cfgs, **solver_record(env),
@@ -475,7 +480,7 @@ def take_new_folder(folder: Path, named: bool) -> tuple[Path, bool, str]:
     from jbtd3 import logio
 
     base = folder
-    for n in range(2, 100):
+    for n in range(2, 101):
         existed = folder.exists()
         if not (named and existed and not folder.is_dir()):
             try:
@@ -513,11 +518,12 @@ def discard_new_folder(folder: Path, existed: bool) -> None:
     if not existed:
         shutil.rmtree(folder, ignore_errors=True)
         return
-    for p in folder.iterdir():  # an empty folder given as out=: kept (its mode too), emptied
-        if p.is_dir() and not p.is_symlink():
-            shutil.rmtree(p, ignore_errors=True)
-        else:
-            p.unlink(missing_ok=True)
+    with contextlib.suppress(OSError):  # (the error that brought us here is the one said)
+        for p in folder.iterdir():  # an empty folder given as out=: kept (its mode too), emptied
+            if p.is_dir() and not p.is_symlink():
+                shutil.rmtree(p, ignore_errors=True)
+            else:
+                p.unlink(missing_ok=True)
 
 
 class NonFinite:

@@ -450,3 +450,27 @@ def test_runs_of_one_second_get_folders_of_their_own(tmp_path, monkeypatch, caps
     assert capsys.readouterr().err.strip().splitlines() == [
         f"jbtd3: error: out={str(taken)!r} already exists and is not empty; choose another out"]
     assert (taken / "config.json").read_text() == "{}"
+
+
+def test_ctrl_c_just_after_the_claim_removes_the_claimed_folder(tmp_path, monkeypatch, capsys):
+    """A Ctrl-C between the folder's claim (its empty config.json) and the config
+    written waits for the claim, then removes the new folder: nothing is left that
+    would block out= or look like a damaged run."""
+    import signal
+
+    from jbtd3 import logio, run
+
+    real = logio.claim_folder
+
+    def claim_then_ctrl_c(folder):
+        took = real(folder)
+        os.kill(os.getpid(), signal.SIGINT)
+        return took
+
+    monkeypatch.setattr(logio, "claim_folder", claim_then_ctrl_c)
+    out = tmp_path / "run"
+    with pytest.raises(KeyboardInterrupt):
+        run.main(["env=point", f"out={out}"])
+    assert capsys.readouterr().err.strip().splitlines() == [
+        f"jbtd3: interrupted before training started; removed {out}"]
+    assert not out.exists()

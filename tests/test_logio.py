@@ -275,3 +275,23 @@ def test_claim_folder_lets_one_of_two_runs_take_a_folder(tmp_path):
     (used / "mine.txt").write_text("x")
     assert not logio.claim_folder(used)
     assert [p.name for p in used.iterdir()] == ["mine.txt"]
+
+
+def test_task_differences_by_hand():
+    """Only what is recorded on every run counts: episode lengths, physics= of an MJX
+    env (a toy env's physics= means nothing) and its recorded solver settings."""
+    hop = {"env": "hopper", "episode_length": 1000, "physics": "fast",
+           "solver": {"iterations": 1}}
+    assert logio.task_differences([hop, dict(hop)]) == {}
+    assert logio.task_differences([hop, {**hop, "episode_length": 500}]) == {
+        "episode_length": "1000 vs 500"}
+    assert logio.task_differences([hop, {**hop, "physics": "accurate",
+                                         "solver": {"iterations": 4}}]) == {
+        "physics": "fast vs accurate"}
+    assert logio.task_differences([hop, {**hop, "solver": {"iterations": 2}}]) == {
+        "physics": "fast, with the MJX solver settings of two versions"}
+    old = {k: v for k, v in hop.items() if k != "solver"}  # a run from before the record
+    assert logio.task_differences([hop, old]) == {}
+    toy = {"env": "pendulum", "episode_length": 200, "physics": "fast"}
+    assert logio.task_differences([toy, {**toy, "physics": "accurate"}]) == {}
+    assert logio.task_differences([toy, {"env": "pendulum"}]) == {}

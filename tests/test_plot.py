@@ -293,6 +293,12 @@ def test_figures_replace_a_previous_plots_only_or_with_force(tmp_path, capsys):
         assert (mine / name).read_text() == "my own figure"
         assert plot.main([str(a), "--out", str(mine), "--force"]) == 0
         assert (mine / name).read_bytes() != b"my own figure"
+    old = tmp_path / "old"  # a plot of a version before --band: its record has no band
+    old.mkdir()
+    (old / "returns.png").write_text("an old plot's")
+    (old / "plot_data.json").write_text(json.dumps({"smooth": 1, "runs": []}))
+    assert plot.main([str(a), "--out", str(old)]) == 0
+    assert json.loads((old / "plot_data.json").read_text())["band"] == "std"
 
 
 def test_runs_of_different_tasks_are_drawn_with_a_note(tmp_path, capsys):
@@ -307,3 +313,6 @@ def test_runs_of_different_tasks_are_drawn_with_a_note(tmp_path, capsys):
     assert capsys.readouterr().err == ("jbtd3.plot: note: the runs are of different tasks "
                                        "(env hopper vs walker2d vs hopper; "
                                        "episode_length 1000 vs 1000 vs 500)\n")
+    (b / "config.json").unlink()  # a run without config.json: nothing known to differ
+    assert plot.main([str(a), str(b), "--out", str(tmp_path / "h")]) == 0
+    assert capsys.readouterr().err == ""
