@@ -11,7 +11,9 @@ rates count every member's env steps). Each seed count compiles its own program,
 built as `jbtd3.run` builds it (`parallel.programs`, seeds sharded over
 `devices=`, keys from `parallel.seed_keys`, so seed i is the CLI's seed i); the
 first chunk call is excluded from the timing, then `--chunks` training chunks are
-timed. Writes JSON and a Markdown table. `--dump DIR` also writes, per seed count,
+timed, and the rate is the median of all but the first of them (it holds the
+warm-up steps, without updates; with --chunks 1 that one alone). Writes JSON and a
+Markdown table (`--out X.json` and `X.md`; `--force` replaces them). `--dump DIR` also writes, per seed count,
 the compiled chunk's optimized HLO (`chunk_s{N}.hlo.txt.gz`) and a profile of one
 more chunk call (`profile_s{N}/`, with a Perfetto `*.trace.json.gz`), untimed;
 `experiments/kernels.py DIR` splits that chunk's device time by source op.
@@ -26,7 +28,6 @@ import json
 import os
 import sys
 import time
-from pathlib import Path
 
 import jax
 import kernels
@@ -222,17 +223,10 @@ def main(argv=None) -> int:
         cfgs = (config.resolve_group(over) if "," in str(over.get("algo", ""))
                 else [config.resolve(over)])
         parallel.resolve_devices(cfgs[0].devices)
-        if args.out and (not args.out.endswith(".json") or os.path.isdir(args.out)
-                         or not os.path.isdir(os.path.dirname(os.path.abspath(args.out)))):
-            raise ValueError(f"--out {args.out!r}: expected a .json file in an existing folder")
-        if args.out:
-            if os.path.exists(args.out) and not args.force:
-                raise ValueError(f"--out {args.out!r} exists (use --force to replace it)")
-            try:  # before the compiles and timings a read-only folder would lose
-                logio.check_writable(Path(os.path.dirname(os.path.abspath(args.out))))
-            except OSError as e:
-                raise ValueError(f"--out {args.out!r}: cannot write there "
-                                 f"({e.strerror or e})") from None
+        problem = args.out and logio.out_file_problem(args.out, ".json", args.force,
+                                                      beside=(".md",))
+        if problem:  # before the compiles and timings it would lose
+            raise ValueError(problem)
     except (config.ConfigError, ValueError) as e:
         print(f"bench.py: error: {e}", file=sys.stderr)
         return 2

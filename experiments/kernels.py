@@ -1,16 +1,16 @@
 """Where one chunk call's device time goes: the profile and optimized HLO that
 `experiments/bench.py --dump DIR` wrote, joined instruction by instruction.
 
-    python experiments/kernels.py DIR [--seeds 10] [--out DIR/kernels.md]
+    python experiments/kernels.py DIR [--seeds 10] [--out kernels.md [--force]]
 
 Each device event of the profile (a GPU kernel, or on a CPU an XLA thunk) names
 the HLO instruction it ran (`args.hlo_op`, else the event name). The instruction's
 computation in the dump says which loop body it belongs to (the update block, the
 env step, ...), and its `op_name` metadata which source op made it; the source ops
 are put into a few buckets (rng, forward, backward, optimizer and Polyak, replay,
-...). Prints and writes a Markdown table of time and launches per computation and
-per bucket. Run it on the device machine and bring back only its output: the raw
-profile is tens of MB.
+...). Prints a Markdown table of time and launches per computation and per
+bucket; --out FILE.md writes it there, and its numbers to FILE.json. Run it on
+the device machine and bring back only its output: the raw profile is tens of MB.
 """
 
 from __future__ import annotations
@@ -22,6 +22,8 @@ import json
 import re
 import sys
 from pathlib import Path
+
+from jbtd3 import logio
 
 # (bucket, regex on the instruction's op_name metadata), first match wins
 BUCKETS = [
@@ -138,9 +140,17 @@ def main(argv=None) -> int:
     p.add_argument("dir")
     p.add_argument("--seeds", type=int, default=0,
                    help="seed count of the dump (default: the only one)")
-    p.add_argument("--out", default="")
+    p.add_argument("--out", default="",
+                   help="a .md file for the tables (its .json beside it gets the numbers)")
+    p.add_argument("--force", action="store_true", help="replace --out files already there")
     a = p.parse_args(argv)
     d = Path(a.dir)
+    problem = a.out and logio.out_file_problem(a.out, ".md", a.force, beside=(".json",))
+    if not d.is_dir():
+        problem = f"{str(d)!r}: no such folder (bench.py --dump DIR writes one)"
+    if problem:
+        print(f"kernels: error: {problem}", file=sys.stderr)
+        return 2
     dumps = sorted(d.glob(f"chunk_s{a.seeds or '*'}.hlo.txt.gz"))
     if len(dumps) != 1:
         print(f"kernels: error: expected one chunk_s{a.seeds or 'N'}.hlo.txt.gz in {d}, found "

@@ -7,7 +7,6 @@ random actions at a large batch and check that states stay finite.
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
@@ -46,9 +45,16 @@ def main(argv=None) -> int:
     p.add_argument("run")
     p.add_argument("--batch", type=int, default=4096)
     p.add_argument("--steps", type=int, default=1000)
-    p.add_argument("--out", default="")
+    p.add_argument("--out", default="", help="a .json file for the result")
+    p.add_argument("--force", action="store_true", help="replace an --out file already there")
     args = p.parse_args(argv)
     folder = Path(args.run)
+    problem = (args.out and logio.out_file_problem(args.out, ".json", args.force)) or (
+        "" if args.batch > 0 and args.steps > 0
+        else "--batch and --steps: expected positive counts")
+    if problem:  # before the minutes of rollouts
+        print(f"physics_check.py: error: {problem}", file=sys.stderr)
+        return 2
     try:
         cfg = config.from_record(logio.read_config(folder))
         if cfg.env not in config.BRAX_ENVS:
@@ -75,9 +81,10 @@ def main(argv=None) -> int:
     f, a = np.array(result["returns_fast"]), np.array(result["returns_accurate"])
     result["mean_abs_diff"] = float(np.abs(f - a).mean())
     result["rel_diff_of_means"] = float(abs(f.mean() - a.mean()) / max(abs(a.mean()), 1e-9))
-    print(json.dumps(result, indent=1))
+    text = logio.dumps(result, indent=1)  # (strict JSON: a NaN is written null)
+    print(text)
     if args.out:
-        Path(args.out).write_text(json.dumps(result, indent=1) + "\n")
+        Path(args.out).write_text(text + "\n")
     return 0
 
 

@@ -10,7 +10,6 @@ A setting is ITERATIONS/LS_ITERATIONS; `accurate` is Brax's own.
 
 from __future__ import annotations
 
-import json
 import re
 import sys
 from pathlib import Path
@@ -28,8 +27,13 @@ def main(argv=None) -> int:
                    help="ITERATIONS/LS_ITERATIONS, or accurate (repeatable)")
     p.add_argument("--batch", type=int, default=512)
     p.add_argument("--steps", type=int, default=1000)
-    p.add_argument("--out", default="")
+    p.add_argument("--out", default="", help="a .json file for the rows")
+    p.add_argument("--force", action="store_true", help="replace an --out file already there")
     args = p.parse_args(argv)
+    problem = args.out and logio.out_file_problem(args.out, ".json", args.force)
+    if problem:  # before the minutes of rollouts
+        print(f"solver_probe.py: error: {problem}", file=sys.stderr)
+        return 2
     bad = [s for s in args.solver if s != "accurate" and not re.fullmatch(r"[1-9]\d*/[1-9]\d*", s)]
     if args.env not in config.BRAX_ENVS or bad or args.batch <= 0 or args.steps <= 0:
         print(f"solver_probe.py: error: needs a Brax env ({', '.join(config.BRAX_ENVS)}), "
@@ -43,14 +47,14 @@ def main(argv=None) -> int:
         env = envs.brax_env(args.env, "accurate", solver)
         row = {"solver": dict(env.solver), **random_rollout_finite(
             env, args.batch, args.steps, jax.random.PRNGKey(7))}
-        print(json.dumps(row), flush=True)
+        print(logio.dumps(row, indent=None), flush=True)
         rows.append(row)
     result = {"env": args.env, "device": jax.devices()[0].device_kind,
               "command": "python experiments/solver_probe.py "
               + " ".join(sys.argv[1:] if argv is None else argv),
               "rows": rows}
     if args.out:
-        Path(args.out).write_text(json.dumps(result, indent=1) + "\n")
+        Path(args.out).write_text(logio.dumps(result, indent=1) + "\n")
     return 0
 
 

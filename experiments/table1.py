@@ -11,7 +11,9 @@ program, `jbtd3.run algo=btd3,td3`, writing <out>/<env>-btd3+td3/<algo> (the sam
 numbers as separate runs). The default, auto, is btd3,td3 on a GPU or TPU, where the
 second algorithm rides in the first one's small kernels, and "" (every cell alone)
 on a CPU, where the group was measured slower than two runs (NOTES.md 9). A finished
-folder is skipped, a stopped one is resumed; one started with other learning keys
+folder is skipped, a stopped one is resumed (one killed while it compiled, holding
+only its config, starts afresh); a Ctrl-C stops the running cell after its chunk and
+checkpoint, and the same command goes on from there. One started with other learning keys
 than those asked for now (config.learning_differences) is refused in one line before
 any cell runs, and no table is written (never a table of other settings than those
 asked for). --aggregate-only rebuilds the table from whatever is there. The table
@@ -21,15 +23,18 @@ seed-mean curve) and the final evaluation; the best mean per env is bold. Beside
 them (Agarwal et al. 2021, jbtd3.stats): the interquartile mean of the max and of
 the final returns with 95% bootstrap intervals per cell, and P(BTD3 > baseline) per
 env and over all envs (seeds resampled within each env), of the final and of the max
-returns. From the same run folders: fig3.png (learning curves, mean over seeds with
-half-std shading, uniform filter of 15 (narrower for runs of fewer than 120
-evaluations: a eighth of their length), every algorithm, a panel per env) and
-fig2.png (BTD3's beta, mean over seeds, per env).
+returns. A cell stopped short of its total_steps is marked "(stopped)", and its
+env gets a note of unequal training. From the same run folders: fig3.png
+(learning curves, mean over seeds with half-std shading, uniform filter of 15
+(narrower for runs of fewer than 120 evaluations: a eighth of their length), every
+algorithm, a panel per env) and fig2.png (BTD3's beta, mean over seeds, per env).
 """
 
 from __future__ import annotations
 
 import glob
+import shutil
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -39,6 +44,8 @@ from jbtd3 import envs as envs_lib  # (main's local `envs` is the --envs list)
 
 ENVS = ["hopper", "walker2d", "halfcheetah", "ant", "humanoid", "reacher"]
 ALGOS = ["btd3", "td3", "ddpg", "sac"]
+STOPPED = {128 + signal.SIGINT: "Ctrl-C", 128 + signal.SIGTERM: "SIGTERM",
+           128 + signal.SIGHUP: "SIGHUP"}  # call's exit statuses after a signal
 
 
 def groups(out: Path, env: str) -> dict[str, list[str]]:
@@ -62,12 +69,20 @@ def cell_folder(out: Path, env: str, algo: str) -> Path:
                 next((f for f in found if f.exists()), found[0]))
 
 
-def accelerator() -> bool:
-    """Whether JAX here runs on a GPU or TPU: asked in a short-lived process, so that
-    this one never holds the device (or its memory) while the cells run."""
-    r = subprocess.run([sys.executable, "-c", "import jax; print(jax.default_backend())"],
+def backend() -> tuple[str, int]:
+    """JAX's backend here and its device count (("", 0) if JAX fails): asked in a
+    short-lived process, so that this one never holds the device (or its memory)
+    while the cells run."""
+    r = subprocess.run([sys.executable, "-c", "import jax; "
+                        "print(jax.default_backend(), jax.device_count())"],
                        capture_output=True, text=True, timeout=600)
-    return r.returncode == 0 and r.stdout.split()[-1:] not in (["cpu"], [])
+    words = r.stdout.split()[-2:] if r.returncode == 0 else []
+    return (words[0], int(words[1])) if len(words) == 2 and words[1].isdigit() else ("", 0)
+
+
+def accelerator() -> bool:
+    """Whether JAX here runs on a GPU or TPU (backend)."""
+    return backend()[0] not in ("cpu", "")
 
 
 def cell_runs(folder: Path, algo: str) -> list[Path]:
@@ -95,7 +110,9 @@ def differences(folder: Path, env: str, algo: str, extra: list[str]) -> str:
 
 def run_cell(folder: Path, env: str, algo: str, extra: list[str]) -> int:
     """One `jbtd3.run` into folder (algo may be a comma list: one program, one
-    subfolder per algorithm); skipped when finished, resumed when stopped."""
+    subfolder per algorithm); skipped when finished, resumed when stopped, started
+    afresh where a run killed before its first checkpoint left only its config.
+    Its exit status: 130 after a Ctrl-C (see call)."""
     done = cell_runs(folder, algo)
     try:
         if all(logio.read_summary(f).get("complete") for f in done):
@@ -107,10 +124,53 @@ def run_cell(folder: Path, env: str, algo: str, extra: list[str]) -> int:
                 and not x.startswith(("resume=", "total_steps="))]
         cmd = [sys.executable, "-m", "jbtd3.run", f"resume={folder}", *keep]
     else:
+        if folder.is_dir() and only_configs(folder):  # e.g. killed (-9) while compiling
+            print(f"table1.py: note: {folder} holds only the config of a run that left no "
+                  "results (killed before its first checkpoint): the cell starts afresh",
+                  file=sys.stderr)
+            shutil.rmtree(folder)
+        elif folder.exists():
+            print(f"table1.py: error: {folder} holds a stopped run without a checkpoint to "
+                  "resume from (killed, or its checkpoint removed): remove that folder to "
+                  "rerun the cell", file=sys.stderr)
+            return 1
         cmd = [sys.executable, "-m", "jbtd3.run", f"env={env}", f"algo={algo}", *extra,
                f"out={folder}"]
     print("+", " ".join(cmd), flush=True)
-    return subprocess.call(cmd)
+    return call(cmd)
+
+
+def only_configs(folder: Path) -> bool:
+    """Whether every file under folder is a config.json (what a new run writes
+    before anything else), so that removing it loses no results."""
+    return all(p.is_dir() and not p.is_symlink() or p.name == "config.json"
+               for p in folder.rglob("*"))
+
+
+def call(cmd: list[str]) -> int:
+    """cmd's exit status, run as a child that this process hands each Ctrl-C
+    (SIGINT), SIGTERM and SIGHUP to while it waits: after a Ctrl-C jbtd3.run stops
+    after its chunk, keeping a checkpoint (after a second: at once, keeping the
+    last). 128 + the signal's number once the child has ended after one (130 for a
+    Ctrl-C). subprocess.call would kill the child a quarter second after a Ctrl-C,
+    before its checkpoint. The child has a process group of its own, so that a
+    Ctrl-C at the terminal (or `timeout`'s signal to the group) reaches it once,
+    from here."""
+    child = subprocess.Popen(cmd, process_group=0)
+    got = []
+
+    def hand_on(signum, frame):
+        got.append(signum)
+        child.send_signal(signum)
+
+    kinds = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+    previous = {k: signal.signal(k, hand_on) for k in kinds}
+    try:
+        code = child.wait()
+    finally:
+        for k, handler in previous.items():
+            signal.signal(k, handler)
+    return 128 + got[0] if got else code
 
 
 def table(out: Path, envs, algos, reps: int = 10_000, seed: int = 0) -> tuple[str, dict]:
@@ -134,7 +194,9 @@ def table(out: Path, envs, algos, reps: int = 10_000, seed: int = 0) -> tuple[st
     lines = ["| env | " + " | ".join(algos) + " |", "|---" * (len(algos) + 1) + "|"]
     for env in envs:
         row = [cells.get((env, a)) for a in algos]
-        best = max((c["table1_mean"] for c in row if c), default=None)
+        ended = [c for c in row if c and not stopped(c)] or [c for c in row if c]
+        best = max((c["table1_mean"] for c in ended), default=None)  # a stopped cell's
+        # number is bold only where no cell of the env ended
         texts = []
         for a, c in zip(algos, row):
             if c is None:
@@ -147,11 +209,13 @@ def table(out: Path, envs, algos, reps: int = 10_000, seed: int = 0) -> tuple[st
             texts.append(f"{t}<br>max-of-mean {c['max_of_mean']:.1f}, final "
                          f"{c['final_mean']:.1f}<br>IQM max {_ci(r['iqm_max'], 1)}<br>"
                          f"IQM final {_ci(r['iqm_final'], 1)}<br>{c['seeds']} seeds{used} x "
-                         f"{c['env_steps_per_seed']:,} steps")
+                         f"{c['env_steps_per_seed']:,} steps"
+                         + (" (stopped)" if stopped(c) else ""))
         lines.append(f"| {env} | " + " | ".join(texts) + " |")
     lines += ["", "Mean +- std over seeds of each seed's max evaluation return (the paper's "
               "statistic); IQM: interquartile mean over seeds with a 95% percentile-bootstrap "
               f"interval ({reps:,} resamples, seed {seed})."]
+    lines += [f"\nNote: {n}" for n in unequal(cells, envs, algos)]
     data = {f"{e}-{a}": c for (e, a), c in cells.items()}
     poi = improvement(cells, envs, algos, reps, seed)
     if poi:
@@ -168,6 +232,29 @@ def table(out: Path, envs, algos, reps: int = 10_000, seed: int = 0) -> tuple[st
                 lines.append(f"| {env} | " + " | ".join(texts) + " |")
         data["probability_of_improvement"] = poi
     return "\n".join(lines) + "\n", data
+
+
+def unequal(cells: dict, envs, algos) -> list[str]:
+    """A line per env whose cells trained unequally: a cell stopped before its
+    total_steps (time_limit, Ctrl-C), or cells of different env steps per seed."""
+    notes = []
+    for env in envs:
+        row = {a: cells[(env, a)] for a in algos if (env, a) in cells}
+        steps = {c["env_steps_per_seed"] for c in row.values()}
+        if any(map(stopped, row.values())) or len(steps) > 1:
+            reached = ", ".join(f"{a} {c['env_steps_per_seed']:,}"
+                                + (" (stopped)" if stopped(c) else "")
+                                for a, c in row.items())
+            notes.append(f"{env}: unequal training, env steps per seed: {reached}; its "
+                         "numbers and P(BTD3 > baseline) do not compare like with like "
+                         "(the same command resumes a stopped cell).")
+    return notes
+
+
+def stopped(summary: dict) -> bool:
+    """Whether a cell's run stopped before its total_steps (a summary of before
+    the "complete" record counts as ended)."""
+    return summary.get("complete") is False
 
 
 def _ci(d: dict, digits: int) -> str:
@@ -228,12 +315,14 @@ def figures(out: Path, envs, algos, width: int = 15) -> list[Path]:
     fig3, ax3 = plt.subplots(1, len(envs), figsize=(4.5 * len(envs), 3.6), squeeze=False)
     fig2, ax2 = plt.subplots(1, len(envs), figsize=(4.5 * len(envs), 3.2), squeeze=False)
     for j, env in enumerate(envs):
+        widths = []
         for algo in algos:
             run = runs.get((env, algo))
             if run is None:
                 continue
             mean, std = plot.seed_stats(run["metrics"]["eval_return"])
             n = min(width, max(1, len(mean) // 8))  # short runs: a narrower window
+            widths.append(n)
             mean, std = plot.smooth(mean, n), plot.smooth(std, n)
             (line,) = ax3[0][j].plot(run["steps"], mean, label=algo)
             ax3[0][j].fill_between(run["steps"], mean - std / 2, mean + std / 2,
@@ -244,6 +333,7 @@ def figures(out: Path, envs, algos, width: int = 15) -> list[Path]:
                 ax2[0][j].plot(run["steps"], b, color="C0")
                 ax2[0][j].fill_between(run["steps"], b - bs / 2, b + bs / 2, alpha=0.2)
         name = envs_lib.short_name(env)  # (a file's env: not its whole path)
+        n = "-".join(map(str, sorted({min(widths), max(widths)})))  # cells of unequal length
         ax3[0][j].set(title=f"{name} (uniform filter {n})", xlabel="env steps",
                       ylabel="eval return")
         ax2[0][j].set(title=f"{name}: BTD3 beta", xlabel="env steps", ylim=(-0.02, 1.02))
@@ -286,6 +376,7 @@ def check(envs, algos, together: str, extra: list[str], cells: bool = True) -> N
         envs_lib.distinct_short_names(envs)
     except ValueError as e:
         raise config.ConfigError(f"--envs: {e}") from None
+    overrides = config.parse_overrides(extra)  # (a typo, also with --aggregate-only)
     if not cells:
         for env in envs:
             for algo in algos:
@@ -296,7 +387,6 @@ def check(envs, algos, together: str, extra: list[str], cells: bool = True) -> N
         raise config.ConfigError(f"--together {together!r}: unknown algorithm "
                                  f"{unknown[0]!r} (allowed: auto, '' or names of "
                                  f"{', '.join(config.ALGOS)})")
-    overrides = config.parse_overrides(extra)
     for key in ("env", "algo", "out", "resume"):
         if key in overrides:
             raise config.ConfigError(f"{key}= is set by table1.py (use --envs, --algos, --out)")
@@ -332,6 +422,13 @@ def main(argv=None) -> int:
         print(f"table1.py: error: --aggregate-only: no cells of these envs and algorithms "
               f"under {out}", file=sys.stderr)
         return 2
+    devices = config.parse_overrides(extra).get("devices", "auto")
+    if not args.aggregate_only and devices != "auto":  # (a number: config checked that)
+        present = backend()[1]
+        if present and not 1 <= int(devices) <= present:
+            print(f"table1.py: error: devices={devices}: must be between 1 and {present} "
+                  "(devices present)", file=sys.stderr)
+            return 2
     try:  # a folder that cannot take the cells and the table fails before any cell runs
         logio.make_output_folder(out)
     except OSError as e:
@@ -353,7 +450,13 @@ def main(argv=None) -> int:
                       "folder to rerun it", file=sys.stderr)
                 return 2
         for env, name, algo in cells:
-            if run_cell(out / name, env, algo, extra) != 0:
+            code = run_cell(out / name, env, algo, extra)
+            if code in STOPPED:
+                print(f"table1.py: stopped by {STOPPED[code]} in {out / name} (it keeps "
+                      "its last checkpoint, if it had one); the same command goes on from "
+                      "there", file=sys.stderr)
+                return code
+            if code != 0:
                 failed.append(name)
     try:
         md, data = table(out, envs, algos)

@@ -21,14 +21,19 @@ import numpy as np
 from jbtd3 import bias, config, envs, logio, parallel, train
 
 FIXED_KEYS = ("algo", "beta", "beta_lr", "beta_step")  # the settings set these
+# keys of a jbtd3.run run's folder and logs, which a grid (one program, results.json
+# in --out) has none of
+RUN_ONLY_KEYS = ("out", "resume", "time_limit", "checkpoint_every", "tensorboard",
+                 "progress", "wandb", "wandb_project", "wandb_entity")
 
 
 def parse(argv, description: str, default_out: str, **extra):
     """--out, --envs, --force and the script's own options, then key=value
     overrides. Returns (args, {env: Config}). Bad input exits 2 with one line:
     a bad override, a key the settings fix (algo is BTD3's code path, bdqn's on a
-    discrete env; beta,
-    beta_lr and beta_step come from the settings), or a non-empty --out
+    discrete env; beta, beta_lr and beta_step come from the settings), a key of
+    jbtd3.run's run folders (RUN_ONLY_KEYS: out=, resume=, time_limit=, ...),
+    env= beside --envs, devices=N beyond those present, or a non-empty --out
     without --force (results already written are never mixed with new ones)."""
     p = logio.OneLineParser(
         description=description, epilog="Any other argument key=value goes to every run "
@@ -49,6 +54,12 @@ def parse(argv, description: str, default_out: str, **extra):
         fixed = [k for k in FIXED_KEYS if k in over]
         if fixed:
             fail(f"{', '.join(fixed)}: set by this script's settings, not on the command line")
+        run_only = [k for k in RUN_ONLY_KEYS if k in over]
+        if run_only:
+            fail(f"{', '.join(run_only)}: keys of jbtd3.run's run folders, which this script "
+                 "does not write (its results go to --out)")
+        if args.envs and "env" in over:
+            fail("env= and --envs: give the envs once, in --envs")
         names = args.envs.split(",") if args.envs else [over.get("env", "hopper")]
         try:  # their results' folders
             envs.distinct_short_names(names)
@@ -60,6 +71,7 @@ def parse(argv, description: str, default_out: str, **extra):
                  "could take the name of a file the script writes; rename the factory")
         cfgs = {e: config.resolve({**over, "env": e, **family(e), **extra_overrides(args)})
                 for e in names}
+        parallel.resolve_devices(next(iter(cfgs.values())).devices)  # devices=N: N present
     except (config.ConfigError, ValueError) as e:
         fail(str(e))
     out = Path(args.out)

@@ -100,6 +100,26 @@ def check_writable(folder: Path) -> None:
     probe.unlink()
 
 
+def out_file_problem(path: str, suffix: str, force: bool = False, beside=()) -> str:
+    """"" if `path` can take a script's --out file: it ends in `suffix`, is not a
+    folder, its folder exists and is writable, and neither it nor a file it
+    brings beside it (`beside`: other suffixes, e.g. ".md") exists unless
+    `force`; else the reason, as an error line's tail. Asked before the work
+    whose results the file holds."""
+    where = Path(os.path.abspath(path))
+    if not path.endswith(suffix) or where.is_dir() or not where.parent.is_dir():
+        return f"--out {path!r}: expected a {suffix} file in an existing folder"
+    taken = [q for q in (where, *(where.with_suffix(b) for b in beside)) if q.exists()]
+    if taken and not force:
+        what = "" if taken[0] == where else f": {taken[0].name} beside it"
+        return f"--out {path!r}{what} exists (use --force to replace it)"
+    try:
+        check_writable(where.parent)
+    except OSError as e:
+        return f"--out {path!r}: cannot write there ({e.strerror or e})"
+    return ""
+
+
 def make_output_folder(folder: Path) -> None:
     """Make `folder` (and its parents) if needed and check_writable it: OSError
     if it cannot hold results, raised before the work that would make them."""

@@ -96,6 +96,10 @@ def test_at_bounds_counts_from_the_first_update():
     (["algo=td3"], "algo: set by this script's settings"),
     (["beta=0.3", "beta_lr=0"], "beta, beta_lr: set by this script's settings"),
     (["total_steps=-1"], "total_steps=-1"),
+    (["devices=999"], "devices=999: must be between 1 and "),
+    (["out=elsewhere"], "out: keys of jbtd3.run's run folders, which this script does not"),
+    (["time_limit=60", "wandb=true"], "time_limit, wandb: keys of jbtd3.run's run folders"),
+    (["env=pendulum"], "env= and --envs: give the envs once, in --envs"),
 ])
 def test_scripts_refuse_bad_input_in_one_line(tmp_path, capsys, args, msg):
     with pytest.raises(SystemExit) as e:
@@ -244,6 +248,7 @@ def test_bench_dump_feeds_the_kernel_split(tmp_path):
                                                           "program"),
     (["--algos", "btd3,td3,btd3"], "--algos: 'btd3' given twice"),
     (["--envs", "pendulum,pendulum"], "--envs: 'pendulum' given twice"),
+    (["devices=999"], "devices=999: must be between 1 and "),
 ])
 def test_table1_refuses_bad_input_before_any_cell(tmp_path, capsys, args, msg):
     import table1
@@ -328,6 +333,8 @@ def test_table1_resumes_a_stopped_cell_with_the_resume_keys(tmp_path, capsys):
     assert table1.main(["--aggregate-only", *args[:-6]]) == 0  # the cell is there
     assert table1.main(["--aggregate-only", "--out", str(tmp_path / "none")]) == 2
     assert "no cells" in capsys.readouterr().err
+    assert table1.main(["--aggregate-only", *args[:-6], "bogus=1"]) == 2  # a typo: refused
+    assert "bogus" in capsys.readouterr().err
 
 
 def test_table1_shows_a_cell_stopped_before_its_first_evaluation(tmp_path, capsys):
@@ -496,3 +503,136 @@ def test_figure_scripts_and_table1_take_your_own_env(tmp_path, capsys):
                         "--out", str(t)]) == 2
     assert "algo='btd4': unknown" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
+
+
+def test_table1_restarts_a_cell_that_left_only_its_config(tmp_path, capsys, monkeypatch):
+    """A cell killed (-9, out of memory) while it compiled left only config.json (a
+    group: one in each folder): the cell starts afresh. A stopped run without a
+    checkpoint to resume from (killed later, or its checkpoint removed) is refused
+    in one line, its files kept."""
+    import table1
+
+    ran = []
+    monkeypatch.setattr(table1, "call", lambda cmd: ran.append(cmd) or 0)
+    group = tmp_path / "point-btd3+td3"
+    for f in (group, group / "btd3", group / "td3"):
+        f.mkdir(parents=True, exist_ok=True)
+        (f / "config.json").write_text("{}")
+    assert table1.run_cell(group, "point", "btd3,td3", ["seeds=2"]) == 0
+    assert not group.exists() and ran[0][-1] == f"out={group}" and "algo=btd3,td3" in ran[0]
+    assert "holds only the config of a run that left no results" in capsys.readouterr().err
+    cell = tmp_path / "point-btd3"
+    cell.mkdir()
+    (cell / "config.json").write_text("{}")
+    (cell / "metrics.jsonl").write_text('{"step": 1000}\n')
+    assert table1.run_cell(cell, "point", "btd3", ["seeds=2"]) == 1 and len(ran) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"table1.py: error: {cell} holds a stopped run without a checkpoint to "
+                   "resume from (killed, or its checkpoint removed): remove that folder to "
+                   "rerun the cell"]
+    assert (cell / "metrics.jsonl").read_text() == '{"step": 1000}\n'
+
+
+CHILD = """
+import signal, sys, time
+from pathlib import Path
+out = Path(sys.argv[1])
+def stop(signum, frame):
+    out.with_suffix(".got").open("a").write("INT\\n")
+    if out.with_suffix(".got").read_text().count("INT") == 1:
+        time.sleep(1.0)  # a chunk and a checkpoint: longer than subprocess.call's 0.25 s
+        out.write_text("checkpoint")
+        sys.exit(130)
+signal.signal(signal.SIGINT, stop)
+out.with_suffix(".ready").write_text("")
+time.sleep(60)
+"""
+
+
+def test_table1_lets_its_cell_finish_a_ctrl_c(tmp_path):
+    """A Ctrl-C at the terminal (SIGINT to the whole foreground group) reaches the
+    cell's run once, and table1 waits while the run checkpoints, then says so in one
+    line and exits 130; before, subprocess.call killed the run 0.25 s after the
+    Ctrl-C and the parent printed a KeyboardInterrupt traceback."""
+    import signal
+    import subprocess
+    import time
+
+    child = tmp_path / "child.py"
+    child.write_text(CHILD)
+    mark = tmp_path / "cell.txt"
+    parent = (f"import sys; sys.path.insert(0, {str(Path(table1_dir()))!r}); import table1; "
+              f"sys.exit(table1.call([sys.executable, {str(child)!r}, {str(mark)!r}]))")
+    p = subprocess.Popen([sys.executable, "-c", parent], start_new_session=True,
+                         stderr=subprocess.PIPE, text=True)
+    for _ in range(600):
+        if mark.with_suffix(".ready").exists():
+            break
+        time.sleep(0.05)
+    os.killpg(p.pid, signal.SIGINT)  # as the terminal does: to the parent's whole group
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 130 and "Traceback" not in err
+    assert mark.read_text() == "checkpoint"  # the child finished its stop
+    assert mark.with_suffix(".got").read_text() == "INT\n"  # once, from the parent
+
+
+def table1_dir() -> Path:
+    return Path(__file__).resolve().parents[1] / "experiments"
+
+
+def test_tool_scripts_check_their_out_file_before_the_work(tmp_path, capsys):
+    """physics_check, solver_probe and kernels refuse an --out they could not write
+    (a missing folder, a folder, another suffix) or would replace (without --force)
+    in one line before their minutes of work; physics_check a --batch of 0."""
+    import kernels
+    import physics_check
+    import solver_probe
+
+    kept = tmp_path / "kept.json"
+    kept.write_text("{}")
+    (tmp_path / "kept.md").write_text("mine")
+    missing = str(tmp_path / "nodir" / "x.json")
+    cases = [
+        (physics_check, [str(tmp_path), "--out", missing], "expected a .json file in an "),
+        (physics_check, [str(tmp_path), "--out", str(kept)], "exists (use --force to replace it)"),
+        (physics_check, [str(tmp_path), "--batch", "0"], "--batch and --steps: expected positive"),
+        (solver_probe, ["hopper", "--solver", "1/4", "--out", missing], "expected a .json file"),
+        (solver_probe, ["hopper", "--solver", "1/4", "--out", str(kept)], "exists (use --force"),
+        (kernels, [str(tmp_path), "--out", str(tmp_path / "no" / "k.md")], "expected a .md"),
+        (kernels, [str(tmp_path), "--out", str(tmp_path)], "expected a .md file"),
+        (kernels, [str(tmp_path), "--out", str(tmp_path / "kept.md")], "exists (use --force"),
+        (kernels, [str(tmp_path / "kept.md")], "no such folder"),
+    ]
+    for script, args, msg in cases:
+        assert script.main(args) == 2, (script, args)
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and msg in err[0], (args, err)
+    assert kept.read_text() == "{}" and (tmp_path / "kept.md").read_text() == "mine"
+    # a .json whose .md beside it exists (bench writes both)
+    assert logio.out_file_problem(str(kept.with_name("new.json")), ".json") == ""
+    assert logio.out_file_problem(str(tmp_path / "kept2.json"), ".json",
+                                  beside=(".md",)) == ""
+    (tmp_path / "b.md").write_text("")
+    assert logio.out_file_problem(str(tmp_path / "b.json"), ".json", beside=(".md",)) == (
+        f"--out {str(tmp_path / 'b.json')!r}: b.md beside it exists (use --force to replace it)")
+    assert logio.out_file_problem(str(tmp_path / "b.json"), ".json", True, (".md",)) == ""
+
+
+def test_rejax_peer_refuses_bad_input_in_one_line(tmp_path, capsys):
+    """The peer timing script: bad counts, an --out it could not write, and rejax
+    missing (as on this machine) are one line and exit 2, before any compile."""
+    sys.path.insert(0, str(table1_dir() / "peers"))
+    import rejax_td3
+
+    cases = [(["--seeds", "x"], "--seeds 'x': expected positive counts"),
+             (["--steps", "0"], "--steps '0': expected positive counts"),
+             (["--seeds", "1,10", "--steps", "1,2,3"], "--steps needs one value or one per"),
+             (["--out", str(tmp_path / "no" / "r.json")], "expected a .json file in an")]
+    try:
+        import rejax  # noqa: F401
+    except ImportError:
+        cases.append(([], "rejax: not installed (needs rejax==0.1.3"))
+    for args, msg in cases:
+        assert rejax_td3.main(args) == 2, args
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and msg in err[0], (args, err)

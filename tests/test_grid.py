@@ -18,9 +18,9 @@ def test_env_key_names_the_env_without_envs(tmp_path):
     assert cfgs["point"].seeds == 3 and args.overrides["env"] == "point"
     _, cfgs = parse("compile_cache=off", "--out", str(tmp_path / "o"))
     assert list(cfgs) == ["hopper"]  # the default
-    _, cfgs = parse("env=point", "--envs", "pendulum,point", "compile_cache=off",
-                    "--out", str(tmp_path / "o"))
-    assert list(cfgs) == ["pendulum", "point"]  # --envs wins
+    with pytest.raises(SystemExit):  # both: refused (before, --envs won silently)
+        parse("env=point", "--envs", "pendulum,point", "compile_cache=off",
+              "--out", str(tmp_path / "o"))
 
 
 def test_force_writes_into_a_non_empty_out(tmp_path, capsys):

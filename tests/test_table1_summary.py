@@ -67,3 +67,30 @@ def test_table_without_btd3_has_no_improvement(tmp_path):
     cell(tmp_path, "hopper", "td3", [1.0, 2.0], [1.0, 2.0])
     md, data = table1.table(tmp_path, ["hopper"], ["td3"], reps=100)
     assert "P(BTD3 > baseline)" not in md and "probability_of_improvement" not in data
+
+
+def test_table_notes_cells_of_unequal_training(tmp_path):
+    """A cell stopped before its total_steps (time_limit, Ctrl-C) is marked, loses
+    the bold to a cell that ended, and its env gets a note; an env whose cells
+    ended at equal steps gets none."""
+    cell(tmp_path, "hopper", "btd3", [9.0, 9.0], [9.0, 9.0])
+    cell(tmp_path, "hopper", "td3", [5.0, 6.0], [5.0, 6.0])
+    cell(tmp_path, "walker2d", "btd3", [1.0, 2.0], [1.0, 2.0])
+    cell(tmp_path, "walker2d", "td3", [3.0, 2.0], [3.0, 2.0])
+    for env, algo, steps, complete in (("hopper", "btd3", 600, False),
+                                       ("hopper", "td3", 1000, True),
+                                       ("walker2d", "btd3", 1000, True),
+                                       ("walker2d", "td3", 1000, True)):
+        folder = tmp_path / f"{env}-{algo}"
+        s = dict(logio.read_summary(folder), env_steps_per_seed=steps, complete=complete)
+        logio.write_summary(folder, s)
+    md, _ = table1.table(tmp_path, ["hopper", "walker2d"], ["btd3", "td3"], reps=50)
+    hopper = next(line for line in md.splitlines() if line.startswith("| hopper |"))
+    assert "2 seeds x 600 steps (stopped)" in hopper and "x 1,000 steps |" in hopper
+    assert "**9.0" not in hopper and "**5.5 +- 0.5**" in hopper  # the bold: the cell that ended
+    notes = [line for line in md.splitlines() if line.startswith("Note: ")]
+    assert notes == ["Note: hopper: unequal training, env steps per seed: btd3 600 (stopped), "
+                     "td3 1,000; its numbers and P(BTD3 > baseline) do not compare like with "
+                     "like (the same command resumes a stopped cell)."]
+    walker = next(line for line in md.splitlines() if line.startswith("| walker2d |"))
+    assert "**2.5 +- 0.5**" in walker and "(stopped)" not in walker

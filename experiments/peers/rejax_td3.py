@@ -11,8 +11,6 @@ own evaluations (128 envs, at eval_freq). Needs: rejax==0.1.3 gymnax==0.0.9 dist
 
 from __future__ import annotations
 
-import argparse
-import json
 import sys
 import time
 
@@ -77,18 +75,43 @@ def bench(seeds: int, steps: int, eval_freq: int) -> dict:
             "final_eval_return_per_seed": final.tolist()}
 
 
+def counts(text: str, name: str) -> list[int]:
+    """A comma list of positive counts, or ValueError naming the option."""
+    try:
+        values = [int(v) for v in text.split(",")]
+    except ValueError:
+        values = []
+    if not values or min(values) <= 0:
+        raise ValueError(f"{name} {text!r}: expected positive counts, comma-separated")
+    return values
+
+
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser()
+    from jbtd3 import logio
+
+    p = logio.OneLineParser()
     p.add_argument("--seeds", default="1,10")
     p.add_argument("--steps", default="65536", help="env steps per seed count, comma list or one")
     p.add_argument("--eval-freq", type=int, default=32768)
-    p.add_argument("--out", default="")
+    p.add_argument("--out", default="", help="a .json file for the rows")
+    p.add_argument("--force", action="store_true", help="replace an --out file already there")
     a = p.parse_args(argv)
-    seeds = [int(s) for s in a.seeds.split(",")]
-    steps = [int(s) for s in a.steps.split(",")]
-    steps = steps * len(seeds) if len(steps) == 1 else steps
-    if len(steps) != len(seeds):
-        print("rejax_td3: error: --steps needs one value or one per seed count", file=sys.stderr)
+    try:
+        seeds, steps = counts(a.seeds, "--seeds"), counts(a.steps, "--steps")
+        counts(str(a.eval_freq), "--eval-freq")
+        steps = steps * len(seeds) if len(steps) == 1 else steps
+        if len(steps) != len(seeds):
+            raise ValueError("--steps needs one value or one per seed count")
+        problem = a.out and logio.out_file_problem(a.out, ".json", a.force)
+        if problem:
+            raise ValueError(problem)
+        import_rejax()
+    except ImportError as e:
+        print(f"rejax_td3: error: {e.name or e}: not installed (needs rejax==0.1.3 "
+              "gymnax==0.0.9 distrax tfp)", file=sys.stderr)
+        return 2
+    except ValueError as e:
+        print(f"rejax_td3: error: {e}", file=sys.stderr)
         return 2
     dev = jax.devices()[0].device_kind
     rows = []
@@ -101,8 +124,9 @@ def main(argv=None) -> int:
               flush=True)
         if a.out:  # rewrite after each row: a time-out keeps what ran
             with open(a.out, "w") as f:
-                json.dump({"device": dev, "jax": jax.__version__, "command": " ".join(sys.argv),
-                           "config": TUNED_HOPPER_TD3, "rows": rows}, f, indent=2)
+                f.write(logio.dumps({"device": dev, "jax": jax.__version__,
+                                     "command": " ".join(sys.argv),
+                                     "config": TUNED_HOPPER_TD3, "rows": rows}) + "\n")
     return 0
 
 
