@@ -5,17 +5,17 @@ updates/s, per seed and in total, for several seed counts
     python experiments/bench.py env=hopper arch=td3 num_envs=16 --seeds 1,10,100 \
         --chunks 3 --out bench.json
 
-Any key=value is a Config override; `algo=btd3,td3` times the program of
-several algorithms (members = algorithms x seeds, as `jbtd3.run` runs them; the
-rates count every member's env steps). Each seed count compiles its own program,
-built as `jbtd3.run` builds it (`parallel.programs`, seeds sharded over
-`devices=`, keys from `parallel.seed_keys`, so seed i is the CLI's seed i); the
-first chunk call is excluded from the timing, then `--chunks` training chunks are
-timed, and the rate is the median of all but the first of them (it holds the
-warm-up steps, without updates; with --chunks 1 that one alone). Writes JSON and a
-Markdown table (`--out X.json` and `X.md`; `--force` replaces them). `--dump DIR` also writes, per seed count,
-the compiled chunk's optimized HLO (`chunk_s{N}.hlo.txt.gz`) and a profile of one
-more chunk call (`profile_s{N}/`, with a Perfetto `*.trace.json.gz`), untimed;
+Any key=value is a Config override; `algo=btd3,td3` times the program of several
+algorithms (members = algorithms x seeds, as `jbtd3.run` runs them; the rates count
+every member's env steps). Each seed count compiles its own program, built as
+`jbtd3.run` builds it (`parallel.programs`, seeds sharded over `devices=`, keys from
+`parallel.seed_keys`, so seed i is the CLI's seed i); the first chunk call is
+excluded from the timing, then `--chunks` training chunks are timed, and the rate is
+the median of all but the first of them (it holds the warm-up steps, without
+updates; with --chunks 1 that one alone). Writes JSON and a Markdown table (`--out
+X.json` and `X.md`; `--force` replaces them). `--dump DIR` also writes, per seed
+count, the compiled chunk's optimized HLO (`chunk_s{N}.hlo.txt.gz`) and a profile of
+one more chunk call (`profile_s{N}/`, with a Perfetto `*.trace.json.gz`), untimed;
 `experiments/kernels.py DIR` splits that chunk's device time by source op.
 """
 

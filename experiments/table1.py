@@ -11,29 +11,29 @@ program, `jbtd3.run algo=btd3,td3`, writing <out>/<env>-btd3+td3/<algo> (the sam
 numbers as separate runs). The default, auto, is btd3,td3 on a GPU or TPU, where the
 second algorithm rides in the first one's small kernels, and "" (every cell alone)
 on a CPU, where the group was measured slower than two runs (NOTES.md 9). A finished
-folder is skipped, a stopped one is resumed (one killed while it compiled, holding
-only its config, starts afresh); a Ctrl-C stops the running cell after its chunk and
-checkpoint, and the same command goes on from there. One started with other learning keys
-than those asked for now (config.learning_differences) is refused in one line before
-any cell runs, and no table is written (never a table of other settings than those
-asked for). --aggregate-only rebuilds the table from whatever is there. The table
-(table1.md, table1.json) reports per cell the paper's statistic (mean +- std over
-seeds of each seed's max evaluation), the TD3 paper's (max over time of the
-seed-mean curve) and the final evaluation; the best mean per env is bold. Beside
-them (Agarwal et al. 2021, jbtd3.stats): the interquartile mean of the max and of
-the final returns with 95% bootstrap intervals per cell, and P(BTD3 > baseline) per
-env and over all envs (seeds resampled within each env), of the final and of the max
-returns. A cell stopped short of its total_steps is marked "(stopped)", and its
-env gets a note of unequal training. From the same run folders: fig3.png
-(learning curves, mean over seeds with half-std shading, uniform filter of 15
-(narrower for runs of fewer than 120 evaluations: a eighth of their length), every
-algorithm, a panel per env) and fig2.png (BTD3's beta, mean over seeds, per env).
+folder is skipped, a stopped one is resumed (one without a checkpoint, e.g. killed
+while it compiled, is one line naming the folder to remove); a Ctrl-C stops the
+running cell after its chunk and checkpoint, and the same command goes on from
+there. One started with other learning keys than those asked for now
+(config.learning_differences) is refused in one line before any cell runs, and no
+table is written (never a table of other settings than those asked for).
+--aggregate-only rebuilds the table from whatever is there. The table (table1.md,
+table1.json) reports per cell the paper's statistic (mean +- std over seeds of each
+seed's max evaluation), the TD3 paper's (max over time of the seed-mean curve) and
+the final evaluation; the best mean per env is bold. Beside them (Agarwal et al.
+2021, jbtd3.stats): the interquartile mean of the max and of the final returns with
+95% bootstrap intervals per cell, and P(BTD3 > baseline) per env and over all envs
+(seeds resampled within each env), of the final and of the max returns. A cell
+stopped short of its total_steps is marked "(stopped)", and its env gets a note of
+unequal training. From the same run folders: fig3.png (learning curves, mean over
+seeds with half-std shading, uniform filter of 15 (narrower for runs of fewer than
+120 evaluations: a eighth of their length), every algorithm, a panel per env) and
+fig2.png (BTD3's beta, mean over seeds, per env).
 """
 
 from __future__ import annotations
 
 import glob
-import shutil
 import signal
 import subprocess
 import sys
@@ -110,9 +110,9 @@ def differences(folder: Path, env: str, algo: str, extra: list[str]) -> str:
 
 def run_cell(folder: Path, env: str, algo: str, extra: list[str]) -> int:
     """One `jbtd3.run` into folder (algo may be a comma list: one program, one
-    subfolder per algorithm); skipped when finished, resumed when stopped, started
-    afresh where a run killed before its first checkpoint left only its config.
-    Its exit status: 130 after a Ctrl-C (see call)."""
+    subfolder per algorithm); skipped when finished, resumed when stopped; a folder
+    without a checkpoint to resume from is one line naming it. Its exit status: 130
+    after a Ctrl-C (see call)."""
     done = cell_runs(folder, algo)
     try:
         if all(logio.read_summary(f).get("complete") for f in done):
@@ -124,12 +124,13 @@ def run_cell(folder: Path, env: str, algo: str, extra: list[str]) -> int:
                 and not x.startswith(("resume=", "total_steps="))]
         cmd = [sys.executable, "-m", "jbtd3.run", f"resume={folder}", *keep]
     else:
-        if folder.is_dir() and only_configs(folder):  # e.g. killed (-9) while compiling
-            print(f"table1.py: note: {folder} holds only the config of a run that left no "
-                  "results (killed before its first checkpoint): the cell starts afresh",
-                  file=sys.stderr)
-            shutil.rmtree(folder)
-        elif folder.exists():
+        if folder.is_dir() and only_configs(folder):  # killed (-9) while compiling, or
+            # compiling now in another process: not removed here, so never a live run's
+            print(f"table1.py: error: {folder} holds only the config of a run that left no "
+                  "results (killed while it compiled, or still compiling elsewhere): once "
+                  "no run uses it, remove that folder to rerun the cell", file=sys.stderr)
+            return 1
+        if folder.exists():
             print(f"table1.py: error: {folder} holds a stopped run without a checkpoint to "
                   "resume from (killed, or its checkpoint removed): remove that folder to "
                   "rerun the cell", file=sys.stderr)

@@ -505,11 +505,12 @@ def test_figure_scripts_and_table1_take_your_own_env(tmp_path, capsys):
     assert not (tmp_path / "x").exists()
 
 
-def test_table1_restarts_a_cell_that_left_only_its_config(tmp_path, capsys, monkeypatch):
+def test_table1_names_a_cell_it_cannot_resume(tmp_path, capsys, monkeypatch):
     """A cell killed (-9, out of memory) while it compiled left only config.json (a
-    group: one in each folder): the cell starts afresh. A stopped run without a
-    checkpoint to resume from (killed later, or its checkpoint removed) is refused
-    in one line, its files kept."""
+    group: one in each folder), which a run compiling now in another process holds
+    too: one line naming the folder to remove, nothing removed (before: jbtd3.run's
+    "already exists" and a failed cell, with no hint). A stopped run without a
+    checkpoint to resume from (killed later, or its checkpoint removed) likewise."""
     import table1
 
     ran = []
@@ -518,19 +519,24 @@ def test_table1_restarts_a_cell_that_left_only_its_config(tmp_path, capsys, monk
     for f in (group, group / "btd3", group / "td3"):
         f.mkdir(parents=True, exist_ok=True)
         (f / "config.json").write_text("{}")
-    assert table1.run_cell(group, "point", "btd3,td3", ["seeds=2"]) == 0
-    assert not group.exists() and ran[0][-1] == f"out={group}" and "algo=btd3,td3" in ran[0]
-    assert "holds only the config of a run that left no results" in capsys.readouterr().err
+    assert table1.run_cell(group, "point", "btd3,td3", ["seeds=2"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"table1.py: error: {group} holds only the config of a run that left no "
+                   "results (killed while it compiled, or still compiling elsewhere): once "
+                   "no run uses it, remove that folder to rerun the cell"]
+    assert (group / "td3" / "config.json").is_file()
     cell = tmp_path / "point-btd3"
     cell.mkdir()
     (cell / "config.json").write_text("{}")
     (cell / "metrics.jsonl").write_text('{"step": 1000}\n')
-    assert table1.run_cell(cell, "point", "btd3", ["seeds=2"]) == 1 and len(ran) == 1
+    assert table1.run_cell(cell, "point", "btd3", ["seeds=2"]) == 1 and not ran
     err = capsys.readouterr().err.strip().splitlines()
     assert err == [f"table1.py: error: {cell} holds a stopped run without a checkpoint to "
                    "resume from (killed, or its checkpoint removed): remove that folder to "
                    "rerun the cell"]
     assert (cell / "metrics.jsonl").read_text() == '{"step": 1000}\n'
+    assert table1.run_cell(tmp_path / "point-td3", "point", "td3", ["seeds=2"]) == 0
+    assert ran[0][-1] == f"out={tmp_path / 'point-td3'}"  # a new cell runs
 
 
 CHILD = """
