@@ -72,7 +72,8 @@ def beta_gradient(q_mean, ret, mask):
     """
     axes = "WXYZ"[: jnp.ndim(q_mean)]  # any shape, the same for all three
     check_shapes("beta_gradient", q_mean=(q_mean, axes), ret=(ret, axes), mask=(mask, axes))
-    mask = mask.astype(jnp.float32)
+    q_mean, ret = jnp.asarray(q_mean), jnp.asarray(ret)  # (lists too, as elsewhere)
+    mask = jnp.asarray(mask, jnp.float32)
     n = jnp.sum(mask)
     g = jnp.sum(mask * (q_mean - ret)) / jnp.maximum(n, 1.0)
     return g, n

@@ -498,6 +498,8 @@ def _typed(key: str, value):
     the command line; a number, bool or sequence must fit the field's type."""
     if key not in _FIELDS:
         raise _unknown(key)
+    if key in INTERNAL:  # as on the command line (keys)
+        raise ConfigError(f"{key}: set by algo, not a key")
     kind = _kind(key)
     if value is None and type(None) in typing.get_args(_HINTS[key]):
         return value
@@ -657,7 +659,19 @@ def from_record(rec: dict, overrides: dict | None = None) -> Config:
 
 
 def validate(cfg: Config) -> None:
+    """ConfigError unless cfg is a valid, resolved run's Config."""
     _known(cfg.env, cfg.algo)  # (a config.json may name anything)
+    unset = [f.name for f in dataclasses.fields(cfg) if getattr(cfg, f.name) is None
+             and f.default is None and (f.name != "eps_decay_steps" or cfg.algo
+                                        in DISCRETE_ALGOS)]
+    if unset:  # e.g. Config(env="point"): the presets are resolve's
+        raise ConfigError(f"{', '.join(unset)}: unset; build the Config with "
+                          "jbtd3.resolve({...}), which fills in the env's and the "
+                          "algorithm's settings")
+    expected = ALGO_SETTINGS[cfg.algo]["n_critics"]
+    if cfg.n_critics != expected:
+        raise ConfigError(f"n_critics={cfg.n_critics} with algo={cfg.algo}: the algorithm "
+                          f"sets it ({expected})")
     for f in dataclasses.fields(cfg):
         value = getattr(cfg, f.name)
         if isinstance(value, float) and not math.isfinite(value):

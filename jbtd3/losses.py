@@ -23,6 +23,7 @@ def bcdq_target(reward, discount, next_q, beta):
     """
     check_shapes("bcdq_target", reward=(reward, "B"), discount=(discount, "B"),
                  next_q=(next_q, "KB"), beta=(beta, ""))
+    reward, discount, next_q = (jnp.asarray(x) for x in (reward, discount, next_q))
     q_min = jnp.min(next_q, axis=0, keepdims=True)
     mixed = beta * next_q + (1.0 - beta) * q_min
     return reward[None] + discount[None] * mixed

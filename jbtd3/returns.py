@@ -15,6 +15,9 @@ def discounted_returns(rewards: jax.Array, ends: jax.Array, gamma) -> jax.Array:
     rewards, ends: [T] or [T, N], time first; ends[t] = 1 when the episode ended
     after step t (termination or time limit: both end the observed return).
     """
+    if jnp.ndim(rewards) not in (1, 2):
+        raise ValueError(f"discounted_returns: rewards has shape {jnp.shape(rewards)}; "
+                         "expected [T] or [T, N]")
     axes = "T" if jnp.ndim(rewards) == 1 else "TN"
     check_shapes("discounted_returns", rewards=(rewards, axes), ends=(ends, axes))
     rewards = jnp.asarray(rewards, jnp.float32)

@@ -37,9 +37,9 @@ import jax
 import jax.numpy as jnp
 
 from jbtd3 import beta as beta_lib
+from jbtd3 import config, networks, replay, update
 from jbtd3 import envs as envs_lib
 from jbtd3 import evaluate as ev
-from jbtd3 import networks, replay, update
 from jbtd3.types import Transition
 
 
@@ -55,7 +55,7 @@ class Probe(NamedTuple):
 class TrainState(NamedTuple):
     """Everything that changes during a run, for one seed."""
 
-    agent: Any  # update.TD3Agent or update.SACAgent; its `beta` is the beta controller
+    agent: Any  # update.TD3Agent, SACAgent or DQNAgent; its `beta` is the beta controller
     buffer: replay.ReplayState
     env: envs_lib.EnvCarry
     eval: ev.EvalSlots
@@ -144,7 +144,9 @@ def make_train(cfg, env: envs_lib.Env | None = None, init: Callable | None = Non
 
     With cfg.matmul_precision other than default, the three functions trace the
     networks' matmuls at that precision, and the env's functions at the setting
-    in force when make_train was called (the physics keeps JAX's setting)."""
+    in force when make_train was called (the physics keeps JAX's setting).
+    ConfigError for a cfg that is not a resolved one's (config.validate)."""
+    config.validate(cfg)
     precision = network_precision(cfg)
     env = physics_kept(env or envs_lib.make_env(cfg.env, cfg.physics), precision)
     n_env, spi, d = cfg.num_envs, cfg.steps_per_iter, cfg.policy_delay

@@ -1,4 +1,4 @@
-"""Gradient steps of the two algorithm families, each chosen once, as data.
+"""Gradient steps of the three algorithm families, each chosen once, as data.
 
 An `Algorithm` record holds an algorithm family's functions: how it makes its
 agent, how it explores, its critic step and its actor step. `algorithm(cfg)`
@@ -10,6 +10,9 @@ picks one when the trainer is made:
 - SAC: `SACAgent`, tanh-Gaussian actor, no target actor; soft BCDQ targets with
   a' ~ pi(.|s'); the actor step also moves the temperature and the target
   critics.
+- DQN family (dqn, ddqn, cdqn, bdqn; discrete actions): `DQNAgent`, Q nets only
+  (dqn.py's targets, epsilon-greedy exploration); its "actor step" is the target
+  update (a hard copy every target_every steps, or Polyak).
 
 All hyperparameters live in `agent.hyper` and the learning rates in the
 optimizer states (optax.inject_hyperparams), and beta in `agent.beta` (beta.py's
@@ -27,7 +30,7 @@ import jax.numpy as jnp
 import optax
 
 from jbtd3 import beta as beta_lib
-from jbtd3 import dqn, losses, networks, sac
+from jbtd3 import config, dqn, losses, networks, sac
 from jbtd3.types import Params, Transition, check_shapes
 
 
@@ -440,13 +443,15 @@ def dqn_target_step(agent: DQNAgent, obs=None, key=None) -> tuple[DQNAgent, dict
 
 DQN_FAMILY = Algorithm(dqn_init, dqn_explore, dqn_critic_step, dqn_target_step,
                        lambda agent: jnp.float32(jnp.nan))
-DISCRETE_ALGOS = ("dqn", "ddqn", "cdqn", "bdqn")
 
 
 # ------------------------------------------------------------------ choice
 def algorithm(cfg) -> Algorithm:
-    """The algorithm family of `cfg.algo`."""
-    if cfg.algo in DISCRETE_ALGOS:
+    """The algorithm family of `cfg.algo` (ConfigError for a name of none)."""
+    if cfg.algo not in config.ALGOS:
+        raise config.ConfigError(f"algo={cfg.algo!r}: unknown; allowed: "
+                                 f"{', '.join(config.ALGOS)}")
+    if cfg.algo in config.DISCRETE_ALGOS:
         return DQN_FAMILY
     return SAC if cfg.algo == "sac" else TD3_FAMILY
 
@@ -460,7 +465,9 @@ def algorithm_of(agent) -> Algorithm:
 
 def init_agent(key, obs_size: int, action_size: int, cfg, grid=None):
     """A fresh agent of cfg's algorithm for one seed (`grid`: the env's (H, W, C)
-    observation shape, for cfg.conv)."""
+    observation shape, for cfg.conv). ConfigError for a cfg that is not a
+    resolved one's (config.validate: e.g. a Config(...) not built by resolve)."""
+    config.validate(cfg)
     return algorithm(cfg).init(key, obs_size, action_size, cfg, grid)
 
 

@@ -118,3 +118,12 @@ def test_smoothed_target_action_clips_noise_then_action_oracle():
     np.testing.assert_allclose(got, np.clip(pi + eps, -1, 1), atol=1e-6)
     assert np.mean(np.abs(got) == 1.0) > 0.3  # the outer clip was exercised
     assert np.mean(np.abs(eps) == 0.5) > 0.1  # and the noise clip
+
+
+def test_pure_functions_take_python_lists():
+    """bcdq_target and beta_gradient read lists as discounted_returns and beta_update
+    do (before: a TypeError in jnp.min, an AttributeError on .astype)."""
+    np.testing.assert_allclose(bcdq_target([1.0, 1.0], [0.9, 0.9], [[1, 2], [3, 4]], 0.5),
+                               [[1.9, 2.8], [2.8, 3.7]], rtol=1e-6)  # min [1, 2]; by hand
+    g, n = beta_gradient([1.0, 2.0, 5.0], [0.0, 0.0, 0.0], [1, 1, 0])
+    assert float(g) == 1.5 and float(n) == 2.0

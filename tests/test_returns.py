@@ -61,8 +61,10 @@ def test_discounted_returns_rejects_mismatched_shapes():
     with pytest.raises(ValueError, match=r"discounted_returns: ends has shape \(5, 3\); "
                                          r"expected \[T, N\] with N = 2 \(from rewards\)"):
         discounted_returns(jnp.zeros((5, 2)), jnp.zeros((5, 3)), 0.9)
-    with pytest.raises(ValueError, match=r"rewards has shape \(5, 2, 2\); expected \[T, N\]$"):
-        discounted_returns(jnp.zeros((5, 2, 2)), jnp.zeros((5, 2, 2)), 0.9)
+    for bad in (jnp.zeros((5, 2, 2)), 1.0):  # (before, a scalar was told "expected [T, N]")
+        with pytest.raises(ValueError, match=r"discounted_returns: rewards has shape "
+                                             r"\((5, 2, 2)?\); expected \[T\] or \[T, N\]$"):
+            discounted_returns(bad, bad, 0.9)
 
 
 def test_long_windows_many_envs_match_the_loop():

@@ -289,3 +289,32 @@ def test_critic_target_reads_terminal_not_done(algo):
     for x, y in zip(leaves(base.critic), leaves(ended.critic)):
         np.testing.assert_array_equal(x, y)
     assert abs(float(m_term["critic_loss"]) - float(m["critic_loss"])) > 1e-4
+
+
+def test_library_entry_points_refuse_configs_resolve_did_not_make():
+    """make_train and init_agent take a resolved Config: an unknown algo (before:
+    trained as btd3), a Config(...) without the presets (before: a TypeError deep
+    inside) and an n_critics other than the algorithm's (before: a
+    ZeroDivisionError) are ConfigErrors; resolve refuses the algorithm's own
+    fields as keys, as the command line does."""
+    import dataclasses
+
+    import jbtd3
+    from jbtd3 import ConfigError
+
+    cfg = resolve({"env": "point"})
+    with pytest.raises(ConfigError, match=r"algo='foo': unknown; allowed: btd3, td3"):
+        jbtd3.make_train(dataclasses.replace(cfg, algo="foo"))
+    with pytest.raises(ConfigError, match=r"^seeds, total_steps, hidden, .*: unset; build "
+                                          r"the Config with jbtd3.resolve"):
+        jbtd3.make_train(jbtd3.Config(env="point"))
+    with pytest.raises(ConfigError, match=r": unset; build the Config with jbtd3.resolve"):
+        init_agent(jax.random.PRNGKey(0), 4, 2, jbtd3.Config(env="point"))
+    with pytest.raises(ConfigError, match=r"n_critics=0 with algo=btd3: the algorithm sets "
+                                          r"it \(2\)"):
+        init_agent(jax.random.PRNGKey(0), 4, 2, dataclasses.replace(cfg, n_critics=0))
+    for key in ("n_critics", "actor_q"):
+        with pytest.raises(ConfigError, match=f"{key}: set by algo, not a key"):
+            resolve({"env": "point", key: 1})
+    with pytest.raises(ConfigError, match="algo='foo': unknown"):
+        update.algorithm(dataclasses.replace(cfg, algo="foo"))
