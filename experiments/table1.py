@@ -33,6 +33,7 @@ fig2.png (BTD3's beta, mean over seeds, per env).
 
 from __future__ import annotations
 
+import functools
 import glob
 import signal
 import subprocess
@@ -69,10 +70,11 @@ def cell_folder(out: Path, env: str, algo: str) -> Path:
                 next((f for f in found if f.exists()), found[0]))
 
 
+@functools.cache
 def backend() -> tuple[str, int]:
-    """JAX's backend here and its device count (("", 0) if JAX fails): asked in a
-    short-lived process, so that this one never holds the device (or its memory)
-    while the cells run."""
+    """JAX's backend here and its device count (("", 0) if JAX fails): asked once,
+    in a short-lived process, so that this one never holds the device (or its
+    memory) while the cells run."""
     r = subprocess.run([sys.executable, "-c", "import jax; "
                         "print(jax.default_backend(), jax.device_count())"],
                        capture_output=True, text=True, timeout=600)

@@ -218,8 +218,9 @@ def main(argv: list[str] | None = None) -> int:
             raise PlotError(f"--out {str(out)!r}: cannot make or write the folder "
                             f"({e.strerror or e})") from None
         check_replaceable(out, args.force)
-        if different_tasks(runs):
-            print(f"jbtd3.plot: note: the runs are of different tasks ({different_tasks(runs)})",
+        differ = different_tasks(runs)
+        if differ:
+            print(f"jbtd3.plot: note: the runs are of different tasks ({differ})",
                   file=sys.stderr)
         for run in runs:  # a window as wide as the curve flattens it
             if args.smooth > 1 and args.smooth >= len(run["steps"]):

@@ -404,8 +404,8 @@ def start(argv: list[str], stop: Interrupts) -> int:
     elif resume is not None:
         stop.on_leave = lambda: f"; {folder} keeps its last checkpoint (resume={folder})"
     source = resume.record.get("env_source") if resume else None
-    now = env_source_record(cfg.env).get("env_source")
-    if isinstance(source, dict) and now and source.get("sha256") != now["sha256"]:
+    now = env_source_record(cfg.env).get("env_source") if isinstance(source, dict) else None
+    if now and source.get("sha256") != now["sha256"]:
         print(f"jbtd3: warning: {now['file']} has changed since {folder} started (sha256 "
               f"{str(source.get('sha256'))[:12]} then, {now['sha256'][:12]} now), so the resumed "
               "part trains on another env than the one before", file=sys.stderr)
