@@ -193,6 +193,7 @@ def table(out: Path, envs, algos, reps: int = 10_000, seed: int = 0) -> tuple[st
             elif folder.exists():  # stopped before its first evaluation (or running)
                 started.add((env, algo))
     for c in cells.values():
+        diverged_as_nan(c)
         c["iqm"] = stats.reliable(c["per_seed_final"], c["per_seed_max"], reps, seed)
     lines = ["| env | " + " | ".join(algos) + " |", "|---" * (len(algos) + 1) + "|"]
     for env in envs:
@@ -224,8 +225,9 @@ def table(out: Path, envs, algos, reps: int = 10_000, seed: int = 0) -> tuple[st
     if poi:
         base = list(poi["over"])
         lines += ["", "P(BTD3 > baseline): P(X > Y) + 0.5 P(X = Y) for a seed X of BTD3 and Y "
-                  "of the baseline, of the final (and the max) returns, 95% interval; 'all "
-                  "envs': the mean over envs, seeds resampled within each env.", "",
+                  "of the baseline, of the final (and the max) returns, 95% interval, a "
+                  "diverged seed ranked below every finite one; 'all envs': the mean over "
+                  "envs, seeds resampled within each env.", "",
                   "| env | " + " | ".join(base) + " |", "|---" * (len(base) + 1) + "|"]
         for env in [*envs, "all envs"]:
             key = "all_envs" if env == "all envs" else env
@@ -235,6 +237,15 @@ def table(out: Path, envs, algos, reps: int = 10_000, seed: int = 0) -> tuple[st
                 lines.append(f"| {env} | " + " | ".join(texts) + " |")
         data["probability_of_improvement"] = poi
     return "\n".join(lines) + "\n", data
+
+
+def diverged_as_nan(summary: dict) -> None:
+    """NaN, in a cell's per_seed_max and per_seed_final, for each seed the run named
+    in non_finite_seeds (its losses or parameters diverged, whatever its returns)."""
+    for s in summary.get("non_finite_seeds") or {}:
+        for k in ("per_seed_max", "per_seed_final"):
+            if 0 <= int(s) < len(summary[k]):
+                summary[k][int(s)] = float("nan")
 
 
 def unequal(cells: dict, envs, algos) -> list[str]:
@@ -267,8 +278,8 @@ def _ci(d: dict, digits: int) -> str:
 
 def improvement(cells: dict, envs, algos, reps: int, seed: int) -> dict:
     """{"over": {baseline: {env: {"final", "max"}, "all_envs": ...}}, "bootstrap"} of
-    BTD3 over each other algorithm, on the finite seeds of the envs where both ran
-    (empty without a BTD3 cell)."""
+    BTD3 over each other algorithm, on the envs where both ran, a diverged seed
+    ranked below every finite one (empty without a BTD3 cell)."""
     from jbtd3 import stats
 
     over = {}
@@ -280,8 +291,9 @@ def improvement(cells: dict, envs, algos, reps: int, seed: int) -> dict:
             continue
         res = {}
         for kind in ("final", "max"):
-            xs = [stats.finite(cells[(e, "btd3")][f"per_seed_{kind}"]) for e in both]
-            ys = [stats.finite(cells[(e, b)][f"per_seed_{kind}"]) for e in both]
+            xs = [stats.lowest_for_diverged(cells[(e, "btd3")][f"per_seed_{kind}"])
+                  for e in both]
+            ys = [stats.lowest_for_diverged(cells[(e, b)][f"per_seed_{kind}"]) for e in both]
             keep = [k for k, (x, y) in enumerate(zip(xs, ys)) if x.size and y.size]
             for k in keep:
                 res.setdefault(both[k], {})[kind] = stats.improvement_with_ci(

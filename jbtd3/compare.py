@@ -6,9 +6,11 @@ the max and of the final returns with 95% bootstrap intervals, and the probabili
 of improvement P(A > B) = P(X > Y) + 0.5 P(X = Y) for a seed X of A and a seed Y of
 B, of the max and of the final returns, with its interval (Agarwal et al. 2021;
 jbtd3.stats). The returns are the seed-mean evaluation returns in metrics*.jsonl at
-the env steps every seed of the run reached (as in summary.json); seeds whose
-returns are not finite, and seeds of config.json with no rows in the metrics files,
-are left out, and the output says so. Percentile bootstrap
+the env steps every seed of the run reached (as in summary.json; the output names
+seeds whose rows end early). A diverged seed (a non-finite evaluation, or named in
+summary.json's non_finite_seeds) is left out of the paper's statistic and the IQM
+and ranked below every finite seed in P(A > B); seeds of config.json with no rows in
+the metrics files are left out; the output says so. Percentile bootstrap
 with --reps resamples (default 10000) from --seed (default 0), each run's seeds
 resampled on their own. Bad input (a missing or non-run folder, runs of different
 envs or episode lengths, no evaluation) gets one line on stderr and exit status 2;
@@ -53,24 +55,38 @@ def load(folder) -> dict:
                            "(metrics*.jsonl)")
     n = cfg.get("seeds")
     missing = sorted(set(range(n)) - set(ev.seeds.tolist())) if isinstance(n, int) else []
+    try:
+        summary = logio.read_summary(folder) if (folder / logio.SUMMARY).is_file() else None
+    except logio.RunFolderError:
+        summary = None  # (one being written)
+    flagged = (summary or {}).get("non_finite_seeds") or {}
     return {"folder": str(folder), "env": cfg["env"], "algo": cfg["algo"], "config": cfg,
             "curves": ev.metrics["eval_return"], "env_steps": int(ev.steps[-1]),
-            "missing_seeds": missing}
+            "missing_seeds": missing, "cut_short": logio.seeds_cut_short(ev),
+            "seed_ids": ev.seeds.tolist(), "flagged_seeds": sorted(int(k) for k in flagged),
+            "ended": None if summary is None else summary.get("complete", True)}
 
 
 def run_record(run: dict, reps: int, seed: int) -> dict:
-    """One run's statistics over its finite seeds."""
-    c = run["curves"]
-    ok = np.isfinite(c.max(axis=1)) & np.isfinite(c[:, -1])
+    """One run's statistics: the paper's and the IQM over the seeds that did not
+    diverge; per-seed max and final returns of every seed (NaN: diverged)."""
+    c = np.asarray(run["curves"], dtype=np.float64)
+    ids = run.get("seed_ids", list(range(len(c))))
+    flagged = set(run.get("flagged_seeds", []))
+    ok = np.isfinite(c).all(axis=1) & np.array([s not in flagged for s in ids], dtype=bool)
     rec = {k: run[k] for k in ("folder", "env", "algo", "env_steps")}
     rec["missing_seeds"] = run.get("missing_seeds", [])
-    rec.update(seeds=len(c), seeds_used=int(ok.sum()))
+    rec.update(seeds=len(c), seeds_used=int(ok.sum()),
+               diverged_seeds=[int(s) for s, good in zip(ids, ok) if not good])
     if not ok.any():
         raise CompareError(f"{run['folder']!r}: no seed has finite returns")
     s = stats.summarize(c[ok])
     rec["paper"] = {k: s[k] for k in ("table1_mean", "table1_std", "max_of_mean",
                                       "final_mean", "final_std")}
-    rec["per_seed_max"], rec["per_seed_final"] = s["per_seed_max"], s["per_seed_final"]
+    for k in ("max", "final"):
+        every = np.full(len(c), np.nan)
+        every[ok] = s[f"per_seed_{k}"]
+        rec[f"per_seed_{k}"] = every.tolist()
     r = stats.reliable(s["per_seed_final"], s["per_seed_max"], reps, seed)
     rec["iqm_max"], rec["iqm_final"] = r["iqm_max"], r["iqm_final"]
     return rec
@@ -86,19 +102,27 @@ def compare(a: dict, b: dict, reps: int = stats.REPS, seed: int = 0) -> dict:
         raise CompareError(f"runs of different episode lengths ({task['episode_length']}): "
                            "their returns sum over other horizons; compare runs of one task")
     ra, rb = run_record(a, reps, seed), run_record(b, reps, seed)
-    poi = {k: stats.improvement_with_ci(ra[f"per_seed_{k}"], rb[f"per_seed_{k}"], reps, seed)
+    poi = {k: stats.improvement_with_ci(stats.lowest_for_diverged(ra[f"per_seed_{k}"]),
+                                        stats.lowest_for_diverged(rb[f"per_seed_{k}"]),
+                                        reps, seed)
            for k in ("max", "final")}
     notes = []
-    for name, r in (("A", ra), ("B", rb)):
+    for name, r, run in (("A", ra, a), ("B", rb, b)):
         if r["missing_seeds"]:
             m = r["missing_seeds"]
-            notes.append(f"{name}: seed{'s' * (len(m) > 1)} {', '.join(map(str, m))} of "
+            notes.append(f"{name}: {_seeds(m)} of "
                          f"{r['seeds'] + len(m)} ha{'ve' if len(m) > 1 else 's'} no rows in "
                          "metrics*.jsonl (a process's metrics file missing?) and "
                          f"{'are' if len(m) > 1 else 'is'} left out")
-        if r["seeds_used"] < r["seeds"]:
-            notes.append(f"{name}: {r['seeds'] - r['seeds_used']} of {r['seeds']} seeds have "
-                         "non-finite returns and are left out")
+        bad = r["diverged_seeds"]
+        if bad:
+            notes.append(f"{name}: {_seeds(bad)} of {r['seeds']} diverged (non-finite returns "
+                         "or losses): left out of the mean +- std and the IQM, ranked below "
+                         "every finite seed in P(A > B)")
+        if run.get("cut_short"):
+            notes.append(f"{name}: {run['cut_short']}")
+        if run.get("ended") is False:
+            notes.append(f"{name}: stopped before its total_steps (summary.json)")
     notes += [f"A and B differ in {k} ({v}): not quite one task" for k, v in task.items()]
     if ra["env_steps"] != rb["env_steps"]:
         notes.append(f"A reached {ra['env_steps']:,} env steps per seed, B {rb['env_steps']:,}: "
@@ -106,6 +130,10 @@ def compare(a: dict, b: dict, reps: int = stats.REPS, seed: int = 0) -> dict:
     return {"a": ra, "b": rb, "p_a_over_b": poi, "notes": notes,
             "bootstrap": {"reps": reps, "seed": seed, "level": stats.LEVEL,
                           "method": "percentile", "iqm_trim": stats.TRIM}}
+
+
+def _seeds(ids: list[int]) -> str:
+    return f"seed{'s' * (len(ids) > 1)} {', '.join(map(str, ids))}"
 
 
 def _ci(d: dict) -> str:
@@ -118,9 +146,15 @@ def _p(d: dict) -> str:
     return f"{d['value']:.2f} [{lo}, {hi}]"
 
 
+def _count(r: dict) -> str:
+    n = r["seeds"]
+    text = f"{n} seed{'s' * (n != 1)}"
+    return text + (f" ({n - r['seeds_used']} diverged)" if r["seeds_used"] < n else "")
+
+
 def text(rec: dict) -> str:
     a, b = rec["a"], rec["b"]
-    lines = [f"{n}: {r['folder']}  {r['algo']} on {r['env']}, {r['seeds_used']} seeds, "
+    lines = [f"{n}: {r['folder']}  {r['algo']} on {r['env']}, {_count(r)}, "
              f"{r['env_steps']:,} env steps per seed" for n, r in (("A", a), ("B", b))]
     rows = [("", "A", "B"),
             ("paper: max eval, mean +- std", *(f"{r['paper']['table1_mean']:.1f} +- "
@@ -159,8 +193,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         args = p.parse_args(argv)
         if not 10 <= args.reps <= MAX_REPS:
-            raise CompareError(f"--reps {args.reps}: must be from 10 to {MAX_REPS:,} (the "
-                               "resamples are held in memory at once)")
+            raise CompareError(f"--reps {args.reps}: must be from 10 to {MAX_REPS:,}")
         if args.seed < 0:
             raise CompareError(f"--seed {args.seed}: must be >= 0")
         rec = compare(load(args.run_a), load(args.run_b), args.reps, args.seed)
@@ -169,6 +202,10 @@ def main(argv: list[str] | None = None) -> int:
     except CompareError as e:
         msg = " ".join(str(e).split()) or type(e).__name__
         print(f"jbtd3.compare: error: {msg}", file=sys.stderr)
+        return 2
+    except MemoryError:
+        print(f"jbtd3.compare: error: out of memory for --reps {args.reps:,}: pass fewer",
+              file=sys.stderr)
         return 2
     print(logio.dumps(rec, indent=1) if args.json else text(rec))
     return 0

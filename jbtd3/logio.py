@@ -558,11 +558,13 @@ def _nan_for_null(record: dict) -> dict:
 
 class Evals(NamedTuple):
     """Metrics rows by seed and env step: steps [E] (those every seed reached),
-    seeds [S], metrics {key: [S, E] float64} (NaN where a row lacks the key)."""
+    seeds [S], metrics {key: [S, E] float64} (NaN where a row lacks the key), last
+    [S]: each seed's last env step (-1 for a seed without rows)."""
 
     steps: np.ndarray
     seeds: np.ndarray
     metrics: dict
+    last: np.ndarray = np.zeros(0, dtype=np.int64)
 
 
 def eval_table(rows: list[dict], seeds: int | None = None) -> Evals:
@@ -581,7 +583,23 @@ def eval_table(rows: list[dict], seeds: int | None = None) -> Evals:
     metrics = {k: np.array([[_num(by_seed[s][t].get(k)) for t in steps] for s in ids],
                            dtype=np.float64).reshape(len(ids), len(steps))
                for k in keys}
-    return Evals(np.array(steps, dtype=np.int64), np.array(ids, dtype=np.int64), metrics)
+    last = np.array([max(by_seed.get(s, {}), default=-1) for s in ids], dtype=np.int64)
+    return Evals(np.array(steps, dtype=np.int64), np.array(ids, dtype=np.int64), metrics, last)
+
+
+def seeds_cut_short(ev: Evals) -> str:
+    """A note's text where some seeds' rows end before the others' (the curves are
+    cut at the last env step every seed reached), else "". Seeds without rows are
+    left to the caller."""
+    top = int(ev.last.max()) if len(ev.last) else -1
+    short = [(int(s), int(t)) for s, t in zip(ev.seeds, ev.last) if 0 <= t < top]
+    if not short:
+        return ""
+    names = ", ".join(f"seed {s} at {t:,}" for s, t in short[:4]) + ", ..." * (len(short) > 4)
+    cut = int(ev.steps[-1]) if len(ev.steps) else 0
+    return (f"{len(short)} of {len(ev.seeds)} seeds end{'s' * (len(short) == 1)} early "
+            f"({names}; the others at "
+            f"{top:,}): the curves stop at env step {cut:,}, the last that every seed reached")
 
 
 def _num(x) -> float:

@@ -17,7 +17,10 @@ precipice", which can say something with 10 seeds:
                               each task and algorithm.
 
 Pure functions, no printing. Inputs must be finite (`finite` drops the seeds that
-are not, e.g. a diverged seed's NaN).
+are not, e.g. a diverged seed's NaN), except in the probability of improvement, which
+ranks a diverged seed below every finite one (`lowest_for_diverged`: such a seed is the
+worst outcome, not a missing one, so that an algorithm is not scored on the seeds that
+survived alone).
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ import scipy.stats
 TRIM = 0.25  # cut at each end for the IQM
 REPS = 10_000  # bootstrap resamples
 LEVEL = 0.95  # confidence level of the intervals
+BATCH_CELLS = 1 << 23  # values a statistic's call may hold per sample pair (64 MiB of float64)
 
 
 def summarize(curves) -> dict:
@@ -58,6 +62,14 @@ def finite(x) -> np.ndarray:
     return x[np.isfinite(x)]
 
 
+def lowest_for_diverged(x) -> np.ndarray:
+    """A 1-D sample (float64) with each non-finite value (a diverged seed's NaN or
+    inf) as -inf: in probability_of_improvement below every finite value and tied
+    with another diverged seed."""
+    x = np.asarray(x, dtype=np.float64).ravel()
+    return np.where(np.isfinite(x), x, -np.inf)
+
+
 def iqm(x, axis: int = -1):
     """Interquartile mean along `axis`: the mean after cutting int(0.25 n) values
     at each end of the sorted sample."""
@@ -73,13 +85,15 @@ def probability_of_improvement(x, y, axis: int = -1):
     return ((x > y) + 0.5 * (x == y)).mean(axis=(-2, -1))
 
 
-def _tasks(samples) -> list[np.ndarray]:
-    """One sample (a 1-D array) or a list of them (one per task) as a list."""
+def _tasks(samples, lowest: bool = False) -> list[np.ndarray]:
+    """One sample (a 1-D array) or a list of them (one per task) as a list. Finite
+    values only; with `lowest`, -inf too (lowest_for_diverged)."""
     if isinstance(samples, np.ndarray) or not samples or np.isscalar(samples[0]):
         samples = [samples]
     out = [np.asarray(s, dtype=np.float64).ravel() for s in samples]
-    if not all(np.isfinite(s).all() for s in out):
-        raise ValueError("non-finite values: drop them first (stats.finite)")
+    if not all((np.isfinite(s) | (lowest & (s == -np.inf))).all() for s in out):
+        raise ValueError("non-finite values: drop them first (stats.finite)"
+                         + (" or rank them lowest (stats.lowest_for_diverged)" * lowest))
     if any(s.size == 0 for s in out):
         raise ValueError("an empty sample")
     return out
@@ -96,12 +110,16 @@ def bootstrap_interval(samples: list, statistic, reps: int = REPS, seed: int = 0
     """Percentile interval of `statistic(*samples, axis=-1)` (vectorized over
     leading axes) by scipy.stats.bootstrap, every sample resampled on its own
     (paired=False) with `reps` resamples from np.random.default_rng(seed).
-    (nan, nan) where a sample has fewer than 2 values."""
+    (nan, nan) where a sample has fewer than 2 values. The resamples are drawn and
+    scored in batches small enough that a statistic of two samples, such as the
+    probability of improvement with its [batch, n, m] comparisons, holds about
+    BATCH_CELLS values (one batch, the same draws, where all of them fit)."""
     if any(len(s) < 2 for s in samples):
         return float("nan"), float("nan")
+    batch = max(1, min(reps, BATCH_CELLS // max(len(s) for s in samples) ** 2))
     res = scipy.stats.bootstrap(tuple(samples), statistic, n_resamples=reps, vectorized=True,
                                 paired=False, axis=-1, confidence_level=level,
-                                method="percentile", **_rng_arg(seed))
+                                method="percentile", batch=batch, **_rng_arg(seed))
     ci = res.confidence_interval
     return float(ci.low), float(ci.high)
 
@@ -124,8 +142,9 @@ def improvement_with_ci(x, y, reps: int = REPS, seed: int = 0, level: float = LE
     """{"value", "low", "high"}: the probability of improvement of x over y and its
     bootstrap interval. x, y: one task's values (1-D each), or lists of tasks'
     values (x[m] and y[m] of task m): the mean over tasks of each task's
-    probability, seeds resampled within each task and algorithm (stratified)."""
-    xs, ys = _tasks(x), _tasks(y)
+    probability, seeds resampled within each task and algorithm (stratified).
+    Finite values, or -inf for a diverged seed (lowest_for_diverged)."""
+    xs, ys = _tasks(x, lowest=True), _tasks(y, lowest=True)
     if len(xs) != len(ys):
         raise ValueError(f"{len(xs)} tasks of x, {len(ys)} of y")
 

@@ -77,12 +77,17 @@ def test_json_record(tmp_path, capsys):
     assert ra["paper"]["table1_std"] == pytest.approx(np.std(A))
     assert ra["iqm_max"]["value"] == pytest.approx(hand_iqm(A))
     assert ra["iqm_final"] == stats.iqm_with_ci(A, reps=300, seed=4)
-    b_ok = B[:8] + B[9:]  # seed 8's last evaluation is NaN: left out
-    assert rb["seeds"] == 10 and rb["seeds_used"] == 9
+    b_ok = B[:8] + B[9:]  # seed 8's last evaluation is NaN: left out of the IQM
+    b_low = B[:8] + [-np.inf] + B[9:]  # and the lowest in P(A > B)
+    assert rb["seeds"] == 10 and rb["seeds_used"] == 9 and rb["diverged_seeds"] == [8]
     assert rb["iqm_final"]["value"] == pytest.approx(hand_iqm(b_ok))
-    assert rec["p_a_over_b"]["final"] == stats.improvement_with_ci(A, b_ok, reps=300, seed=4)
-    assert rec["p_a_over_b"]["final"]["value"] == pytest.approx(hand_poi(A, b_ok))
-    assert rec["notes"] == ["B: 1 of 10 seeds have non-finite returns and are left out"]
+    assert rb["per_seed_final"] == B[:8] + [None] + B[9:]
+    assert rec["p_a_over_b"]["final"] == stats.improvement_with_ci(A, b_low, reps=300, seed=4)
+    assert rec["p_a_over_b"]["final"]["value"] == pytest.approx(hand_poi(A, b_low))
+    assert hand_poi(A, b_low) > hand_poi(A, b_ok)
+    assert rec["notes"] == ["B: seed 8 of 10 diverged (non-finite returns or losses): left "
+                            "out of the mean +- std and the IQM, ranked below every finite "
+                            "seed in P(A > B)"]
 
 
 def test_module_runs_as_a_command(tmp_path):
@@ -223,8 +228,8 @@ def test_max_and_final_returns_are_kept_apart(tmp_path, capsys):
 
 def test_a_seed_nan_before_its_final_evaluation_is_left_out(tmp_path, capsys):
     """Seed 3 of B diverged mid-run (NaN at the middle evaluation) but ends finite:
-    its max is not finite, so it is left out of everything, and the header counts
-    the seeds used."""
+    its max is not finite (as in the run's summary), so it is left out of the
+    statistics and ranked lowest in P(A > B), and the header says so."""
     a = fake_run(tmp_path / "a", "btd3", A)
     curves = [[0.0, f / 2, f] for f in B]
     curves[3][1] = float("nan")
@@ -232,15 +237,18 @@ def test_a_seed_nan_before_its_final_evaluation_is_left_out(tmp_path, capsys):
     b_ok = B[:3] + B[4:]
     assert compare.main([str(a), str(b), "--json", "--reps", "200"]) == 0
     rb = json.loads(capsys.readouterr().out)
-    assert rb["notes"] == ["B: 1 of 10 seeds have non-finite returns and are left out"]
+    rec = rb
+    assert rb["notes"][0].startswith("B: seed 3 of 10 diverged")
     rb = rb["b"]
-    assert rb["seeds"] == 10 and rb["seeds_used"] == 9
+    assert rb["seeds"] == 10 and rb["seeds_used"] == 9 and rb["diverged_seeds"] == [3]
     assert rb["paper"]["table1_mean"] == pytest.approx(np.mean(b_ok))
     assert rb["paper"]["final_mean"] == pytest.approx(np.mean(b_ok))
-    assert rb["per_seed_final"] == b_ok
+    assert rb["per_seed_final"] == B[:3] + [None] + B[4:]
+    assert rec["p_a_over_b"]["max"]["value"] == pytest.approx(
+        hand_poi(A, B[:3] + [-np.inf] + B[4:]))
     assert compare.main([str(a), str(b), "--reps", "200"]) == 0
     out = capsys.readouterr().out
-    assert f"B: {b}  td3 on pendulum, 9 seeds, 2,000 env steps per seed" in out
+    assert f"B: {b}  td3 on pendulum, 10 seeds (1 diverged), 2,000 env steps per seed" in out
     assert f"A: {a}  btd3 on pendulum, 10 seeds," in out
     assert text_rows(out)["paper: max eval, mean +- std"].endswith(
         f"{np.mean(b_ok):.1f} +- {np.std(b_ok):.1f}")
@@ -285,3 +293,75 @@ def test_runs_under_other_physics_are_compared_with_a_note(tmp_path, capsys):
         "not quite one task"]
     assert compare.main([str(a), str(d), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["notes"] == []
+
+
+def test_a_seed_whose_rows_end_early_is_named(tmp_path, capsys):
+    """Seed 2 of A has rows to env step 1,000 only, the others to 2,000: A's curves
+    stop at 1,000 (the last step every seed reached), and the note names seed 2."""
+    a = fake_run(tmp_path / "a", "btd3", A[:4])
+    rows = [json.loads(x) for x in (a / "metrics.jsonl").read_text().splitlines()]
+    (a / "metrics.jsonl").write_text("".join(
+        json.dumps(r) + "\n" for r in rows if not (r["seed"] == 2 and r["env_step"] == 2000)))
+    b = fake_run(tmp_path / "b", "td3", B[:4])
+    rec = compare.compare(compare.load(a), compare.load(b), reps=50)
+    assert rec["a"]["env_steps"] == 1000
+    assert ("A: 1 of 4 seeds ends early (seed 2 at 1,000; the others at 2,000): the curves "
+            "stop at env step 1,000, the last that every seed reached") in rec["notes"]
+    assert not any(n.startswith("B:") for n in rec["notes"])
+
+
+def test_seeds_the_run_named_non_finite_and_a_stopped_run_are_noted(tmp_path):
+    """summary.json names seed 1 in non_finite_seeds (its losses diverged; its returns
+    look finite): left out of the IQM, the lowest in P(A > B); complete false: noted."""
+    a = fake_run(tmp_path / "a", "btd3", A[:4])
+    logio.write_summary(a, {"non_finite_seeds": {"1": 2000}, "complete": False})
+    b = fake_run(tmp_path / "b", "td3", B[:4])
+    rec = compare.compare(compare.load(a), compare.load(b), reps=50)
+    ra = rec["a"]
+    assert ra["diverged_seeds"] == [1] and ra["seeds_used"] == 3
+    assert ra["iqm_final"]["value"] == pytest.approx(hand_iqm([A[0], A[2], A[3]]))
+    low = [A[0], -np.inf, A[2], A[3]]
+    assert rec["p_a_over_b"]["final"]["value"] == pytest.approx(hand_poi(low, B[:4]))
+    assert "A: stopped before its total_steps (summary.json)" in rec["notes"]
+    assert rec["notes"][0].startswith("A: seed 1 of 4 diverged")
+
+
+def test_many_resamples_are_scored_in_batches(monkeypatch):
+    """The bootstrap is drawn in batches once a batch of comparisons would hold
+    more than BATCH_CELLS values: the same statistic, an interval of the same
+    distribution (to Monte-Carlo error), and reproducible; small samples keep one
+    batch (the same draws as before)."""
+    rng = np.random.default_rng(1)
+    x, y = rng.normal(0.3, 1, 40), rng.normal(0, 1, 40)
+    whole = stats.improvement_with_ci(x, y, reps=4000, seed=3)
+    monkeypatch.setattr(stats, "BATCH_CELLS", 40 * 40 * 100)  # batches of 100 resamples
+    batched = stats.improvement_with_ci(x, y, reps=4000, seed=3)
+    assert batched["value"] == whole["value"] == pytest.approx(hand_poi(x, y))
+    assert batched != whole  # other draws ...
+    assert batched["low"] == pytest.approx(whole["low"], abs=0.03)  # ... one distribution
+    assert batched["high"] == pytest.approx(whole["high"], abs=0.03)
+    assert stats.improvement_with_ci(x, y, reps=4000, seed=3) == batched
+    monkeypatch.undo()
+    small = scipy_interval(x[:5], y[:5], 300, 3)
+    assert stats.improvement_with_ci(x[:5], y[:5], reps=300, seed=3)["low"] == small[0]
+
+
+def scipy_interval(x, y, reps, seed):
+    import scipy.stats
+
+    res = scipy.stats.bootstrap((x, y), lambda a, b, axis: stats.probability_of_improvement(
+        a, b, axis), n_resamples=reps, vectorized=True, paired=False, axis=-1,
+        method="percentile", **stats._rng_arg(seed))
+    return res.confidence_interval.low, res.confidence_interval.high
+
+
+def test_out_of_memory_is_one_line(tmp_path, capsys, monkeypatch):
+    a, b = fake_run(tmp_path / "a", "btd3", A), fake_run(tmp_path / "b", "td3", B)
+
+    def no_memory(*args, **kwargs):
+        raise MemoryError
+
+    monkeypatch.setattr(stats, "improvement_with_ci", no_memory)
+    assert compare.main([str(a), str(b), "--reps", "900000"]) == 2
+    err = capsys.readouterr().err
+    assert err == "jbtd3.compare: error: out of memory for --reps 900,000: pass fewer\n"

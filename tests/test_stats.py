@@ -153,3 +153,19 @@ def test_default_resamples_are_the_documented_10000():
     assert stats.iqm_with_ci(x) != stats.iqm_with_ci(x, reps=1_000)
     y = x + 0.3
     assert stats.improvement_with_ci(x, y) == stats.improvement_with_ci(x, y, reps=10_000)
+
+
+def test_a_diverged_seed_ranks_below_every_finite_one():
+    """lowest_for_diverged: NaN and +-inf become -inf; in the probability of
+    improvement they lose to every finite value and tie with each other (by hand);
+    a NaN passed as it is still gets the error."""
+    x = stats.lowest_for_diverged([3.0, np.nan, np.inf, -1.0])
+    assert x.tolist() == [3.0, -np.inf, -np.inf, -1.0]
+    y = [0.0, -np.inf]
+    hand = sum((a > b) + 0.5 * (a == b) for a in x for b in y) / 8
+    assert hand == pytest.approx((1 + 1 + 0 + 0.5 + 0 + 0.5 + 0 + 1) / 8)
+    assert stats.improvement_with_ci(x, y, reps=100)["value"] == pytest.approx(hand)
+    with pytest.raises(ValueError, match="lowest_for_diverged"):
+        stats.improvement_with_ci([1.0, np.nan], [0.0, 1.0], reps=100)
+    with pytest.raises(ValueError, match="stats.finite"):
+        stats.iqm_with_ci([1.0, -np.inf], reps=100)

@@ -53,14 +53,29 @@ def test_table_reports_iqm_and_improvement(tmp_path):
     hop = over["td3"]["hopper"]
     assert hop["max"]["value"] == pytest.approx(hand_poi(h_b, h_t))
     assert hop["final"]["value"] == pytest.approx(hand_poi(h_b, [x - 1 for x in h_t]))
-    walk = hand_poi([100.0, 300.0, 250.0], w_t)
+    w_low = [100.0, 300.0, 250.0, -np.inf]  # the diverged seed: below every finite one
+    walk = hand_poi(w_low, w_t)
+    assert walk < hand_poi([100.0, 300.0, 250.0], w_t)  # (the survivors alone score higher)
     assert over["td3"]["walker2d"]["final"]["value"] == pytest.approx(walk)
     both = over["td3"]["all_envs"]
     assert both["envs"] == ["hopper", "walker2d"]
     assert both["max"]["value"] == pytest.approx((hand_poi(h_b, h_t) + walk) / 2)
-    assert both["max"] == stats.improvement_with_ci([h_b, [100.0, 300.0, 250.0]], [h_t, w_t],
-                                                    reps=400, seed=0)
+    assert both["max"] == stats.improvement_with_ci([h_b, w_low], [h_t, w_t], reps=400, seed=0)
     assert f"| all envs | {both['final']['value']:.2f} [" in md
+
+
+def test_a_seed_the_run_named_non_finite_counts_as_diverged(tmp_path):
+    """A seed in summary.json's non_finite_seeds (its losses diverged) whose returns
+    look finite: out of the IQM, the lowest in P(BTD3 > baseline)."""
+    cell(tmp_path, "hopper", "btd3", [5.0, 9.0, 7.0], [5.0, 9.0, 7.0])
+    cell(tmp_path, "hopper", "td3", [6.0, 6.0, 6.0], [6.0, 6.0, 6.0])
+    folder = tmp_path / "hopper-btd3"
+    logio.write_summary(folder, dict(logio.read_summary(folder), non_finite_seeds={"1": 800}))
+    md, data = table1.table(tmp_path, ["hopper"], ["btd3", "td3"], reps=100)
+    assert "3 seeds (2 finite)" in md
+    assert data["hopper-btd3"]["iqm"]["iqm_final"]["value"] == pytest.approx(6.0)
+    p = data["probability_of_improvement"]["over"]["td3"]["hopper"]["final"]["value"]
+    assert p == pytest.approx(hand_poi([5.0, -np.inf, 7.0], [6.0] * 3)) == pytest.approx(1 / 3)
 
 
 def test_table_without_btd3_has_no_improvement(tmp_path):
