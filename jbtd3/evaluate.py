@@ -28,7 +28,8 @@ def evaluate(env: Env, actor, key, n_episodes: int, episode_length: int) -> jax.
     """Undiscounted returns [n_episodes] of the deterministic policy pi(s).
 
     Every episode runs for at most `episode_length` steps; rewards after an
-    episode's termination are masked out (the env keeps stepping, unused).
+    episode's termination are masked out (the env keeps stepping, unused). A step
+    into a non-finite observation makes the episode's return NaN (`diverged`).
     """
     state, obs = fresh_starts(env, key, n_episodes)
 
@@ -36,13 +37,22 @@ def evaluate(env: Env, actor, key, n_episodes: int, episode_length: int) -> jax.
         state, obs, alive, total = carry
         action = networks.actor_apply(actor, obs)
         state, obs, reward, terminated = jax.vmap(env.step)(state, action)
-        total = total + jnp.where(alive, reward, 0.0)
+        total = total + jnp.where(alive, diverged(reward, obs), 0.0)
         alive = alive & (terminated == 0)
         return (state, obs, alive, total), None
 
     init = (state, obs, jnp.ones((n_episodes,), bool), jnp.zeros((n_episodes,)))
     (_, _, _, total), _ = jax.lax.scan(body, init, None, length=episode_length)
     return total
+
+
+def diverged(reward, obs):
+    """The reward, NaN where the observation it came with ([..., O]) is not
+    finite: a diverged policy (NaN actions) makes the physics NaN, and an env whose
+    termination test compares a NaN never ends, collecting a reward that does not
+    depend on the state (inverted_pendulum's 1 per step, a perfect 1000)."""
+    ok = jnp.all(jnp.isfinite(obs.reshape(obs.shape[: reward.ndim] + (-1,))), axis=-1)
+    return jnp.where(ok, reward, jnp.nan)
 
 
 # ------------------------------------------------------------------ overlapped
@@ -114,5 +124,5 @@ def slots_absorb(slots: EvalSlots, stepped, episode_length: int) -> EvalSlots:
         obs=obs,
         t=slots.t + 1,
         alive=slots.alive & (terminated == 0),
-        total=slots.total + jnp.where(counting, reward, 0.0),
+        total=slots.total + jnp.where(counting, diverged(reward, obs), 0.0),
     )

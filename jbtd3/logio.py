@@ -73,6 +73,36 @@ def claim_folder(folder: Path) -> bool:
     return True
 
 
+_HELD: dict[str, int] = {}  # folder -> the descriptor whose lock this process holds
+
+
+def hold_folder(folder) -> bool:
+    """Take an exclusive lock on the run folder itself (flock of the directory, no
+    file added), held until this process ends, however it ends. False if another
+    process holds it (a run or resume of that folder going on). Where the
+    filesystem cannot lock (some network mounts), True: the check is skipped."""
+    import errno
+    import fcntl
+
+    key = str(Path(folder).resolve())
+    if key in _HELD:
+        return True
+    fd = os.open(folder, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError as e:
+        os.close(fd)
+        return e.errno not in (errno.EWOULDBLOCK, errno.EAGAIN)
+    _HELD[key] = fd
+    return True
+
+
+def let_folders_go() -> None:
+    """Release the locks hold_folder took."""
+    while _HELD:
+        os.close(_HELD.popitem()[1])
+
+
 def file_digest(path) -> str:
     """The sha256 of a file's bytes, in hex."""
     import hashlib

@@ -138,19 +138,20 @@ def read_config(folder: Path):
     return cfg
 
 
-def best_seed(rows: list[dict], seeds: int) -> int:
+def best_seed(rows: list[dict], seeds: int, diverged=()) -> int:
     """The seed with the highest evaluation return at the last evaluation that
-    every seed reached (rows as in metrics.jsonl)."""
+    every seed reached (rows as in metrics.jsonl), of those not `diverged` (the
+    summary's non_finite_seeds: their returns may look finite)."""
     from jbtd3 import logio
 
     ev = logio.eval_table([r for r in rows if "eval_return" in r], seeds)
     if not len(ev.steps):
         raise RenderError("no evaluation of every seed in metrics*.jsonl to pick the best seed")
     last = ev.metrics["eval_return"][:, -1]
-    finite = [s for s in range(seeds) if math.isfinite(last[s])]
+    finite = [s for s in range(seeds) if math.isfinite(last[s]) and s not in diverged]
     if not finite:
-        raise RenderError("every seed's last evaluation is non-finite; pick one with "
-                          "--seed-index")
+        raise RenderError("every seed diverged (a non-finite last evaluation, or named in "
+                          "summary.json's non_finite_seeds); pick one with --seed-index")
     return max(finite, key=lambda s: last[s])
 
 
@@ -160,7 +161,9 @@ def pick_seed(folder: Path, seeds: int, choice: str) -> int:
 
     if choice == "best":
         try:
-            return best_seed(logio.read_metrics(folder), seeds)
+            summary = logio.read_summary(folder) if logio.has_summary(folder) else {}
+            diverged = {int(k) for k in summary.get("non_finite_seeds") or {}}
+            return best_seed(logio.read_metrics(folder), seeds, diverged)
         except logio.RunFolderError as e:
             raise RenderError(str(e)) from None
     if choice.isdigit() and int(choice) < seeds:
@@ -194,6 +197,7 @@ class Rollout(NamedTuple):
     xpos: object  # [T+1, bodies, 3], Brax's x (bodies without the world)
     xrot: object  # [T+1, bodies, 4]
     reward: object  # [T]
+    cut_non_finite: bool = False  # cut before a step into non-finite physics
 
     @property
     def steps(self) -> int:
@@ -230,8 +234,10 @@ def _rollout_program(env, length: int):
 
 def rollout(env, actor, key, length: int) -> Rollout:
     """Deterministic policy pi(s) from `env.reset(key)` for at most `length`
-    steps, cut after the first termination (numpy arrays). `env` is a jbtd3
-    Brax env (its states carry Brax's `pipeline_state`)."""
+    steps, cut after the first termination (numpy arrays), or before the first
+    step into a non-finite state (a diverged policy: NaN physics never terminates;
+    RenderError if that is the first step). `env` is a jbtd3 Brax env (its states
+    carry Brax's `pipeline_state`)."""
     import jax
     import numpy as np
 
@@ -239,7 +245,14 @@ def rollout(env, actor, key, length: int) -> Rollout:
     (q, qd, xpos, xrot), reward, terminated = jax.tree_util.tree_map(np.asarray, out)
     ended = np.flatnonzero(terminated > 0)
     t = int(ended[0]) + 1 if len(ended) else length
-    return Rollout(q[: t + 1], qd[: t + 1], xpos[: t + 1], xrot[: t + 1], reward[:t])
+    finite = [np.isfinite(x.reshape(len(x), -1)).all(axis=1) for x in (q, qd, xpos, xrot)]
+    bad = np.flatnonzero(~np.logical_and.reduce(finite)[1:] | ~np.isfinite(reward))
+    cut = len(bad) > 0 and int(bad[0]) < t
+    if cut and bad[0] == 0:
+        raise RenderError("the policy drives the physics to non-finite values at its first "
+                          "step (a diverged seed); pick another with --seed-index")
+    t = int(bad[0]) if cut else t
+    return Rollout(q[: t + 1], qd[: t + 1], xpos[: t + 1], xrot[: t + 1], reward[:t], cut)
 
 
 def brax_scene(env):
@@ -454,7 +467,9 @@ def check_args(args) -> None:
 
 def write_plan(out: Path, outputs: list[str], copies: dict[str, Path], force: bool) -> dict:
     """Script copies still to make ({dest: src}); RenderError if an output file or
-    a differing copy is already there and not `force`."""
+    a differing copy is already there and not `force`, or `out` is not a folder."""
+    if out.exists() and not out.is_dir():
+        raise RenderError(f"--out {str(out)!r} is a file, not a folder")
     todo = {}
     for name in outputs:
         if (out / name).exists() and not force:
@@ -538,6 +553,9 @@ def render(args) -> int:
         written.append(str(path))
     print(f"jbtd3.render: episode return {ret:.1f} over {roll.steps} steps; wrote "
           + "; ".join(written))
+    if roll.cut_non_finite:
+        print(f"jbtd3.render: note: the episode is cut after step {roll.steps}: the policy "
+              "drove the physics to non-finite values there (a diverged seed?)")
     if page:
         print(f"jbtd3.render: view it with `python -m http.server -d {out}` and "
               f"http://localhost:8000/{stem}.html")

@@ -303,14 +303,20 @@ def main(argv: list[str] | None = None, exit_at_once: bool = False) -> int:
 
         print(cli_help.help_text())
         return 0
+    from jbtd3 import logio
+
     stop = Interrupts(exit_at_once)
     if threading.current_thread() is not threading.main_thread():  # no handler there
-        return start(argv, stop)
+        try:
+            return start(argv, stop)
+        finally:
+            logio.let_folders_go()
     previous = signal.signal(signal.SIGINT, stop)
     try:
         return start(argv, stop)
     finally:
         signal.signal(signal.SIGINT, previous)
+        logio.let_folders_go()  # (the process's end would; main() in a test goes on)
 
 
 def start(argv: list[str], stop: Interrupts) -> int:
@@ -387,10 +393,14 @@ def start(argv: list[str], stop: Interrupts) -> int:
     main_process = jax.process_index() == 0
     existed = folder.exists()
     group = group_record(cfgs)
+    if resume is not None and main_process and not logio.hold_folder(folder):
+        return fail(f"resume={str(folder)!r}: another jbtd3 process is training in it; "
+                    "wait for it to end (or stop it), then resume")
     if resume is None and main_process:
         with stop.writes():  # a Ctrl-C waits for the claim, then left_new_folder cleans up
             folder, existed, error = take_new_folder(folder, named)
             if not error:
+                logio.hold_folder(folder)  # (claimed: no other run has it)
                 stop.on_leave = lambda: left_new_folder(folder, existed)
         if error:
             return fail(error)
@@ -577,12 +587,16 @@ def is_complete(cfg, next_call: int, evaluations_written: int) -> bool:
 def build_summary(cfg, steps: list[int], curves: list, bad_seeds: dict, **info) -> dict:
     """summary.json's content: the statistics of the per-seed evaluation curves
     ([seeds] arrays, one per step in `steps`), over the seeds that stayed finite
-    as well where some did not, then `info` (timings, device, flags)."""
+    as well where some did not, then `info` (timings, device, flags). A seed's
+    evaluations from the env step its losses or parameters were found non-finite
+    count as NaN, whatever the env returned for its policy."""
     import numpy as np
 
     from jbtd3 import stats
 
-    curves = np.stack(curves, axis=1)  # [seeds, evals]
+    curves = np.stack(curves, axis=1).astype(np.float64)  # [seeds, evals]
+    for s, step in bad_seeds.items():
+        curves[int(s), np.asarray(steps) >= step] = np.nan
     finite = NonFinite(bad_seeds).finite(cfg.seeds)
     summary = stats.summarize(curves)
     if bad_seeds and finite:  # the table statistic over the seeds that stayed finite
@@ -774,7 +788,9 @@ def run_training(cfgs, argv, resume, folder, env, layout, main_process,
                       if kept else None)
                 report.warn(
                     f"jbtd3: warning: {member_name(s)} produced non-finite losses, Q values "
-                    f"or parameters by env step {cfg.eval_steps[c + 1]}; the other seeds go on"
+                    f"or parameters by env step {cfg.eval_steps[c + 1]}; "
+                    + ("the other seeds go on" if len(bad.bad) < members else
+                       "no seed is left finite")
                     + (f"; last finite checkpoint (env step {at}) kept in {kept}"
                        if kept else ""))
         progress["next_call"] = c + 1

@@ -119,6 +119,36 @@ def test_ctrl_c_checkpoints_and_resumes(tmp_path):
     same_runs(straight, cut)
 
 
+def test_a_folder_in_training_is_not_resumed_by_another_process(tmp_path):
+    """While a run trains (from its claim of the folder to its end) and while a
+    resume of it trains, resume= of that folder in another process is refused in one
+    line before any compile, and nothing in the folder changes; once it ended, the
+    resume goes ahead. (Two resumes at once wrote every row twice, and one died in
+    orbax tracebacks.)"""
+    run = tmp_path / "run"
+    env = {**os.environ, "JAX_PLATFORMS": "cpu", "PYTHONUNBUFFERED": "1"}
+    for first in ([*with_keys(ARGS, "total_steps=200000"), f"out={run}"],
+                  [f"resume={run}", "total_steps=400000"]):
+        p = subprocess.Popen([sys.executable, "-m", "jbtd3.run", *first],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+        for line in p.stdout:
+            if line.startswith("step"):  # training, a checkpoint written
+                break
+        config = (run / "config.json").read_bytes()
+        r = cli(f"resume={run}", "total_steps=500000")
+        assert (run / "config.json").read_bytes() == config  # not extended
+        p.send_signal(signal.SIGINT)
+        p.communicate(timeout=300)
+        assert r.returncode == 2 and "compiled in" not in r.stdout, r.stderr
+        assert r.stderr.strip().splitlines() == [
+            f"jbtd3: error: resume={str(run)!r}: another jbtd3 process is training in it; "
+            "wait for it to end (or stop it), then resume"]
+    r = cli(f"resume={run}", "time_limit=0.001")
+    assert r.returncode == 0 and "resuming at call" in r.stdout, r.stderr
+    rows = [(r["seed"], r["env_step"]) for r in logio.read_metrics(run)]
+    assert len(rows) == len(set(rows))  # each evaluation written once
+
+
 def test_ctrl_c_while_compiling_and_twice_while_training(tmp_path):
     """Ctrl-C before training (here: while XLA compiles, no compilation cache) leaves
     nothing behind; a second Ctrl-C in training leaves at once with the last

@@ -333,6 +333,13 @@ def test_build_summary_and_completion():
     assert s["complete"] and s["env_steps_per_seed"] == 1000 and s["device"] == "cpu"
     assert not build_summary(cfg, [0, 500], curves[:2], {})["complete"]
     assert "table1_mean_finite_seeds" not in build_summary(cfg, [0], curves[:1], {})
+    # seed 2 found non-finite by env step 1000, its evaluation there finite (a NaN
+    # policy in an env that never ends, collecting a reward): NaN from that step on
+    rows = [np.array([1.0, 2.0, 3.0]), np.array([4.0, 5.0, 6.0]), np.array([2.0, 1.0, 9.0])]
+    s = build_summary(cfg, [0, 500, 1000], rows, {"2": 1000})  # seed 2: 3, 6, 9
+    assert np.isnan(s["per_seed_final"][2]) and np.isnan(s["per_seed_max"][2])
+    assert s["per_seed_max"][:2] == [4.0, 5.0] and s["per_seed_final"][:2] == [2.0, 1.0]
+    assert np.isnan(s["table1_mean"]) and s["table1_mean_finite_seeds"] == 4.5
     # complete: every training call made and all num_chunks + 1 evaluations written
     assert is_complete(cfg, 2, 3) and is_complete(cfg, 4, 3)
     assert not is_complete(cfg, 2, 2) and not is_complete(cfg, 1, 3)

@@ -55,6 +55,18 @@ def test_frame_stride_and_best_seed():
     assert render.best_seed(diverged, 2) == 1  # a NaN seed is never "best"
     with pytest.raises(render.RenderError, match="non-finite"):
         render.best_seed(diverged[:1], 1)
+    # seed 1 named in summary.json's non_finite_seeds: its 3.0 at step 100 may be a
+    # NaN policy's return in an env that never ends; seed 2 is the best of the rest
+    assert render.best_seed(rows, 3, diverged={1}) == 2
+    with pytest.raises(render.RenderError, match="every seed diverged"):
+        render.best_seed(rows, 3, diverged={0, 1, 2})
+
+
+def test_out_that_is_a_file_is_refused_before_the_rollout(tmp_path):
+    (tmp_path / "afile").write_text("mine")
+    with pytest.raises(render.RenderError, match="is a file, not a folder"):
+        render.write_plan(tmp_path / "afile", ["seed0.gif"], {}, force=True)
+    assert (tmp_path / "afile").read_text() == "mine"
 
 
 def test_page_template_and_import_map():
@@ -184,6 +196,16 @@ def test_rollout_and_video(hopper_run, hopper_env, tmp_path):
     render.write_gif(tmp_path / "a.gif", frames, 30)
     with Image.open(tmp_path / "a.gif") as gif:
         assert gif.n_frames == len(frames) and gif.size == (160, 120)
+
+
+@pytest.mark.slow
+def test_a_diverged_policy_is_refused_not_drawn(hopper_run, hopper_env):
+    """A NaN actor makes the physics NaN at the first step (the episode would never
+    terminate): one RenderError, no frames of NaN poses."""
+    _, _, actors = hopper_run
+    nan_actor = jax.tree_util.tree_map(lambda x: np.full_like(x[0], np.nan), actors)
+    with pytest.raises(render.RenderError, match="non-finite values at its first step"):
+        render.rollout(hopper_env, nan_actor, jax.random.PRNGKey(0), EPISODE)
 
 
 @pytest.fixture(scope="module")

@@ -429,6 +429,44 @@ def test_exploration_uniform_in_the_warm_up_then_the_policy_plus_gaussian_noise(
     assert np.all(np.abs(big) <= 1.0) and 0.55 < np.mean(np.abs(big) == 1.0) < 0.7
 
 
+def balancing_env():
+    """inverted_pendulum's trap in one dimension: reward 1 per step whatever the
+    state; terminates once |x| > 5, a test that a NaN x never passes."""
+
+    def reset(key):
+        x = jax.random.uniform(key, (1,), minval=-0.1, maxval=0.1)
+        return x, x
+
+    def step(x, action):
+        x = x + 0.01 * action[:1]
+        return x, x, jnp.float32(1.0), (jnp.abs(x[0]) > 5.0).astype(jnp.float32)
+
+    return envs.Env("balancing", 1, 1, reset, step)
+
+
+def test_a_diverged_policy_scores_nan_not_a_perfect_return():
+    """A NaN policy drives the state to NaN, so the episode never terminates and,
+    reward 1 per step, would score the full episode length. Its returns are NaN,
+    in evaluate and in the overlapped slots alike; a finite policy's are 20."""
+    from jbtd3 import evaluate as ev
+
+    cfg = resolve({**POINT, "total_steps": 1_000, "episode_length": 20})
+    env = balancing_env()
+    actor = make_train(cfg, env).init(jax.random.PRNGKey(0)).agent.actor
+    nan_actor = jax.tree_util.tree_map(lambda x: jnp.full_like(x, jnp.nan), actor)
+    key = jax.random.PRNGKey(1)
+    for policy, want in ((actor, 20.0), (nan_actor, np.nan)):
+        np.testing.assert_array_equal(np.asarray(evaluate(env, policy, key, 3, 20)), want)
+        state, obs = env.reset(key)
+        slots = ev.slots_init(policy, 2, 3, state, obs)
+        slots = ev.slots_start(slots, 1, policy, ev.fresh_starts(env, key, 3))
+        for _ in range(25):
+            stepped = jax.vmap(env.step)(ev.flat_states(slots), ev.slots_actions(slots))
+            slots = ev.slots_absorb(slots, stepped, 20)
+        np.testing.assert_array_equal(np.asarray(slots.total[1]), want)
+        np.testing.assert_array_equal(np.asarray(slots.total[0]), 0.0)  # idle slot
+
+
 def test_every_evaluation_episode_starts_from_its_own_reset():
     """With lr 0 the policy never changes, so only the starts tell evaluations
     apart: each episode of an evaluation starts elsewhere (distinct returns of
