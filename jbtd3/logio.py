@@ -383,10 +383,38 @@ def save_checkpoint(folder: Path, state, progress: dict) -> None:
     ckpt.save((tmp / "state").absolute(), _storable(state))
     ckpt.wait_until_finished()
     write_json(tmp / "progress.json", progress)
+    shutil.rmtree(old, ignore_errors=True)  # (one left by a kill during the removal below)
     if final.exists():
         final.rename(old)
-    tmp.rename(final)
+    tmp.rename(final)  # a kill just before: recover_checkpoint puts tmp in place
     shutil.rmtree(old, ignore_errors=True)
+
+
+def recover_checkpoint(folder) -> bool:
+    """After a kill between save_checkpoint's two renames (the checkpoint moved to
+    checkpoint.old, the complete checkpoint.tmp not yet in its place), put
+    checkpoint.tmp in place, under the folder's lock (hold_folder; a process that
+    holds it is left alone). True if it did."""
+    import shutil
+
+    folder = Path(folder)
+    final, tmp, old = (folder / n for n in ("checkpoint", "checkpoint.tmp", "checkpoint.old"))
+    if final.exists() or not old.is_dir() or not (tmp / "progress.json").is_file() \
+            or not (tmp / "state").is_dir():
+        return False
+    key = str(folder.resolve())
+    mine = key in _HELD
+    if not hold_folder(folder):
+        return False
+    try:
+        if final.exists():
+            return False
+        tmp.rename(final)
+        shutil.rmtree(old, ignore_errors=True)
+        return True
+    finally:
+        if not mine and key in _HELD:  # (the run takes the lock itself later)
+            os.close(_HELD.pop(key))
 
 
 def keep_last_finite(folder: Path) -> Path | None:
@@ -440,9 +468,36 @@ def has_checkpoint(folder, name: str = CHECKPOINT) -> bool:
 
 def read_progress(folder: Path, name: str = CHECKPOINT) -> dict:
     """The host loop's progress.json of checkpoint <folder>/<name> (RunFolderError
-    if it is missing or damaged): readable without building any program."""
-    return _read_object(Path(folder) / name / "progress.json",
-                        "an incomplete or damaged checkpoint")
+    if it is missing or damaged: a field of the wrong type included): readable
+    without building any program."""
+    path = Path(folder) / name / "progress.json"
+    progress = _read_object(path, "an incomplete or damaged checkpoint")
+    problem = _progress_problem(progress)
+    if problem:
+        raise RunFolderError(f"{path}: {problem} (a damaged checkpoint)")
+    return progress
+
+
+def _progress_problem(p: dict) -> str:
+    """What is wrong with a progress record's fields, or ""."""
+    def count(x):
+        return isinstance(x, int) and not isinstance(x, bool) and x >= 0
+
+    def number(x):
+        return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+    if not count(p.get("next_call")):
+        return f"next_call={p.get('next_call')!r} is not a call index"
+    if not isinstance(p.get("pending", {}), dict):
+        return "pending is not a mapping of evaluations"
+    bad = p.get("bad_seeds", {})
+    if not isinstance(bad, dict) or not all(k.isdigit() and count(v) for k, v in bad.items()):
+        return f"bad_seeds={bad!r} is not a mapping of seeds to env steps"
+    for key in ("call_s", "compile_s"):
+        value = p.get(key, [])
+        if not isinstance(value, list) or not all(map(number, value)):
+            return f"{key} is not a list of seconds"
+    return ""
 
 
 def load_checkpoint(folder: Path, like_state, name: str = CHECKPOINT) -> tuple[object, dict]:

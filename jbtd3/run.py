@@ -228,6 +228,9 @@ def load_config(argv):
     if home != folder:
         raise config.ConfigError(f"resume={str(folder)!r}: one algorithm of the group run in "
                                  f"{str(home)!r}; resume the group: resume={home}")
+    if (folder / "config.json").is_file() and logio.recover_checkpoint(folder):
+        print(f"jbtd3: note: {folder} was stopped while it replaced its checkpoint; the new "
+              "one, complete (checkpoint.tmp), is now in its place", file=sys.stderr)
     if not (folder / "config.json").is_file() or not (folder / "checkpoint").is_dir():
         lacks = ("" if not folder.is_dir() else
                  " (it has no config.json)" if (folder / "checkpoint").is_dir() else
@@ -266,10 +269,10 @@ def load_config(argv):
     extended = cfg.eval_steps != old.eval_steps
     if extended:
         try:
-            next_call = logio.read_json(folder / "checkpoint" / "progress.json")["next_call"]
-        except (OSError, ValueError, KeyError):
+            next_call = logio.read_progress(folder)["next_call"]
+        except logio.RunFolderError as e:
             raise config.ConfigError(f"resume={str(folder)!r}: its checkpoint has no "
-                                     "readable progress.json") from None
+                                     f"readable progress.json ({e})") from None
         done = min(next_call, old.num_chunks)
         trained = old.eval_steps[done]
         if cfg.eval_steps[-1] < trained:
@@ -570,8 +573,8 @@ def finished_on_disk(cfg, cfgs, resume) -> bool:
 
     progress = logio.read_progress(resume.folder)
     folders = algo_folders(resume.folder, cfgs)
-    if resume.extended or not isinstance(progress.get("next_call"), int):
-        return False  # (a damaged value: the restore names it)
+    if resume.extended:
+        return False
     written = min(len(logio.read_curves(f, c.seeds)[0]) for c, f in zip(cfgs, folders))
     return (is_complete(cfg, progress["next_call"], written)
             and all(logio.has_summary(f) for f in folders))

@@ -318,6 +318,29 @@ def test_damaged_checkpoint_one_line_and_folder_kept(tmp_path):
         assert (bad / "config.json").read_bytes() == config_before  # not extended
         if damage == "progress":  # read before the compile
             assert "compiled in" not in r.stdout and "progress.json" in lines[0]
+    swap = tmp_path / "swap"  # killed between save_checkpoint's two renames
+    shutil.copytree(run, swap)
+    (swap / "checkpoint").rename(swap / "checkpoint.tmp")
+    shutil.copytree(swap / "checkpoint.tmp", swap / "checkpoint.old")
+    r = cli(f"resume={swap}")
+    assert r.returncode == 0 and "already complete" in r.stdout, r.stderr
+    assert r.stderr.strip().splitlines() == [
+        f"jbtd3: note: {swap} was stopped while it replaced its checkpoint; the new one, "
+        "complete (checkpoint.tmp), is now in its place"]
+    assert sorted(p.name for p in swap.glob("checkpoint*")) == ["checkpoint"]
+    typed = tmp_path / "typed"  # progress.json of the wrong types: named before a compile
+    shutil.copytree(run, typed)
+    record = json.loads((typed / "checkpoint" / "progress.json").read_text())
+    for field, value, needle in (("next_call", "x", "next_call='x' is not a call index"),
+                                 ("bad_seeds", [1], "bad_seeds=[1] is not a mapping"),
+                                 ("call_s", "1", "call_s is not a list of seconds")):
+        (typed / "checkpoint" / "progress.json").write_text(json.dumps({**record,
+                                                                        field: value}))
+        for extra in ([], ["total_steps=3000"]):
+            r = cli(f"resume={typed}", *extra)
+            lines = r.stderr.strip().splitlines()
+            assert r.returncode == 2 and len(lines) == 1 and needle in lines[0], r.stderr
+            assert "compiled in" not in r.stdout
     empty = tmp_path / "no_progress"  # a checkpoint folder without progress.json
     shutil.copytree(run, empty)
     (empty / "checkpoint" / "progress.json").unlink()

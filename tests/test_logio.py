@@ -295,3 +295,41 @@ def test_task_differences_by_hand():
     toy = {"env": "pendulum", "episode_length": 200, "physics": "fast"}
     assert logio.task_differences([toy, {**toy, "physics": "accurate"}]) == {}
     assert logio.task_differences([toy, {"env": "pendulum"}]) == {}
+
+
+def test_a_checkpoint_swap_cut_by_a_kill_is_recovered(tmp_path):
+    """save_checkpoint moves the checkpoint to checkpoint.old, then the complete
+    checkpoint.tmp in its place. A kill between the two leaves no checkpoint:
+    recover_checkpoint puts checkpoint.tmp in place (not while another process
+    holds the folder). A checkpoint.old left by a kill during its removal does not
+    stop the next save."""
+    import shutil
+    import subprocess
+    import sys
+
+    state = {"w": np.arange(3.0, dtype=np.float32)}
+    logio.save_checkpoint(tmp_path, state, {"next_call": 1})
+    logio.save_checkpoint(tmp_path, {"w": np.ones(3, np.float32)}, {"next_call": 2})
+    (tmp_path / "checkpoint").rename(tmp_path / "checkpoint.tmp")  # the newer one
+    shutil.copytree(tmp_path / "checkpoint.tmp", tmp_path / "checkpoint.old")
+    logio.write_json(tmp_path / "checkpoint.old" / "progress.json", {"next_call": 1})
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time; from jbtd3 import logio; "
+         "assert logio.hold_folder(sys.argv[1]); print('held', flush=True); time.sleep(60)",
+         str(tmp_path)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline() == "held\n"
+        assert not logio.recover_checkpoint(tmp_path)  # a live run's: left alone
+        assert not (tmp_path / "checkpoint").exists()
+    finally:
+        holder.kill()
+        holder.wait()
+    assert logio.recover_checkpoint(tmp_path)
+    assert logio.read_progress(tmp_path) == {"next_call": 2}
+    assert not (tmp_path / "checkpoint.old").exists() and not (tmp_path / "checkpoint.tmp").exists()
+    assert not logio.recover_checkpoint(tmp_path)  # nothing to do
+    assert logio.hold_folder(tmp_path)  # the lock was let go
+    logio.let_folders_go()
+    shutil.copytree(tmp_path / "checkpoint", tmp_path / "checkpoint.old")  # a stale one
+    logio.save_checkpoint(tmp_path, state, {"next_call": 3})
+    assert logio.read_progress(tmp_path) == {"next_call": 3}
