@@ -335,8 +335,9 @@ def figures(out: Path, envs, algos, width: int = 15) -> list[Path]:
             run = runs.get((env, algo))
             if run is None:
                 continue
-            mean, std = plot.seed_stats(run["metrics"]["eval_return"])
-            n = min(width, max(1, len(mean) // 8))  # short runs: a narrower window
+            mean, std = plot.seed_stats(plot.finite_values(run, "eval_return"))
+            n = min(width, max(1, len(mean) // 8))  # short runs: a narrower window,
+            n -= n % 2 == 0  # odd: centred (an even window lags half an evaluation)
             widths.append(n)
             mean, std = plot.smooth(mean, n), plot.smooth(std, n)
             (line,) = ax3[0][j].plot(run["steps"], mean, label=algo)

@@ -98,18 +98,21 @@ def test_main_two_runs_writes_figures_and_data(tmp_path, capsys):
     b = fake_run(tmp_path / "b", algo="td3", beta=0.0, beta_lr=0.0, seeds=2, evals=5,
                  offset=100.0)
     out = tmp_path / "figs"
-    assert plot.main([str(a), str(b), "--out", str(out), "--smooth", "2"]) == 0
+    assert plot.main([str(a), str(b), "--out", str(out), "--smooth", "3"]) == 0
     text = capsys.readouterr()
-    assert "returns.png" in text.out and text.err == ""  # 2 < a's 3 evaluations: no note
+    assert "returns.png" in text.out and text.err == (  # 3: as wide as a's 3 evaluations
+        f"jbtd3.plot: note: --smooth 3 is as wide as the 3 evaluations of {a}: its return "
+        "curve is close to flat\n")
     for name in ("returns.png", "beta.png", "q_estimate.png"):
         image_ok(out / name)
     data = json.loads((out / "plot_data.json").read_text())
-    assert data["smooth"] == 2
+    assert data["smooth"] == 3
     ra, rb = data["runs"]
     assert ra["label"] == "btd3 hopper" and rb["label"] == "td3 hopper beta=0"
     assert ra["steps"] == [0, 1000, 2000] and rb["steps"] == [0, 1000, 2000, 3000]
-    # returns of run a: seed means 1, 11, 21 (std sqrt(2/3)), smoothed with width 2
-    np.testing.assert_allclose(ra["eval_return"]["mean"], [1, 6, 16])
+    # returns of run a: seed means 1, 11, 21 (std sqrt(2/3)), smoothed with width 3, the
+    # ends repeated: [1, 1, 11], [1, 11, 21], [11, 21, 21]
+    np.testing.assert_allclose(ra["eval_return"]["mean"], [13 / 3, 11, 53 / 3])
     np.testing.assert_allclose(ra["eval_return"]["std"], [math.sqrt(2 / 3)] * 3)
     # q of run a: step 0 has none (null), step 2000 has seeds 0 and 2 only (4 and 6)
     assert ra["q_mean"]["mean"] == [None, 3.0, 5.0] and ra["q_mean"]["std"][2] == 1.0
@@ -150,6 +153,8 @@ def test_main_default_out_is_first_run(tmp_path):
     ("missing", "is not a folder"),
     ("no_metrics", "has no metrics.jsonl"),
     ("smooth0", "--smooth 0: must be at least 1"),
+    ("smooth_even", "--smooth 4: must be odd (a centred window): 3 or 5"),
+    ("smooth_two", "--smooth 2: must be odd (a centred window): 1 or 3"),
     ("smooth_text", "--smooth"),
     ("no_args", "required"),
     ("bad_band", "--band: invalid choice: 'half'"),
@@ -166,6 +171,8 @@ def test_bad_input_one_line_exit_2(tmp_path, capsys, monkeypatch, case, needle):
     argv = {"missing": [str(good), str(tmp_path / "nope")],
             "no_metrics": [str(tmp_path / "empty")],
             "smooth0": [str(good), "--smooth", "0"],
+            "smooth_even": [str(good), "--smooth", "4"],
+            "smooth_two": [str(good), "--smooth", "2"],
             "smooth_text": [str(good), "--smooth", "x"],
             "no_args": [],
             "bad_band": [str(good), "--band", "half"],
@@ -233,8 +240,8 @@ def test_titles_name_the_moving_average_only_when_smoothing(tmp_path, monkeypatc
                       "beta (eq. 4), mean +- std over seeds",
                       "Critic estimate on training batches, mean +- std over seeds"]
     titles.clear()
-    assert plot.main([str(a), "--out", str(tmp_path / "f2"), "--smooth", "2"]) == 0
-    assert titles[0] == "Evaluation return (moving average 2), mean +- std over seeds"
+    assert plot.main([str(a), "--out", str(tmp_path / "f2"), "--smooth", "3"]) == 0
+    assert titles[0] == "Evaluation return (moving average 3), mean +- std over seeds"
     assert "moving average" not in titles[1] + titles[2]
 
 
@@ -279,8 +286,8 @@ def test_figures_replace_a_previous_plots_only_or_with_force(tmp_path, capsys):
     in one line and touching nothing, a folder whose returns.png or plot_data.json it
     did not write; --force replaces them."""
     a = fake_run(tmp_path / "a")
-    assert plot.main([str(a)]) == 0 and plot.main([str(a), "--smooth", "2"]) == 0
-    assert json.loads((a / "plot_data.json").read_text())["smooth"] == 2
+    assert plot.main([str(a)]) == 0 and plot.main([str(a), "--smooth", "3"]) == 0
+    assert json.loads((a / "plot_data.json").read_text())["smooth"] == 3
     for name in ("returns.png", "plot_data.json"):
         mine = tmp_path / f"mine_{name}"
         mine.mkdir()
@@ -316,3 +323,157 @@ def test_runs_of_different_tasks_are_drawn_with_a_note(tmp_path, capsys):
     (b / "config.json").unlink()  # a run without config.json: nothing known to differ
     assert plot.main([str(a), str(b), "--out", str(tmp_path / "h")]) == 0
     assert capsys.readouterr().err == ""
+
+
+def write_rows(folder, rows, cfg=None, summary=None):
+    """A run folder from metrics rows (dicts; json.dumps writes NaN, Infinity, -Infinity
+    literals and None as null)."""
+    folder.mkdir(parents=True)
+    (folder / "config.json").write_text(json.dumps(cfg or {"env": "hopper", "algo": "btd3"}))
+    (folder / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    if summary is not None:
+        (folder / "summary.json").write_text(json.dumps(summary))
+    return folder
+
+
+@pytest.fixture
+def lines(monkeypatch):
+    """Records each Axes.plot call as (axes, label, colour, line style), and each
+    Axes.legend call's keywords."""
+    import matplotlib.axes
+
+    seen = {"plot": [], "legend": []}
+    real_plot, real_legend = matplotlib.axes.Axes.plot, matplotlib.axes.Axes.legend
+
+    def plot_spy(self, *a, **kw):
+        seen["plot"].append((id(self), kw.get("label"), kw.get("color"), kw.get("linestyle")))
+        return real_plot(self, *a, **kw)
+
+    def legend_spy(self, *a, **kw):
+        seen["legend"].append(kw)
+        return real_legend(self, *a, **kw)
+
+    monkeypatch.setattr(matplotlib.axes.Axes, "plot", plot_spy)
+    monkeypatch.setattr(matplotlib.axes.Axes, "legend", legend_spy)
+    return seen
+
+
+def per_figure(seen):
+    """The recorded plot labels grouped by axes, in drawing order (returns, beta, q)."""
+    axes = list(dict.fromkeys(a for a, *_ in seen["plot"]))
+    return [[lab for a, lab, *_ in seen["plot"] if a == ax] for ax in axes]
+
+
+def test_same_named_folders_get_the_shortest_path_suffix_that_tells_them_apart(tmp_path):
+    # g1/btd3 vs g2/btd3: one trailing part is not enough, two are
+    runs = [plot.load_run(fake_run(tmp_path / g / "btd3")) for g in ("g1", "g2")]
+    assert [d["label"] for d in plot.curves(runs)] == ["btd3 hopper (g1/btd3)",
+                                                       "btd3 hopper (g2/btd3)"]
+    # p/x/btd3 and q/x/btd3 need three parts, y/btd3 two; a folder given twice gets #2
+    f = [fake_run(tmp_path / p) for p in ("p/x/btd3", "q/x/btd3", "y/btd3")]
+    runs = [plot.load_run(x) for x in (*f, f[2])]
+    assert [d["label"] for d in plot.curves(runs)] == [
+        "btd3 hopper (p/x/btd3)", "btd3 hopper (q/x/btd3)", "btd3 hopper (y/btd3)",
+        "btd3 hopper (y/btd3) #2"]
+
+
+def test_non_finite_values_are_missing_and_a_diverged_seed_is_counted(tmp_path, capsys,
+                                                                         lines):
+    inf, nan = float("inf"), float("nan")
+    ret = {0: [1.0, 2.0, 3.0, 4.0], 1: [5.0, 6.0, -inf, nan], 2: [9.0, 10.0, 11.0, 12.0]}
+    q = {0: [1.0, 1.0, 1.0, 1.0], 1: [3.0, 3.0, 3.0, 3.0], 2: [5.0, inf, 5.0, 5.0]}
+    rows = [{"seed": s, "env_step": 1000 * t, "eval_return": ret[s][t], "q_mean": q[s][t]}
+            for t in range(4) for s in range(3)]
+    a = write_rows(tmp_path / "a", rows)
+    out = tmp_path / "f"
+    assert plot.main([str(a), "--out", str(out)]) == 0
+    assert capsys.readouterr().err == (
+        f"jbtd3.plot: note: {a}: seed 1 of 3 diverged (from env step 2,000): its curve "
+        "points after that average the other seeds\n")
+    (r,) = json.loads((out / "plot_data.json").read_text())["runs"]
+    # by hand: seed 1 is left out from step 2000 on (its -inf and NaN returns, and its
+    # finite q there); seed 2's inf q at step 1000 is missing, not a divergence
+    np.testing.assert_allclose(r["eval_return"]["mean"], [5, 6, 7, 8])
+    np.testing.assert_allclose(r["eval_return"]["std"], [np.std([1, 5, 9]),
+                                                         np.std([2, 6, 10]), 4, 4])
+    np.testing.assert_allclose(r["q_mean"]["mean"], [3, 2, 3, 3])
+    np.testing.assert_allclose(r["q_mean"]["std"], [np.std([1, 3, 5]), 1, 2, 2])
+    assert r["diverged_seeds"] == {"1": 2000}
+    assert per_figure(lines)[0] == ["btd3 hopper (3 seeds, 1 diverged)"]
+
+
+def test_seeds_named_in_summary_non_finite_seeds_are_diverged(tmp_path, capsys, lines):
+    # fake_run's returns: seed s at step t is 10 t + s (steps 0, 1000, 2000 shared)
+    a = fake_run(tmp_path / "a")
+    (a / "summary.json").write_text(json.dumps({"non_finite_seeds": {"0": 1000}}))
+    assert plot.main([str(a), "--out", str(tmp_path / "f")]) == 0
+    assert capsys.readouterr().err == (
+        f"jbtd3.plot: note: {a}: seed 0 of 3 diverged (from env step 1,000): its curve "
+        "points after that average the other seeds\n")
+    (r,) = json.loads((tmp_path / "f" / "plot_data.json").read_text())["runs"]
+    np.testing.assert_allclose(r["eval_return"]["mean"], [1, 11.5, 21.5])
+    assert per_figure(lines)[0] == ["btd3 hopper (3 seeds, 1 diverged)"]
+    # two seeds, and every seed
+    (a / "summary.json").write_text(json.dumps({"non_finite_seeds": {"0": 2000, "2": 1000}}))
+    assert plot.main([str(a), "--out", str(tmp_path / "g")]) == 0
+    assert capsys.readouterr().err == (
+        f"jbtd3.plot: note: {a}: seeds 0, 2 of 3 diverged (from env steps 2,000, 1,000): "
+        "their curve points after that average the other seeds\n")
+    (a / "summary.json").write_text(json.dumps({"non_finite_seeds": {"0": 0, "1": 0,
+                                                                     "2": 1000}}))
+    assert plot.main([str(a), "--out", str(tmp_path / "h")]) == 0
+    assert capsys.readouterr().err == (
+        f"jbtd3.plot: note: {a}: seeds 0, 1, 2 of 3 diverged (from env steps 0, 0, 1,000): "
+        "the curve ends where the last of them diverged\n")
+    (r,) = json.loads((tmp_path / "h" / "plot_data.json").read_text())["runs"]
+    assert r["eval_return"]["mean"] == [2.0, None, None]
+
+
+def test_a_run_without_finite_returns_is_left_out_or_an_error(tmp_path, capsys, lines):
+    none = write_rows(tmp_path / "none", [{"seed": s, "env_step": t, "eval_return": None}
+                                          for t in (0, 1000) for s in (0, 1)])
+    assert plot.main([str(none)]) == 2
+    assert capsys.readouterr().err == (f"jbtd3.plot: error: {str(none)!r} has no finite "
+                                       "eval_return: nothing to draw\n")
+    noeval = write_rows(tmp_path / "noeval", [{"seed": s, "env_step": t, "beta": 0.5}
+                                              for t in (0, 1000) for s in (0, 1)])
+    assert plot.main([str(none), str(noeval), "--out", str(tmp_path / "f")]) == 2
+    assert capsys.readouterr().err == ("jbtd3.plot: error: no run has a finite eval_return: "
+                                       "nothing to draw\n")
+    assert not (tmp_path / "f").exists() and not (none / "returns.png").exists()
+    a = fake_run(tmp_path / "a", algo="td3")
+    assert plot.main([str(a), str(noeval), "--out", str(tmp_path / "g")]) == 0
+    assert capsys.readouterr().err == (f"jbtd3.plot: note: {noeval}: no finite eval_return, "
+                                       "left out of returns.png\n")
+    returns, beta, q = per_figure(lines)
+    assert returns == ["td3 hopper (3 seeds)"] and q == ["td3 hopper (3 seeds)"]
+    assert beta == ["td3 hopper (3 seeds)", "btd3 hopper (2 seeds)"]
+
+
+def test_one_seed_is_one_seed(tmp_path, lines):
+    assert plot.main([str(fake_run(tmp_path / "a", seeds=1))]) == 0
+    assert per_figure(lines)[0] == ["btd3 hopper (1 seed)"]
+
+
+@pytest.mark.parametrize("n", [7, 12, 23])
+def test_many_runs_legend_beside_the_axes_and_distinct_colours(tmp_path, lines, n):
+    import matplotlib.colors
+    import matplotlib.image
+
+    folders = [str(fake_run(tmp_path / f"run{i:02d}_with_a_long_name", seeds=2, evals=3))
+               for i in range(n)]
+    assert plot.main([folders[0], "--out", str(tmp_path / "one")]) == 0
+    assert plot.main([*folders, "--out", str(tmp_path / "many")]) == 0
+    kw = lines["legend"][-1]  # q_estimate.png's
+    assert kw["loc"] == "upper left" and kw["bbox_to_anchor"] == (1.02, 1.0)
+    assert kw["fontsize"] == "x-small" and lines["legend"][0] == {}  # one run: inside
+    drawn = [(c, ls) for _, lab, c, ls in lines["plot"][-n:]]
+    colours = {matplotlib.colors.to_rgba(c) for c, _ in drawn}
+    assert len(colours) == n  # the default cycle has 10
+    assert len(set(drawn)) == n
+    # the saved image holds the legend: wider than the one-run figure by the legend's width
+    wide = matplotlib.image.imread(tmp_path / "many" / "returns.png").shape[1]
+    narrow = matplotlib.image.imread(tmp_path / "one" / "returns.png").shape[1]
+    assert wide > narrow + 200
+    img = matplotlib.image.imread(tmp_path / "many" / "returns.png")
+    assert img[:, narrow:, :3].var() > 0  # (not blank)
