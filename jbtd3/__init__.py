@@ -1,22 +1,35 @@
-"""jbtd3: BTD3 (balanced clipped double Q-learning) in JAX on Brax/MJX."""
+"""jbtd3: BTD3 (balanced clipped double Q-learning) in JAX on Brax/MJX.
 
-from jbtd3.beta import beta_gradient, beta_update
-from jbtd3.config import Config, ConfigError, parse_overrides, resolve
-from jbtd3.losses import bcdq_target
-from jbtd3.returns import discounted_returns
-from jbtd3.train import make_train
-from jbtd3.update import init_agent, update_step
+The names below are imported on first use (PEP 562), so that the tools that need
+no JAX (jbtd3.compare, jbtd3.plot, jbtd3.stats) start without importing it.
+"""
 
-__all__ = [
-    "Config",
-    "ConfigError",
-    "bcdq_target",
-    "beta_gradient",
-    "beta_update",
-    "discounted_returns",
-    "init_agent",
-    "make_train",
-    "parse_overrides",
-    "resolve",
-    "update_step",
-]
+import importlib
+
+_HOME = {
+    "Config": "jbtd3.config",
+    "ConfigError": "jbtd3.config",
+    "bcdq_target": "jbtd3.losses",
+    "beta_gradient": "jbtd3.beta",
+    "beta_update": "jbtd3.beta",
+    "discounted_returns": "jbtd3.returns",
+    "init_agent": "jbtd3.update",
+    "make_train": "jbtd3.train",
+    "parse_overrides": "jbtd3.config",
+    "resolve": "jbtd3.config",
+    "update_step": "jbtd3.update",
+}
+
+__all__ = sorted(_HOME)
+
+
+def __getattr__(name: str):
+    if name not in _HOME:
+        raise AttributeError(f"module 'jbtd3' has no attribute {name!r}")
+    value = getattr(importlib.import_module(_HOME[name]), name)
+    globals()[name] = value  # once
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

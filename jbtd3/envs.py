@@ -106,7 +106,7 @@ _WARP_NOTES = ("Failed to import warp:", "Failed to import mujoco_warp:")
 
 
 @contextlib.contextmanager
-def _brax_notes_filtered():
+def brax_notes_filtered():
     """Importing mujoco.mjx (brax) inside passes on what it prints on stdout except
     MuJoCo Warp's import failures, and quiets absl's logging below errors and
     Brax's note that it is not maintained (a warning at every model load)."""
@@ -133,7 +133,7 @@ def raw_brax_env(name: str):
     failures); anything else the import prints is passed on."""
     import warnings
 
-    with warnings.catch_warnings(), _brax_notes_filtered():
+    with warnings.catch_warnings(), brax_notes_filtered():
         warnings.simplefilter("ignore")
         from brax import envs as brax_envs
 
@@ -570,7 +570,7 @@ def _custom_env(spec: str, path: str | None, version: int | None) -> Env:
     if folder not in sys.path and not (path is None and "" in sys.path):
         sys.path.append(folder)  # (last: the caller's own modules keep their names)
     try:
-        with _brax_notes_filtered():
+        with brax_notes_filtered():
             if path:
                 stem = os.path.splitext(os.path.basename(path))[0]
                 name = f"jbtd3_user_env_{stem}_{zlib.crc32(path.encode()):08x}"
@@ -586,7 +586,7 @@ def _custom_env(spec: str, path: str | None, version: int | None) -> Env:
         raise ValueError(f"env={spec!r}: {where} has no {attr!r}")
     factory = getattr(module, attr)
     try:
-        with _brax_notes_filtered():
+        with brax_notes_filtered():
             made = factory() if callable(factory) else factory
             env = _adapt(made, short_name(spec))
             check_env(env)

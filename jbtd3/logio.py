@@ -716,10 +716,20 @@ def load_checkpoint_part(folder: Path, like_state, part: tuple[str, ...],
     paths, _ = jax.tree_util.tree_flatten_with_path(like_state)
     ids = [i for i, (p, _) in enumerate(paths)
            if tuple(_key_name(k) for k in p[:len(part)]) == tuple(part)]
+    where = ".".join(map(str, part))
     sub = like_state
-    for key in part:
-        sub = sub[key] if isinstance(sub, dict) else getattr(sub, key)
+    try:
+        for key in part:
+            sub = sub[key] if isinstance(sub, dict) else getattr(sub, key)
+    except (AttributeError, KeyError, TypeError):
+        raise RunFolderError(f"the train state has no {where}") from None
+    if not ids:  # e.g. a DQN agent's actor: a view of its critic, not stored
+        raise RunFolderError(f"no stored arrays at {where} (a part computed from others, "
+                             "such as a DQN agent's actor, which is its critic: read that)")
     path = (Path(folder) / name / "state").absolute()
+    if not path.is_dir():
+        raise RunFolderError(f"{str(Path(folder))!r}: no checkpoint {name}/ (its train "
+                             "state) to read")
     try:
         meta = ocp.StandardCheckpointer().metadata(path)
         meta = getattr(meta, "item_metadata", meta)

@@ -373,7 +373,10 @@ def viewer_files(assets: Path | None) -> dict[str, Path]:
     """{path under js/: source file}: Brax's viewer scripts, and with `assets` the
     npm files its page loads (three.js addons: those the scripts import, with
     their relative imports), plus the packages' licences."""
-    import brax
+    from jbtd3 import envs
+
+    with envs.brax_notes_filtered():  # (brax imports MJX, which prints about Warp)
+        import brax
 
     brax_js = Path(brax.__file__).parent / "visualizer" / "js"
     files = {f"brax/{p.name}": p for p in sorted(brax_js.glob("*.js"))}

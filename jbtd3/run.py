@@ -231,9 +231,12 @@ def load_config(argv):
     if (folder / "config.json").is_file() and logio.recover_checkpoint(folder):
         print(f"jbtd3: note: {folder} was stopped while it replaced its checkpoint; the new "
               "one, complete (checkpoint.tmp), is now in its place", file=sys.stderr)
-    if not (folder / "config.json").is_file() or not (folder / "checkpoint").is_dir():
+    if not (folder / "config.json").is_file() or not logio.has_checkpoint(folder):
         lacks = ("" if not folder.is_dir() else
-                 " (it has no config.json)" if (folder / "checkpoint").is_dir() else
+                 " (it has no config.json)" if (folder / "checkpoint").is_dir()
+                 and not (folder / "config.json").is_file() else
+                 " (its checkpoint/ holds no train state: damaged)"
+                 if (folder / "checkpoint").is_dir() else
                  " (it has no checkpoint)" if (folder / "config.json").is_file() else "")
         raise config.ConfigError(f"resume={str(folder)!r}: no run folder with a checkpoint"
                                  + lacks)
@@ -430,8 +433,9 @@ def start(argv: list[str], stop: Interrupts) -> int:
 
     steps = cfg.eval_steps[-1]
     kind = "members" if group else "seeds"
-    doing = ("writing" if resume is None else
-             f"extending to {steps:,} steps" if resume.extended else "resuming")
+    doing = ("writing" if resume is None else "resuming" if not resume.extended else
+             f"extending to {steps:,} steps" if steps > resume.old.eval_steps[-1] else
+             f"ending at {steps:,} steps instead of {resume.old.eval_steps[-1]:,}")
     print(
         f"jbtd3: {label} on {cfg.env} ({env.obs_size} obs, {env.action_size} act), "
         f"{cfg.seeds} seeds x {steps:,} steps"
@@ -621,7 +625,8 @@ def print_summary(cfg, summary: dict, folder, wall: float, compile_s: float) -> 
               f"{summary['final_beta'][s]:7.3f}"
               + (f"  non-finite by env step {bad[str(s)]}" if str(s) in bad else ""))
     print(
-        f"\nTable 1 ({cfg.algo}, {cfg.env}, {summary['env_steps_per_seed']:,} steps, "
+        f"\nTable 1 ({cfg.algo}, {cfg.env}, {summary['env_steps_per_seed']:,} steps"
+        f"{'' if summary.get('complete', True) else ' (stopped)'}, "
         f"{cfg.seeds} seeds): max eval return {summary['table1_mean']:.1f} +- "
         f"{summary['table1_std']:.1f}; max of mean curve {summary['max_of_mean']:.1f}; final "
         f"{summary['final_mean']:.1f} +- {summary['final_std']:.1f}"

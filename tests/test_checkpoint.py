@@ -42,6 +42,7 @@ def test_stopped_and_resumed_equals_straight(tmp_path):
     assert cli(*ARGS, f"out={straight}").returncode == 0
     r = cli(*ARGS, "time_limit=0.001", f"out={split}")
     assert r.returncode == 0 and "time_limit" in r.stdout
+    assert "steps (stopped), 2 seeds): max eval return" in r.stdout
     assert len(logio.read_metrics(split)) < len(logio.read_metrics(straight))
     r = cli(f"resume={split}")
     assert r.returncode == 0, r.stderr
@@ -341,6 +342,14 @@ def test_damaged_checkpoint_one_line_and_folder_kept(tmp_path):
             lines = r.stderr.strip().splitlines()
             assert r.returncode == 2 and len(lines) == 1 and needle in lines[0], r.stderr
             assert "compiled in" not in r.stdout
+    stateless = tmp_path / "stateless"  # checkpoint/ without its state/: before a compile
+    shutil.copytree(run, stateless)
+    shutil.rmtree(stateless / "checkpoint" / "state")
+    r = cli(f"resume={stateless}")
+    assert r.returncode == 2 and "compiled in" not in r.stdout
+    assert r.stderr.strip().splitlines() == [
+        f"jbtd3: error: resume={str(stateless)!r}: no run folder with a checkpoint (its "
+        "checkpoint/ holds no train state: damaged)"]
     empty = tmp_path / "no_progress"  # a checkpoint folder without progress.json
     shutil.copytree(run, empty)
     (empty / "checkpoint" / "progress.json").unlink()

@@ -1,6 +1,8 @@
 """`python -m jbtd3.compare` on synthetic run folders written through logio's writers."""
 
 import json
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -365,3 +367,19 @@ def test_out_of_memory_is_one_line(tmp_path, capsys, monkeypatch):
     assert compare.main([str(a), str(b), "--reps", "900000"]) == 2
     err = capsys.readouterr().err
     assert err == "jbtd3.compare: error: out of memory for --reps 900,000: pass fewer\n"
+
+
+def test_compare_and_plot_start_without_jax(tmp_path):
+    """jbtd3's names are imported on first use: the tools that need no JAX do not
+    import it (about 3 s of a 2-core CPU's start), and every exported name still
+    resolves."""
+    a, b = fake_run(tmp_path / "a", "btd3", A[:3]), fake_run(tmp_path / "b", "td3", B[:3])
+    code = (f"import sys; from jbtd3 import compare, plot; "
+            f"assert compare.main([{str(a)!r}, {str(b)!r}, '--reps', '10']) == 0; "
+            f"assert plot.main([{str(a)!r}, '--out', {str(tmp_path / 'figs')!r}]) == 0; "
+            "assert 'jax' not in sys.modules, 'jax imported'; "
+            "import jbtd3; assert all(getattr(jbtd3, n) for n in jbtd3.__all__); "
+            "assert jbtd3.resolve is jbtd3.config.resolve")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=300)
+    assert r.returncode == 0, r.stderr

@@ -145,8 +145,13 @@ def test_checkpoint_part_reads_one_subtree(tmp_path):
     for a, b in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(want)):
         assert isinstance(a, np.ndarray)
         np.testing.assert_array_equal(a, b)
-    with pytest.raises(logio.RunFolderError, match="checkpoint not readable"):
+    with pytest.raises(logio.RunFolderError, match="no checkpoint other/"):
         logio.load_checkpoint_part(tmp_path, like, ("agent", "actor"), name="other")
+    with pytest.raises(logio.RunFolderError, match="the train state has no agent.actorr"):
+        logio.load_checkpoint_part(tmp_path, like, ("agent", "actorr"))
+    # a part without arrays of its own (a DQN agent's actor is a view of its critic)
+    with pytest.raises(logio.RunFolderError, match="no stored arrays at empty"):
+        logio.load_checkpoint_part(tmp_path, {"empty": {}, "w": like}, ("empty",))
 
 
 def test_load_actors_of_a_run_and_of_a_group_algorithm(tmp_path):
