@@ -32,7 +32,9 @@ def fail(msg: str) -> int:
 
 
 class Interrupts:
-    """Ctrl-C over a run's life, as the SIGINT handler of `main`.
+    """Ctrl-C over a run's life, as the SIGINT handler of `main` (and the SIGTERM
+    one: a cluster's preemption or time limit stops the run as a Ctrl-C does, exit
+    status 143).
 
     Before the training loop (imports, compilation, loading a checkpoint) and after
     it (the summaries), Ctrl-C leaves at once with status 130, printing what
@@ -53,11 +55,15 @@ class Interrupts:
         self.pending = False
         self.warn = lambda msg: print(msg, file=sys.stderr, flush=True)
         self.on_leave = lambda: "; nothing was written"  # what follows "interrupted"
+        self.code = 130  # the exit status: 128 + the first signal's number
 
     def __call__(self, signum, frame):
+        if not self.stop and not self.pending:
+            self.code = 128 + int(signum or signal.SIGINT)
         if self.training and not self.stop:
             self.stop = True
-            self.warn("jbtd3: Ctrl-C: stopping after this chunk (again to abort)")
+            name = "SIGTERM" if signum == signal.SIGTERM else "Ctrl-C"
+            self.warn(f"jbtd3: {name}: stopping after this chunk (again to abort)")
         elif self.writing:
             self.pending = True
         else:
@@ -86,7 +92,7 @@ class Interrupts:
         if not self.at_once:
             self.on_leave = lambda: ""  # done; a later Ctrl-C only interrupts
             raise KeyboardInterrupt
-        os._exit(130)
+        os._exit(self.code)
 
 
 def replay_bytes_per_seed(cfg, env) -> int:
@@ -317,11 +323,12 @@ def main(argv: list[str] | None = None, exit_at_once: bool = False) -> int:
             return start(argv, stop)
         finally:
             logio.let_folders_go()
-    previous = signal.signal(signal.SIGINT, stop)
+    previous = {k: signal.signal(k, stop) for k in (signal.SIGINT, signal.SIGTERM)}
     try:
         return start(argv, stop)
     finally:
-        signal.signal(signal.SIGINT, previous)
+        for k, handler in previous.items():
+            signal.signal(k, handler)
         logio.let_folders_go()  # (the process's end would; main() in a test goes on)
 
 
@@ -461,7 +468,7 @@ def start(argv: list[str], stop: Interrupts) -> int:
         left = stop.on_leave
 
         def finish_wandb() -> str:
-            sink.finish(exit_code=130)
+            sink.finish(exit_code=stop.code)
             return left()
 
         stop.on_leave = finish_wandb
@@ -877,7 +884,7 @@ def run_training(cfgs, argv, resume, folder, env, layout, main_process,
     if not steps:  # stopped before any evaluation was read out (it runs K - 1 calls)
         print(f"jbtd3: stopped before the first evaluation finished: no summary yet "
               f"(resume={folder})")
-        return (130 if interrupted else 0), {}
+        return (stop.code if interrupted and stop else 130 if interrupted else 0), {}
     wall = time.perf_counter() - t_start
     train_s = sum(progress["call_s"])
     steps_done = steps[-1]
@@ -907,7 +914,7 @@ def run_training(cfgs, argv, resume, folder, env, layout, main_process,
                 logio.write_summary(f, summary)
         print_summary(c, summary, f, wall, compile_s)
         summaries.append(summary)
-    return (130 if interrupted else 0), summaries[0]
+    return (stop.code if interrupted and stop else 130 if interrupted else 0), summaries[0]
 
 
 if __name__ == "__main__":

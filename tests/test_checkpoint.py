@@ -91,9 +91,9 @@ def test_stopped_before_the_first_evaluation_resumes(tmp_path):
     assert logio.read_summary(split)["per_seed_max"] == logio.read_summary(straight)["per_seed_max"]
 
 
-def interrupt(args, after: str, times: int = 1, wait: float = 0.5):
+def interrupt(args, after: str, times: int = 1, wait: float = 0.5, sig=signal.SIGINT):
     """Start the CLI, read its output up to a line starting with `after`, wait
-    `wait` s, then send `times` Ctrl-Cs 0.2 s apart; (returncode, stderr)."""
+    `wait` s, then send `times` Ctrl-Cs (or `sig`) 0.2 s apart; (returncode, stderr)."""
     env = {**os.environ, "JAX_PLATFORMS": "cpu", "PYTHONUNBUFFERED": "1"}
     p = subprocess.Popen([sys.executable, "-m", "jbtd3.run", *args],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
@@ -102,7 +102,7 @@ def interrupt(args, after: str, times: int = 1, wait: float = 0.5):
             break
     for i in range(times):
         time.sleep(0.2 if i else wait)
-        p.send_signal(signal.SIGINT)
+        p.send_signal(sig)
     _, err = p.communicate(timeout=300)
     return p.returncode, err
 
@@ -113,6 +113,22 @@ def test_ctrl_c_checkpoints_and_resumes(tmp_path):
     rc, err = interrupt([*with_keys(ARGS, "total_steps=30000"), f"out={cut}"], "step")
     assert rc == 130, err
     assert "interrupted" in err and "Traceback" not in err
+    summary = json.loads((cut / "summary.json").read_text())
+    assert summary["interrupted"] and not summary["complete"]
+    r = cli(f"resume={cut}")
+    assert r.returncode == 0, r.stderr
+    same_runs(straight, cut)
+
+
+def test_sigterm_stops_as_a_ctrl_c_does(tmp_path):
+    """A cluster's preemption or time limit (SIGTERM): the run stops after its chunk,
+    checkpoints and writes its summary, exit 143, and resumes to the straight run."""
+    straight, cut = tmp_path / "straight", tmp_path / "cut"
+    assert cli(*with_keys(ARGS, "total_steps=30000"), f"out={straight}").returncode == 0
+    rc, err = interrupt([*with_keys(ARGS, "total_steps=30000"), f"out={cut}"], "step",
+                        sig=signal.SIGTERM)
+    assert rc == 143, err
+    assert "jbtd3: SIGTERM: stopping after this chunk" in err and "Traceback" not in err
     summary = json.loads((cut / "summary.json").read_text())
     assert summary["interrupted"] and not summary["complete"]
     r = cli(f"resume={cut}")
