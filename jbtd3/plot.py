@@ -361,6 +361,9 @@ def main(argv: list[str] | None = None) -> int:
         out = Path(args.out or args.runs[0])
         if out.exists() and not out.is_dir():
             raise PlotError(f"--out {str(out)!r} is not a folder")
+        if not out.exists() and out.suffix.lower() in (".png", ".pdf", ".svg", ".jpg"):
+            raise PlotError(f"--out {str(out)!r}: the folder for returns.png, beta.png, "
+                            f"q_estimate.png and {DATA}, not an image file's name")
         try:
             logio.make_output_folder(out)
         except OSError as e:

@@ -160,6 +160,8 @@ def test_main_default_out_is_first_run(tmp_path):
     ("bad_band", "--band: invalid choice: 'half'"),
     ("out_under_a_file", "cannot make or write the folder (Not a directory)"),
     ("read_only", "cannot make or write the folder (Permission denied)"),
+    ("out_an_image", "the folder for returns.png, beta.png, q_estimate.png and "
+                     "plot_data.json, not an image file's name"),
 ])
 def test_bad_input_one_line_exit_2(tmp_path, capsys, monkeypatch, case, needle):
     good = fake_run(tmp_path / "good")
@@ -177,13 +179,14 @@ def test_bad_input_one_line_exit_2(tmp_path, capsys, monkeypatch, case, needle):
             "no_args": [],
             "bad_band": [str(good), "--band", "half"],
             "out_under_a_file": [str(good), "--out", str(good / "config.json" / "x")],
-            "read_only": [str(good)]}[case]
+            "read_only": [str(good)],
+            "out_an_image": [str(good), "--out", str(tmp_path / "fig.png")]}[case]
     assert plot.main(argv) == 2
     err = capsys.readouterr().err
     lines = err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("jbtd3.plot: error: ") and needle in lines[0]
     assert "Traceback" not in err
-    assert not (good / "returns.png").exists()
+    assert not (good / "returns.png").exists() and not (tmp_path / "fig.png").exists()
 
 
 def test_smoothing_as_wide_as_a_curve_is_noted(tmp_path, capsys):
