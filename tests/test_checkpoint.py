@@ -107,28 +107,18 @@ def interrupt(args, after: str, times: int = 1, wait: float = 0.5, sig=signal.SI
     return p.returncode, err
 
 
-def test_ctrl_c_checkpoints_and_resumes(tmp_path):
+@pytest.mark.parametrize("sig,code,said", [(signal.SIGINT, 130, "Ctrl-C"),
+                                            (signal.SIGTERM, 143, "SIGTERM")])
+def test_ctrl_c_checkpoints_and_resumes(tmp_path, sig, code, said):
+    """Ctrl-C, or SIGTERM (a cluster's preemption or time limit): the run stops after
+    its chunk, checkpoints and writes its summary, exit 128 + the signal, and
+    resumes to the straight run."""
     straight, cut = tmp_path / "straight", tmp_path / "cut"
     assert cli(*with_keys(ARGS, "total_steps=30000"), f"out={straight}").returncode == 0
-    rc, err = interrupt([*with_keys(ARGS, "total_steps=30000"), f"out={cut}"], "step")
-    assert rc == 130, err
+    rc, err = interrupt([*with_keys(ARGS, "total_steps=30000"), f"out={cut}"], "step", sig=sig)
+    assert rc == code, err
+    assert f"jbtd3: {said}: stopping after this chunk" in err
     assert "interrupted" in err and "Traceback" not in err
-    summary = json.loads((cut / "summary.json").read_text())
-    assert summary["interrupted"] and not summary["complete"]
-    r = cli(f"resume={cut}")
-    assert r.returncode == 0, r.stderr
-    same_runs(straight, cut)
-
-
-def test_sigterm_stops_as_a_ctrl_c_does(tmp_path):
-    """A cluster's preemption or time limit (SIGTERM): the run stops after its chunk,
-    checkpoints and writes its summary, exit 143, and resumes to the straight run."""
-    straight, cut = tmp_path / "straight", tmp_path / "cut"
-    assert cli(*with_keys(ARGS, "total_steps=30000"), f"out={straight}").returncode == 0
-    rc, err = interrupt([*with_keys(ARGS, "total_steps=30000"), f"out={cut}"], "step",
-                        sig=signal.SIGTERM)
-    assert rc == 143, err
-    assert "jbtd3: SIGTERM: stopping after this chunk" in err and "Traceback" not in err
     summary = json.loads((cut / "summary.json").read_text())
     assert summary["interrupted"] and not summary["complete"]
     r = cli(f"resume={cut}")
