@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import functools
 import glob
+import math
 import signal
 import subprocess
 import sys
@@ -121,7 +122,8 @@ def run_cell(folder: Path, env: str, algo: str, extra: list[str]) -> int:
             return 0
     except logio.RunFolderError:  # not run yet, or stopped before its summary
         pass
-    if (folder / "checkpoint").is_dir():  # with the keys a resume may take
+    if (folder / "checkpoint").is_dir() or logio.checkpoint_recoverable(folder):
+        # (the second: killed while it replaced its checkpoint; the resume mends it)
         keep = [x for x in extra if x.split("=")[0] in config.RESUME_KEYS
                 and not x.startswith(("resume=", "total_steps="))]
         cmd = [sys.executable, "-m", "jbtd3.run", f"resume={folder}", *keep]
@@ -199,15 +201,17 @@ def table(out: Path, envs, algos, reps: int = 10_000, seed: int = 0) -> tuple[st
     for env in envs:
         row = [cells.get((env, a)) for a in algos]
         ended = [c for c in row if c and not stopped(c)] or [c for c in row if c]
-        best = max((c["table1_mean"] for c in ended), default=None)  # a stopped cell's
-        # number is bold only where no cell of the env ended
+        best = max((headline(c)[0] for c in ended if math.isfinite(headline(c)[0])),
+                   default=None)  # a stopped cell's number is bold only where no cell of
+        # the env ended
         texts = []
         for a, c in zip(algos, row):
             if c is None:
                 texts.append("no evaluation yet" if (env, a) in started else "not run")
                 continue
-            t = f"{c['table1_mean']:.1f} +- {c['table1_std']:.1f}"
-            t = f"**{t}**" if c["table1_mean"] == best else t
+            mean, std = headline(c)
+            t = f"{mean:.1f} +- {std:.1f}"
+            t = f"**{t}**" if mean == best else t
             r = c["iqm"]
             used = "" if r["seeds_used"] == c["seeds"] else f" ({r['seeds_used']} finite)"
             texts.append(f"{t}<br>max-of-mean {c['max_of_mean']:.1f}, final "
@@ -237,6 +241,14 @@ def table(out: Path, envs, algos, reps: int = 10_000, seed: int = 0) -> tuple[st
                 lines.append(f"| {env} | " + " | ".join(texts) + " |")
         data["probability_of_improvement"] = poi
     return "\n".join(lines) + "\n", data
+
+
+def headline(summary: dict) -> tuple[float, float]:
+    """A cell's paper statistic (mean, std): over the seeds that stayed finite where
+    some diverged (the run's table1_*_finite_seeds), else over every seed."""
+    if "table1_mean_finite_seeds" in summary:
+        return summary["table1_mean_finite_seeds"], summary["table1_std_finite_seeds"]
+    return summary["table1_mean"], summary["table1_std"]
 
 
 def diverged_as_nan(summary: dict) -> None:
@@ -345,7 +357,7 @@ def figures(out: Path, envs, algos, width: int = 15) -> list[Path]:
                                    color=line.get_color(), alpha=0.2)
             beta = run["metrics"].get("beta")
             if algo == "btd3" and beta is not None:
-                b, bs = plot.seed_stats(beta)
+                b, bs = plot.seed_stats(plot.finite_values(run, "beta"))
                 ax2[0][j].plot(run["steps"], b, color="C0")
                 ax2[0][j].fill_between(run["steps"], b - bs / 2, b + bs / 2, alpha=0.2)
         name = envs_lib.short_name(env)  # (a file's env: not its whole path)

@@ -5,6 +5,7 @@ no JAX (jbtd3.compare, jbtd3.plot, jbtd3.stats) start without importing it.
 """
 
 import importlib
+import importlib.util
 
 _HOME = {
     "Config": "jbtd3.config",
@@ -24,9 +25,12 @@ __all__ = sorted(_HOME)
 
 
 def __getattr__(name: str):
-    if name not in _HOME:
+    if name in _HOME:
+        value = getattr(importlib.import_module(_HOME[name]), name)
+    elif importlib.util.find_spec(f"jbtd3.{name}") is not None:  # `jbtd3.envs` after
+        value = importlib.import_module(f"jbtd3.{name}")  # `import jbtd3`, as before
+    else:
         raise AttributeError(f"module 'jbtd3' has no attribute {name!r}")
-    value = getattr(importlib.import_module(_HOME[name]), name)
     globals()[name] = value  # once
     return value
 

@@ -80,7 +80,9 @@ def hold_folder(folder) -> bool:
     """Take an exclusive lock on the run folder itself (flock of the directory, no
     file added), held until this process ends, however it ends. False if another
     process holds it (a run or resume of that folder going on). Where the
-    filesystem cannot lock (some network mounts), True: the check is skipped."""
+    filesystem cannot lock a folder (NFS emulates flock with locks a read-only
+    descriptor cannot take), True: the check is skipped. Within one process (calls
+    of run.main side by side) nothing is refused."""
     import errno
     import fcntl
 
@@ -97,10 +99,16 @@ def hold_folder(folder) -> bool:
     return True
 
 
-def let_folders_go() -> None:
-    """Release the locks hold_folder took."""
-    while _HELD:
-        os.close(_HELD.popitem()[1])
+def folders_held() -> set[str]:
+    """The folders whose locks this process holds (hold_folder)."""
+    return set(_HELD)
+
+
+def let_folders_go(keep=()) -> None:
+    """Release the locks hold_folder took, but those of the folders in `keep`
+    (folders_held() before a call: a concurrent call's stay taken)."""
+    for key in [k for k in _HELD if k not in keep]:
+        os.close(_HELD.pop(key))
 
 
 def file_digest(path) -> str:
@@ -390,6 +398,15 @@ def save_checkpoint(folder: Path, state, progress: dict) -> None:
     shutil.rmtree(old, ignore_errors=True)
 
 
+def checkpoint_recoverable(folder) -> bool:
+    """Whether recover_checkpoint would put a checkpoint in place: no checkpoint/,
+    a checkpoint.old, and a complete checkpoint.tmp (its progress.json and state)."""
+    folder = Path(folder)
+    tmp = folder / "checkpoint.tmp"
+    return (not (folder / "checkpoint").exists() and (folder / "checkpoint.old").is_dir()
+            and (tmp / "progress.json").is_file() and (tmp / "state").is_dir())
+
+
 def recover_checkpoint(folder) -> bool:
     """After a kill between save_checkpoint's two renames (the checkpoint moved to
     checkpoint.old, the complete checkpoint.tmp not yet in its place), put
@@ -399,8 +416,7 @@ def recover_checkpoint(folder) -> bool:
 
     folder = Path(folder)
     final, tmp, old = (folder / n for n in ("checkpoint", "checkpoint.tmp", "checkpoint.old"))
-    if final.exists() or not old.is_dir() or not (tmp / "progress.json").is_file() \
-            or not (tmp / "state").is_dir():
+    if not checkpoint_recoverable(folder):
         return False
     key = str(folder.resolve())
     mine = key in _HELD

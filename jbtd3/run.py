@@ -58,6 +58,8 @@ class Interrupts:
         self.code = 130  # the exit status: 128 + the first signal's number
 
     def __call__(self, signum, frame):
+        if signum == signal.SIGTERM and (self.stop or self.pending):
+            return  # one SIGTERM twice (to the process and its group): the first counts
         if not self.stop and not self.pending:
             self.code = 128 + int(signum or signal.SIGINT)
         if self.training and not self.stop:
@@ -234,7 +236,8 @@ def load_config(argv):
     if home != folder:
         raise config.ConfigError(f"resume={str(folder)!r}: one algorithm of the group run in "
                                  f"{str(home)!r}; resume the group: resume={home}")
-    if (folder / "config.json").is_file() and logio.recover_checkpoint(folder):
+    if (folder / "config.json").is_file() and os.environ.get("JAX_PROCESS_ID", "0") == "0" \
+            and logio.recover_checkpoint(folder):
         print(f"jbtd3: note: {folder} was stopped while it replaced its checkpoint; the new "
               "one, complete (checkpoint.tmp), is now in its place", file=sys.stderr)
     if not (folder / "config.json").is_file() or not logio.has_checkpoint(folder):
@@ -318,18 +321,20 @@ def main(argv: list[str] | None = None, exit_at_once: bool = False) -> int:
     from jbtd3 import logio
 
     stop = Interrupts(exit_at_once)
+    held = logio.folders_held()  # this call lets go of the locks it takes, no others
     if threading.current_thread() is not threading.main_thread():  # no handler there
         try:
             return start(argv, stop)
         finally:
-            logio.let_folders_go()
+            logio.let_folders_go(keep=held)
     previous = {k: signal.signal(k, stop) for k in (signal.SIGINT, signal.SIGTERM)}
     try:
         return start(argv, stop)
     finally:
         for k, handler in previous.items():
-            signal.signal(k, handler)
-        logio.let_folders_go()  # (the process's end would; main() in a test goes on)
+            if handler is not None:  # (None: one installed from C, not restorable)
+                signal.signal(k, handler)
+        logio.let_folders_go(keep=held)  # (the process's end would; main() in a test goes on)
 
 
 def start(argv: list[str], stop: Interrupts) -> int:
@@ -381,6 +386,11 @@ def start(argv: list[str], stop: Interrupts) -> int:
         print(f"jbtd3: note: no compilation cache ({e.filename}: {e.strerror or e}); "
               "compile_cache=DIR names another folder", file=sys.stderr)
     parallel.maybe_initialize_distributed()
+    if jax.process_count() > 1 and threading.current_thread() is threading.main_thread():
+        # The processes would not agree on the chunk to stop after (a collective
+        # checkpoint of one beside a chunk of another: a deadlock); JAX's preemption
+        # service may hold SIGTERM anyway. Ctrl-C is the user's, at one terminal.
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
     if named and jax.process_count() > 1:  # each process would name its own folder
         return fail(f"a run over {jax.process_count()} processes needs out=: one folder "
                     "that every process sees")
@@ -406,13 +416,14 @@ def start(argv: list[str], stop: Interrupts) -> int:
     main_process = jax.process_index() == 0
     existed = folder.exists()
     group = group_record(cfgs)
-    if resume is not None and main_process and not logio.hold_folder(folder):
+    alone = jax.process_count() == 1  # (one process's refusal would hang the others)
+    if resume is not None and alone and not logio.hold_folder(folder):
         return fail(f"resume={str(folder)!r}: another jbtd3 process is training in it; "
                     "wait for it to end (or stop it), then resume")
     if resume is None and main_process:
         with stop.writes():  # a Ctrl-C waits for the claim, then left_new_folder cleans up
             folder, existed, error = take_new_folder(folder, named)
-            if not error:
+            if not error and alone:
                 logio.hold_folder(folder)  # (claimed: no other run has it)
                 stop.on_leave = lambda: left_new_folder(folder, existed)
         if error:

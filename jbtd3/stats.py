@@ -106,17 +106,19 @@ def _rng_arg(seed: int) -> dict:
 
 
 def bootstrap_interval(samples: list, statistic, reps: int = REPS, seed: int = 0,
-                       level: float = LEVEL) -> tuple[float, float]:
+                       level: float = LEVEL, cells: int | None = None) -> tuple[float, float]:
     """Percentile interval of `statistic(*samples, axis=-1)` (vectorized over
     leading axes) by scipy.stats.bootstrap, every sample resampled on its own
     (paired=False) with `reps` resamples from np.random.default_rng(seed).
     (nan, nan) where a sample has fewer than 2 values. The resamples are drawn and
-    scored in batches small enough that a statistic of two samples, such as the
-    probability of improvement with its [batch, n, m] comparisons, holds about
-    BATCH_CELLS values (one batch, the same draws, where all of them fit)."""
+    scored in batches small enough that the statistic holds about BATCH_CELLS
+    values (one batch, the same draws, where all of them fit); `cells`: the values
+    it holds per resample (default: the largest sample's length squared, as the
+    probability of improvement's n x m comparisons)."""
     if any(len(s) < 2 for s in samples):
         return float("nan"), float("nan")
-    batch = max(1, min(reps, BATCH_CELLS // max(len(s) for s in samples) ** 2))
+    cells = cells or max(len(s) for s in samples) ** 2
+    batch = max(1, min(reps, BATCH_CELLS // cells))
     res = scipy.stats.bootstrap(tuple(samples), statistic, n_resamples=reps, vectorized=True,
                                 paired=False, axis=-1, confidence_level=level,
                                 method="percentile", batch=batch, **_rng_arg(seed))
@@ -134,7 +136,8 @@ def iqm_with_ci(scores, reps: int = REPS, seed: int = 0, level: float = LEVEL) -
     of them, resampled within each task (stratified; the scores of different
     tasks must be on one scale, e.g. normalized)."""
     tasks = _tasks(scores)
-    low, high = bootstrap_interval(tasks, _pooled_iqm, reps, seed, level)
+    low, high = bootstrap_interval(tasks, _pooled_iqm, reps, seed, level,
+                                   cells=sum(len(t) for t in tasks))
     return {"value": float(_pooled_iqm(*tasks)), "low": low, "high": high}
 
 

@@ -316,6 +316,26 @@ def test_non_finite_bookkeeping():
     assert nf.finite(3) == [] and nf.shown(3) == [0, 1, 2]
 
 
+def test_one_sigterm_twice_stops_once_and_a_second_ctrl_c_leaves():
+    """A cluster's SIGTERM may reach a run twice (itself and its process group):
+    the second is not the 'again to abort' of a Ctrl-C; a Ctrl-C after it is."""
+    import signal
+
+    from jbtd3.run import Interrupts
+
+    stop = Interrupts()
+    said = []
+    stop.warn = said.append
+    stop.training = True
+    stop(signal.SIGTERM, None)
+    assert stop.stop and stop.code == 143
+    assert said == ["jbtd3: SIGTERM: stopping after this chunk (again to abort)"]
+    stop(signal.SIGTERM, None)  # ignored
+    with pytest.raises(KeyboardInterrupt):
+        stop(signal.SIGINT, None)
+    assert stop.code == 143
+
+
 def test_build_summary_and_completion():
     import numpy as np
 

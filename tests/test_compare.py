@@ -379,7 +379,8 @@ def test_compare_and_plot_start_without_jax(tmp_path):
             f"assert plot.main([{str(a)!r}, '--out', {str(tmp_path / 'figs')!r}]) == 0; "
             "assert 'jax' not in sys.modules, 'jax imported'; "
             "import jbtd3; assert all(getattr(jbtd3, n) for n in jbtd3.__all__); "
-            "assert jbtd3.resolve is jbtd3.config.resolve")
+            "assert jbtd3.resolve is jbtd3.config.resolve; "
+            "assert jbtd3.envs.make_env and jbtd3.stats.iqm  # submodules, as before")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                        timeout=300)
     assert r.returncode == 0, r.stderr

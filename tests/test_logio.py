@@ -334,7 +334,12 @@ def test_a_checkpoint_swap_cut_by_a_kill_is_recovered(tmp_path):
     assert not (tmp_path / "checkpoint.old").exists() and not (tmp_path / "checkpoint.tmp").exists()
     assert not logio.recover_checkpoint(tmp_path)  # nothing to do
     assert logio.hold_folder(tmp_path)  # the lock was let go
+    other = tmp_path / "checkpoint"  # a folder another call holds: kept by keep=
+    assert logio.hold_folder(other)
+    logio.let_folders_go(keep={str(other.resolve())})
+    assert logio.folders_held() == {str(other.resolve())}
     logio.let_folders_go()
+    assert logio.folders_held() == set()
     shutil.copytree(tmp_path / "checkpoint", tmp_path / "checkpoint.old")  # a stale one
     logio.save_checkpoint(tmp_path, state, {"next_call": 3})
     assert logio.read_progress(tmp_path) == {"next_call": 3}

@@ -109,3 +109,31 @@ def test_table_notes_cells_of_unequal_training(tmp_path):
                      "like (the same command resumes a stopped cell)."]
     walker = next(line for line in md.splitlines() if line.startswith("| walker2d |"))
     assert "**2.5 +- 0.5**" in walker and "(stopped)" not in walker
+
+
+def test_a_cell_with_a_diverged_seed_shows_its_finite_seeds_statistic(tmp_path):
+    """summary.json's table1_mean is NaN once a seed diverged; the cell shows the run's
+    table1_mean_finite_seeds and can still be the bold one (max over NaN was order-bound)."""
+    cell(tmp_path, "hopper", "btd3", [5.0, np.nan, 9.0], [5.0, np.nan, 9.0])
+    cell(tmp_path, "hopper", "td3", [6.0, 6.0, 6.0], [6.0, 6.0, 6.0])
+    folder = tmp_path / "hopper-btd3"
+    logio.write_summary(folder, dict(logio.read_summary(folder), non_finite_seeds={"1": 500},
+                                     table1_mean_finite_seeds=7.0, table1_std_finite_seeds=2.0))
+    md, _ = table1.table(tmp_path, ["hopper"], ["btd3", "td3"], reps=50)
+    row = next(line for line in md.splitlines() if line.startswith("| hopper |"))
+    assert "**7.0 +- 2.0**" in row and "nan +- nan" not in row and "6.0 +- 0.0<br>" in row
+
+
+def test_a_cell_killed_while_it_replaced_its_checkpoint_is_resumed(tmp_path, monkeypatch):
+    """No checkpoint/, a checkpoint.old and a complete checkpoint.tmp (a kill between
+    save_checkpoint's two renames): the cell is resumed (which mends it), not named
+    as a folder to remove."""
+    folder = tmp_path / "hopper-btd3"
+    (folder / "checkpoint.old" / "state").mkdir(parents=True)
+    (folder / "checkpoint.tmp" / "state").mkdir(parents=True)
+    (folder / "checkpoint.tmp" / "progress.json").write_text('{"next_call": 3}')
+    (folder / "config.json").write_text("{}")
+    calls = []
+    monkeypatch.setattr(table1, "call", lambda cmd: calls.append(cmd) or 0)
+    assert table1.run_cell(folder, "hopper", "btd3", ["time_limit=60", "seeds=3"]) == 0
+    assert calls == [[sys.executable, "-m", "jbtd3.run", f"resume={folder}", "time_limit=60"]]
