@@ -254,10 +254,10 @@ def headline(summary: dict) -> tuple[float, float]:
 def diverged_as_nan(summary: dict) -> None:
     """NaN, in a cell's per_seed_max and per_seed_final, for each seed the run named
     in non_finite_seeds (its losses or parameters diverged, whatever its returns)."""
-    for s in summary.get("non_finite_seeds") or {}:
+    for s in logio.diverged_seeds(summary):
         for k in ("per_seed_max", "per_seed_final"):
-            if 0 <= int(s) < len(summary[k]):
-                summary[k][int(s)] = float("nan")
+            if s < len(summary[k]):
+                summary[k][s] = float("nan")
 
 
 def unequal(cells: dict, envs, algos) -> list[str]:

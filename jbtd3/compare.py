@@ -55,15 +55,12 @@ def load(folder) -> dict:
                            "(metrics*.jsonl)")
     n = cfg.get("seeds")
     missing = sorted(set(range(n)) - set(ev.seeds.tolist())) if isinstance(n, int) else []
-    try:
-        summary = logio.read_summary(folder) if (folder / logio.SUMMARY).is_file() else None
-    except logio.RunFolderError:
-        summary = None  # (one being written)
-    flagged = (summary or {}).get("non_finite_seeds") or {}
+    summary = logio.summary_if_readable(folder)
     return {"folder": str(folder), "env": cfg["env"], "algo": cfg["algo"], "config": cfg,
             "curves": ev.metrics["eval_return"], "env_steps": int(ev.steps[-1]),
             "missing_seeds": missing, "cut_short": logio.seeds_cut_short(ev),
-            "seed_ids": ev.seeds.tolist(), "flagged_seeds": sorted(int(k) for k in flagged),
+            "seed_ids": ev.seeds.tolist(),
+            "flagged_seeds": sorted(logio.diverged_seeds(summary or {})),
             "ended": None if summary is None else summary.get("complete", True)}
 
 

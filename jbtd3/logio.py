@@ -245,6 +245,28 @@ def read_summary(folder) -> dict:
                                       "no summary (the run has not ended)"))
 
 
+def summary_if_readable(folder) -> dict | None:
+    """read_summary, or None where there is none or it cannot be read (one being
+    written): for the tools that read a run that may still train."""
+    try:
+        return read_summary(folder) if has_summary(folder) else None
+    except RunFolderError:
+        return None
+
+
+def diverged_seeds(summary: dict) -> dict[int, int]:
+    """A summary's non_finite_seeds as {seed: env step it was found non-finite by}
+    (a key that is not a seed index is skipped; a step that is not a number: 0)."""
+    flagged = summary.get("non_finite_seeds")
+    out = {}
+    for k, t in (flagged.items() if isinstance(flagged, dict) else ()):
+        if not str(k).isdigit():
+            continue
+        ok = isinstance(t, (int, float)) and not isinstance(t, bool) and np.isfinite(t)
+        out[int(k)] = int(t) if ok else 0
+    return out
+
+
 def _read_object(path: Path, missing: str) -> dict:
     if not path.parent.is_dir():
         what = "a file, not a folder" if path.parent.exists() else "no such folder"

@@ -83,30 +83,11 @@ def load_run(folder) -> dict:
         if x is None or (isinstance(x, (int, float)) and not math.isfinite(x)):
             s, t = int(r["seed"]), int(r["env_step"])
             diverged[s] = min(t, diverged.get(s, t))
-    for s, t in flagged_seeds(folder).items():
+    for s, t in logio.diverged_seeds(logio.summary_if_readable(folder) or {}).items():
         if s in set(ev.seeds.tolist()):
             diverged[s] = min(t, diverged.get(s, t))
     return {"steps": ev.steps, "seeds": ev.seeds, "metrics": ev.metrics,
             "config": config, "folder": folder, "diverged": dict(sorted(diverged.items()))}
-
-
-def flagged_seeds(folder: Path) -> dict[int, int]:
-    """summary.json's non_finite_seeds as {seed: env step} ({} without a readable one; a
-    step that is not a number: 0)."""
-    try:
-        summary = logio.read_summary(folder) if (folder / logio.SUMMARY).is_file() else {}
-    except logio.RunFolderError:
-        return {}  # (one being written)
-    flagged = summary.get("non_finite_seeds")
-    out = {}
-    for k, t in (flagged.items() if isinstance(flagged, dict) else ()):
-        try:
-            s = int(k)
-        except ValueError:
-            continue
-        ok = isinstance(t, (int, float)) and not isinstance(t, bool) and math.isfinite(t)
-        out[s] = int(t) if ok else 0
-    return out
 
 
 def seed_stats(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

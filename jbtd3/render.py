@@ -162,7 +162,7 @@ def pick_seed(folder: Path, seeds: int, choice: str) -> int:
     if choice == "best":
         try:
             summary = logio.read_summary(folder) if logio.has_summary(folder) else {}
-            diverged = {int(k) for k in summary.get("non_finite_seeds") or {}}
+            diverged = set(logio.diverged_seeds(summary))
             return best_seed(logio.read_metrics(folder), seeds, diverged)
         except logio.RunFolderError as e:
             raise RenderError(str(e)) from None

@@ -895,7 +895,7 @@ def run_training(cfgs, argv, resume, folder, env, layout, main_process,
     if not steps:  # stopped before any evaluation was read out (it runs K - 1 calls)
         print(f"jbtd3: stopped before the first evaluation finished: no summary yet "
               f"(resume={folder})")
-        return (stop.code if interrupted and stop else 130 if interrupted else 0), {}
+        return (stop.code if interrupted else 0), {}
     wall = time.perf_counter() - t_start
     train_s = sum(progress["call_s"])
     steps_done = steps[-1]
@@ -925,7 +925,7 @@ def run_training(cfgs, argv, resume, folder, env, layout, main_process,
                 logio.write_summary(f, summary)
         print_summary(c, summary, f, wall, compile_s)
         summaries.append(summary)
-    return (stop.code if interrupted and stop else 130 if interrupted else 0), summaries[0]
+    return (stop.code if interrupted else 0), summaries[0]
 
 
 if __name__ == "__main__":

@@ -343,3 +343,17 @@ def test_a_checkpoint_swap_cut_by_a_kill_is_recovered(tmp_path):
     shutil.copytree(tmp_path / "checkpoint", tmp_path / "checkpoint.old")  # a stale one
     logio.save_checkpoint(tmp_path, state, {"next_call": 3})
     assert logio.read_progress(tmp_path) == {"next_call": 3}
+
+
+def test_diverged_seeds_of_a_summary(tmp_path):
+    """The one reader of summary.json's non_finite_seeds (compare, plot, render,
+    table1): {seed: env step}; a key that is no seed index is skipped, a step that is
+    no number is 0; summary_if_readable: None without a summary or for a damaged one."""
+    assert logio.diverged_seeds({"non_finite_seeds": {"1": 500, "x": 3, "-1": 7, "2": None,
+                                                      "3": True}}) == {1: 500, 2: 0, 3: 0}
+    assert logio.diverged_seeds({}) == {} == logio.diverged_seeds({"non_finite_seeds": [1]})
+    assert logio.summary_if_readable(tmp_path) is None
+    (tmp_path / "summary.json").write_text('{"complete": tr')
+    assert logio.summary_if_readable(tmp_path) is None
+    logio.write_summary(tmp_path, {"non_finite_seeds": {"0": 100}})
+    assert logio.diverged_seeds(logio.summary_if_readable(tmp_path)) == {0: 100}
