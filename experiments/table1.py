@@ -25,7 +25,8 @@ the final evaluation; the best mean per env is bold. Beside them (Agarwal et al.
 95% bootstrap intervals per cell, and P(BTD3 > baseline) per env and over all envs
 (seeds resampled within each env), of the final and of the max returns. A cell
 stopped short of its total_steps is marked "(stopped)", and its env gets a note of
-unequal training. From the same run folders: fig3.png (learning curves, mean over
+unequal training; cells of different devices (aggregated from several machines) get a
+note naming each one's. From the same run folders: fig3.png (learning curves, mean over
 seeds with half-std shading, uniform filter of 15 (narrower for runs of fewer than
 120 evaluations: a eighth of their length), every algorithm, a panel per env) and
 fig2.png (BTD3's beta, mean over seeds, per env).
@@ -222,7 +223,7 @@ def table(out: Path, envs, algos, reps: int = 10_000, seed: int = 0) -> tuple[st
     lines += ["", "Mean +- std over seeds of each seed's max evaluation return (the paper's "
               "statistic); IQM: interquartile mean over seeds with a 95% percentile-bootstrap "
               f"interval ({reps:,} resamples, seed {seed})."]
-    lines += [f"\nNote: {n}" for n in unequal(cells, envs, algos)]
+    lines += [f"\nNote: {n}" for n in unequal(cells, envs, algos) + devices(cells)]
     data = {f"{e}-{a}": c for (e, a), c in cells.items()}
     poi = improvement(cells, envs, algos, reps, seed)
     if poi:
@@ -274,6 +275,19 @@ def unequal(cells: dict, envs, algos) -> list[str]:
                          "numbers and P(BTD3 > baseline) do not compare like with like "
                          "(the same command resumes a stopped cell).")
     return notes
+
+
+def devices(cells: dict) -> list[str]:
+    """One line where the cells ran on different kinds of device (cells aggregated
+    from several machines' runs), naming each device's cells; none otherwise."""
+    by = {}
+    for (env, algo), c in cells.items():
+        by.setdefault(c.get("device") or "an unnamed device", []).append(f"{env} {algo}")
+    if len(by) < 2:
+        return []
+    named = "; ".join(f"{d}: {', '.join(v)}" for d, v in sorted(by.items()))
+    return [f"the cells ran on different devices ({named}); returns compare, wall times "
+            "do not."]
 
 
 def stopped(summary: dict) -> bool:

@@ -111,6 +111,22 @@ def test_table_notes_cells_of_unequal_training(tmp_path):
     assert "**2.5 +- 0.5**" in walker and "(stopped)" not in walker
 
 
+def test_table_notes_cells_of_different_devices(tmp_path):
+    for algo, device in [("btd3", "NVIDIA H100 80GB HBM3"), ("td3", "NVIDIA H100 80GB HBM3"),
+                         ("sac", "NVIDIA H200")]:
+        cell(tmp_path, "hopper", algo, [1.0, 2.0], [1.0, 2.0])
+        s = logio.read_summary(tmp_path / f"hopper-{algo}")
+        logio.write_summary(tmp_path / f"hopper-{algo}", {**s, "device": device})
+    md, _ = table1.table(tmp_path, ["hopper"], ["btd3", "td3", "sac"], reps=50)
+    assert ("Note: the cells ran on different devices (NVIDIA H100 80GB HBM3: hopper btd3, "
+            "hopper td3; NVIDIA H200: hopper sac); returns compare, wall times do not.") in md
+    logio.write_summary(tmp_path / "hopper-sac",
+                        {**logio.read_summary(tmp_path / "hopper-sac"),
+                         "device": "NVIDIA H100 80GB HBM3"})
+    md, _ = table1.table(tmp_path, ["hopper"], ["btd3", "td3", "sac"], reps=50)
+    assert "different devices" not in md  # one device: no note
+
+
 def test_a_cell_with_a_diverged_seed_shows_its_finite_seeds_statistic(tmp_path):
     """summary.json's table1_mean is NaN once a seed diverged; the cell shows the run's
     table1_mean_finite_seeds and can still be the bold one (max over NaN was order-bound)."""
