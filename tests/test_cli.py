@@ -148,6 +148,18 @@ def test_existing_folder_is_not_overwritten(tmp_path):
     assert sorted(p.name for p in out.iterdir()) == ["keep.txt"]
 
 
+def test_a_quoted_tilde_in_out_and_resume_is_the_home_folder(tmp_path):
+    home, cwd = tmp_path / "home", tmp_path / "cwd"
+    (home / "run").mkdir(parents=True)
+    (home / "run" / "keep.txt").write_text("precious")
+    cwd.mkdir()
+    r = cli("env=point", "out=~/run", env={"HOME": str(home)}, cwd=cwd)
+    assert r.returncode == 2 and str(home / "run") in r.stderr and "already exists" in r.stderr
+    r = cli("resume=~/run", env={"HOME": str(home)}, cwd=cwd)
+    assert r.returncode == 2 and str(home / "run") in r.stderr
+    assert list(cwd.iterdir()) == []  # no literal "~" folder
+
+
 def test_tiny_run_writes_config_metrics_summary(tmp_path):
     out = tmp_path / "run"
     r = cli("env=point", "seeds=2", "total_steps=2000", "eval_every=1000", "warmup_steps=500",
