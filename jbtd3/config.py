@@ -204,7 +204,8 @@ class Config:
     is left at JAX's setting either way."""
     out: str = ""
     """Output folder (default runs/<env>-<algo>-<time>, <time>-2 if a run of the same
-    second took it); never overwritten or shared with another run."""
+    second took it; a leading ~ is the home folder, quoted or not); never overwritten
+    or shared with another run."""
     devices: str = "auto"
     """Devices to shard the seeds over: auto (all) or a count N; seeds are padded
     up to a multiple of N and the extra seeds' results dropped."""
