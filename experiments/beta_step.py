@@ -8,7 +8,8 @@ beta off the bounds, and which learns better.
 Writes <out>/<env>/results.json (<env>: your own env's short name, e.g.
 my_env.line), <out>/summary.md and <out>/beta_step.png (beta and eval return over
 training, one column per env), rebuilt after each env. "Time at a bound" counts
-chunk ends from each seed's first beta update on.
+chunk ends from each seed's first beta update on. Per env, P(normalized > literal)
+of the final and of the max returns with 95% bootstrap intervals (jbtd3.stats).
 """
 
 from __future__ import annotations
@@ -37,6 +38,22 @@ def at_bounds(beta: np.ndarray, start: float = 0.5, tol: float = 1e-3) -> float:
     return hits / max(total, 1)
 
 
+IMPROVEMENT = ("P(X > Y): P(x > y) + 0.5 P(x = y) for a seed x of setting X and y of Y "
+               "(jbtd3.stats), 95% bootstrap interval over seeds.")
+
+
+def improvement(a: dict, b: dict) -> dict:
+    """{"final", "max"}: P(a seed of setting a > one of b) of the final and of the max
+    eval returns, each {"value", "low", "high"} (jbtd3.stats)."""
+    return {k: stats.improvement_with_ci(np.asarray(a[f"per_seed_{k}"]),
+                                         np.asarray(b[f"per_seed_{k}"]))
+            for k in ("final", "max")}
+
+
+def _ci(d: dict) -> str:
+    return f"{d['value']:.2f} [{d['low']:.2f}, {d['high']:.2f}]"
+
+
 def main(argv=None) -> int:
     args, cfgs = grid.parse(argv, "literal vs normalized beta step",
                             "experiments/results/beta_step")
@@ -44,7 +61,8 @@ def main(argv=None) -> int:
     command = grid.command("beta_step.py", argv)
     records = {}
     lines = ["| env | beta step | time at a bound | final beta (mean +- std) | max eval "
-             "(mean +- std) | final eval |", "|---" * 6 + "|"]
+             "(mean +- std) | final eval (mean +- std) |", "|---" * 6 + "|"]
+    notes = []
     for env, cfg in cfgs.items():
         res = grid.run_grid(cfg, SETTINGS, cfg.seeds)
         rec = grid.record(env, cfg, res, command)
@@ -55,10 +73,15 @@ def main(argv=None) -> int:
                                      "at_bounds": at_bounds(b), **s}
             lines.append(f"| {env} | {name} | {at_bounds(b):.0%} | {b[:, -1].mean():.3f} +- "
                          f"{b[:, -1].std():.3f} | {s['table1_mean']:.1f} +- "
-                         f"{s['table1_std']:.1f} | {s['final_mean']:.1f} |")
+                         f"{s['table1_std']:.1f} | {s['final_mean']:.1f} +- "
+                         f"{s['final_std']:.1f} |")
+        rec["normalized_over_literal"] = improvement(rec["settings"]["normalized step"],
+                                                     rec["settings"]["literal step"])
+        notes.append(f"{env}: P(normalized > literal step), final / max returns: "
+                     + " / ".join(_ci(rec["normalized_over_literal"][k]) for k in ("final", "max")))
         records[env] = rec
-        text = grid.save(out, env, records, "Beta step", command, lines, draw,
-                         "beta_step.png")
+        text = grid.save(out, env, records, "Beta step", command,
+                         lines + ["", *notes, "", IMPROVEMENT], draw, "beta_step.png")
     print(text)
     return 0
 

@@ -83,6 +83,22 @@ def test_beta_step_script(tmp_path):
     rec = json.loads((out / "point" / "results.json").read_text())
     assert set(rec["settings"]) == {"literal step", "normalized step"}
     assert (out / "beta_step.png").is_file()
+    lit, nor = (rec["settings"][k] for k in ("literal step", "normalized step"))
+    hand = np.mean([(a > b) + 0.5 * (a == b) for a in nor["per_seed_final"]
+                    for b in lit["per_seed_final"]])
+    p = rec["normalized_over_literal"]["final"]
+    assert p["value"] == pytest.approx(hand) and p["low"] <= p["value"] <= p["high"]
+    text = (out / "summary.md").read_text()
+    assert f"point: P(normalized > literal step), final / max returns: {p['value']:.2f} [" in text
+    assert f"{lit['final_mean']:.1f} +- {lit['final_std']:.1f} |" in text
+
+
+def test_improvement_of_one_setting_over_another_by_hand():
+    a = {"per_seed_final": [3.0, 1.0], "per_seed_max": [5.0, 5.0]}
+    b = {"per_seed_final": [2.0, 2.0], "per_seed_max": [5.0, 4.0]}
+    p = beta_step.improvement(a, b)
+    assert p["final"]["value"] == pytest.approx(0.5)  # (1 + 1 + 0 + 0) / 4
+    assert p["max"]["value"] == pytest.approx(0.75)   # (0.5 + 1 + 0.5 + 1) / 4
 
 
 def test_at_bounds_counts_from_the_first_update():
