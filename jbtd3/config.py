@@ -13,6 +13,7 @@ import dataclasses
 import functools
 import math
 import numbers
+import os
 import re
 import typing
 from dataclasses import dataclass, field
@@ -225,7 +226,7 @@ class Config:
     (same env, algo, schedule and shapes; any seed) loads its compiled XLA
     instead of compiling it again. auto: $JAX_COMPILATION_CACHE_DIR, else
     ~/.cache/jbtd3/xla; off: no cache (none, no, false, 0 are refused, not taken
-    as folder names). Results do not depend on it."""
+    as folder names); a leading ~ is the home folder. Results do not depend on it."""
     wandb: bool = False
     """Also log the TensorBoard scalars to Weights & Biases (needs the wandb
     package; WANDB_MODE=offline/disabled as usual)."""
@@ -378,6 +379,7 @@ class Config:
 # must keep the run's recorded value.
 RESUME_KEYS = ("resume", "total_steps", "time_limit", "checkpoint_every", "progress",
                "compile_cache")
+FOLDER_KEYS = ("out", "resume", "compile_cache")  # folders, typed by hand on the command line
 # Keys that change where and how a run reports or is stopped, never what it learns.
 BOOKKEEPING_KEYS = ("out", "resume", "devices", "checkpoint_every", "tensorboard", "progress",
                     "compile_cache", "wandb", "wandb_project", "wandb_entity", "wandb_name",
@@ -477,6 +479,8 @@ def parse_overrides(args: list[str]) -> dict:
         if key not in keys():
             raise _unknown(key)
         value = _convert(key, text)
+        if key in FOLDER_KEYS:  # a leading ~ is the home folder, also where the shell left
+            value = os.path.expanduser(value)  # it (quoted, or zsh's key=~/x)
         if key in out and out[key] != value:
             raise ConfigError(f"{key} given twice ({key}={out[key]!r} and {key}={value!r}); "
                               "keep one")

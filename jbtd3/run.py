@@ -231,7 +231,7 @@ def load_config(argv):
         raise config.ConfigError("resume= needs a run folder: resume=<the out of an earlier run>")
     if not overrides.get("resume"):
         return config.resolve_group(overrides), None
-    folder = Path(overrides["resume"]).expanduser()  # (a ~ as for out=)
+    folder = Path(overrides["resume"])
     home, _ = logio.checkpoint_home(folder)
     if home != folder:
         raise config.ConfigError(f"resume={str(folder)!r}: one algorithm of the group run in "
@@ -347,9 +347,8 @@ def start(argv: list[str], stop: Interrupts) -> int:
         return fail(str(e))
     cfg = config.program_config(cfgs)  # the schedule and the program; cfgs: per algorithm
     label = ",".join(c.algo for c in cfgs)
-    # a leading ~ is expanded here as well (a quoted out='~/x', or zsh, leaves it in)
     folder = resume.folder if resume else Path(cfg.out or time.strftime(
-        f"runs/{envs.short_name(cfg.env)}-{label.replace(',', '+')}-%Y%m%d-%H%M%S")).expanduser()
+        f"runs/{envs.short_name(cfg.env)}-{label.replace(',', '+')}-%Y%m%d-%H%M%S"))
     named = resume is None and not cfg.out  # a default name: -2, -3, ... if it is taken
     if resume is not None and not os.access(folder, os.W_OK | os.X_OK):
         return fail(f"resume={str(folder)!r}: the folder is not writable")

@@ -160,6 +160,14 @@ def test_a_quoted_tilde_in_out_and_resume_is_the_home_folder(tmp_path):
     assert list(cwd.iterdir()) == []  # no literal "~" folder
 
 
+def test_folder_keys_read_a_leading_tilde_as_the_home_folder(monkeypatch, tmp_path):
+    monkeypatch.setenv("HOME", str(tmp_path))
+    got = parse_overrides(["out=~/o", "resume=~/r", "compile_cache=~/c", "env=point"])
+    assert got == {"out": str(tmp_path / "o"), "resume": str(tmp_path / "r"),
+                   "compile_cache": str(tmp_path / "c"), "env": "point"}
+    assert parse_overrides(["compile_cache=auto"]) == {"compile_cache": "auto"}
+
+
 def test_tiny_run_writes_config_metrics_summary(tmp_path):
     out = tmp_path / "run"
     r = cli("env=point", "seeds=2", "total_steps=2000", "eval_every=1000", "warmup_steps=500",
