@@ -50,10 +50,6 @@ def improvement(a: dict, b: dict) -> dict:
             for k in ("final", "max")}
 
 
-def _ci(d: dict) -> str:
-    return f"{d['value']:.2f} [{d['low']:.2f}, {d['high']:.2f}]"
-
-
 def main(argv=None) -> int:
     args, cfgs = grid.parse(argv, "literal vs normalized beta step",
                             "experiments/results/beta_step")
@@ -78,7 +74,8 @@ def main(argv=None) -> int:
         rec["normalized_over_literal"] = improvement(rec["settings"]["normalized step"],
                                                      rec["settings"]["literal step"])
         notes.append(f"{env}: P(normalized > literal step), final / max returns: "
-                     + " / ".join(_ci(rec["normalized_over_literal"][k]) for k in ("final", "max")))
+                     + " / ".join(stats.interval_text(rec["normalized_over_literal"][k], 2)
+                                  for k in ("final", "max")))
         records[env] = rec
         text = grid.save(out, env, records, "Beta step", command,
                          lines + ["", *notes, "", IMPROVEMENT], draw, "beta_step.png")

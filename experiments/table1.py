@@ -187,6 +187,7 @@ def table(out: Path, envs, algos, reps: int = 10_000, seed: int = 0) -> tuple[st
     and algorithm), of the final and of the max returns (jbtd3.stats)."""
     from jbtd3 import stats
 
+    ci = stats.interval_text
     cells, started = {}, set()
     for env in envs:
         for algo in algos:
@@ -215,8 +216,8 @@ def table(out: Path, envs, algos, reps: int = 10_000, seed: int = 0) -> tuple[st
             r = c["iqm"]
             used = "" if r["seeds_used"] == c["seeds"] else f" ({r['seeds_used']} finite)"
             texts.append(f"{t}<br>max-of-mean {c['max_of_mean']:.1f}, final "
-                         f"{c['final_mean']:.1f}<br>IQM max {_ci(r['iqm_max'], 1)}<br>"
-                         f"IQM final {_ci(r['iqm_final'], 1)}<br>{c['seeds']} seeds{used} x "
+                         f"{c['final_mean']:.1f}<br>IQM max {ci(r['iqm_max'], 1)}<br>"
+                         f"IQM final {ci(r['iqm_final'], 1)}<br>{c['seeds']} seeds{used} x "
                          f"{c['env_steps_per_seed']:,} steps"
                          + (" (stopped)" if stopped(c) else ""))
         lines.append(f"| {env} | " + " | ".join(texts) + " |")
@@ -235,7 +236,7 @@ def table(out: Path, envs, algos, reps: int = 10_000, seed: int = 0) -> tuple[st
                   "| env | " + " | ".join(base) + " |", "|---" * (len(base) + 1) + "|"]
         for env in [*envs, "all envs"]:
             key = "all_envs" if env == "all envs" else env
-            texts = [(f"{_ci(d['final'], 2)}<br>(max {_ci(d['max'], 2)})" if d else "")
+            texts = [(f"{ci(d['final'], 2)}<br>(max {ci(d['max'], 2)})" if d else "")
                      for d in (poi["over"][b].get(key) for b in base)]
             if any(texts):
                 lines.append(f"| {env} | " + " | ".join(texts) + " |")
@@ -294,11 +295,6 @@ def stopped(summary: dict) -> bool:
     """Whether a cell's run stopped before its total_steps (a summary of before
     the "complete" record counts as ended)."""
     return summary.get("complete") is False
-
-
-def _ci(d: dict, digits: int) -> str:
-    lo, hi = (f"{v:.{digits}f}" if v == v else "n/a" for v in (d["low"], d["high"]))
-    return f"{d['value']:.{digits}f} [{lo}, {hi}]"
 
 
 def improvement(cells: dict, envs, algos, reps: int, seed: int) -> dict:

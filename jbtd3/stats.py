@@ -141,6 +141,13 @@ def iqm_with_ci(scores, reps: int = REPS, seed: int = 0, level: float = LEVEL) -
     return {"value": float(_pooled_iqm(*tasks)), "low": low, "high": high}
 
 
+def interval_text(d: dict, digits: int) -> str:
+    """'value [low, high]' of an interval dict ({"value", "low", "high"}) at `digits`
+    decimals; a NaN bound (too few finite seeds to resample) reads n/a."""
+    lo, hi = (f"{v:.{digits}f}" if v == v else "n/a" for v in (d["low"], d["high"]))
+    return f"{d['value']:.{digits}f} [{lo}, {hi}]"
+
+
 def improvement_with_ci(x, y, reps: int = REPS, seed: int = 0, level: float = LEVEL) -> dict:
     """{"value", "low", "high"}: the probability of improvement of x over y and its
     bootstrap interval. x, y: one task's values (1-D each), or lists of tasks'

@@ -169,3 +169,9 @@ def test_a_diverged_seed_ranks_below_every_finite_one():
         stats.improvement_with_ci([1.0, np.nan], [0.0, 1.0], reps=100)
     with pytest.raises(ValueError, match="stats.finite"):
         stats.iqm_with_ci([1.0, -np.inf], reps=100)
+
+
+def test_interval_text_by_hand():
+    assert stats.interval_text({"value": 0.5, "low": 0.25, "high": 0.756}, 2) == "0.50 [0.25, 0.76]"
+    assert stats.interval_text({"value": 3.0, "low": float("nan"), "high": float("nan")},
+                               1) == "3.0 [n/a, n/a]"
