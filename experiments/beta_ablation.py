@@ -10,7 +10,8 @@ path, beta=0 being clipped double DQN.
 Writes per env <out>/<env>/results.json (<env>: your own env's short name, e.g.
 my_env.line; eval and beta curves per setting and seed, Table 1 statistics, compile
 and wall time, card), and <out>/fig4.png (one panel per env) with <out>/summary.md,
-both rebuilt after each env finishes.
+both rebuilt after each env finishes; --aggregate-only rebuilds those two from
+the results.json files in --out, running nothing.
 """
 
 from __future__ import annotations
@@ -28,34 +29,38 @@ SETTINGS = [("beta=0 (TD3 target)", 0.0, 0.0), ("beta=0.25", 0.25, 0.0), ("beta=
 DISCRETE_SETTINGS = [("beta=0 (CDQN target)", 0.0, 0.0)] + SETTINGS[1:]
 
 
-def summarize(env, cfg, res, settings, command) -> tuple[dict, list[str]]:
-    record = grid.record(env, cfg, res, command)
-    lines = []
-    for i, (name, _, _) in enumerate(settings):
-        s = stats.summarize(res["eval"][i])
-        record["settings"][name] = {"eval": res["eval"][i].tolist(),
-                                    "beta": res["beta"][i].tolist(), **s}
-        lines.append(f"| {env} | {name} | {s['table1_mean']:.1f} +- {s['table1_std']:.1f} | "
-                     f"{s['max_of_mean']:.1f} | {s['final_mean']:.1f} | "
-                     f"{res['beta'][i][:, -1].mean():.3f} |")
-    return record, lines
+HEADER = ["| env | setting | max eval (mean +- std) | max of mean | final | final beta |",
+          "|---" * 6 + "|"]
+
+
+def table(records: dict) -> list[str]:
+    """The summary's table, from the records alone (--aggregate-only rebuilds it
+    from results.json)."""
+    return HEADER + [
+        f"| {env} | {name} | {s['table1_mean']:.1f} +- {s['table1_std']:.1f} | "
+        f"{s['max_of_mean']:.1f} | {s['final_mean']:.1f} | "
+        f"{np.asarray(s['beta'], float)[:, -1].mean():.3f} |"
+        for env, rec in records.items() for name, s in rec["settings"].items()]
 
 
 def main(argv=None) -> int:
     args, cfgs = grid.parse(argv, "Fig. 4 beta ablation", "experiments/results/fig4")
+    if args.aggregate_only:
+        return grid.aggregate(args, "beta_ablation.py", "Fig. 4 ablation", table, draw,
+                              "fig4.png")
     out = Path(args.out)
     command = grid.command("beta_ablation.py", argv)
     records = {}
-    table = ["| env | setting | max eval (mean +- std) | max of mean | final | final beta |",
-             "|---" * 6 + "|"]
     for env, cfg in cfgs.items():
         settings = DISCRETE_SETTINGS if cfg.algo in config.DISCRETE_ALGOS else SETTINGS
         res = grid.run_grid(cfg, settings, cfg.seeds)
-        record, lines = summarize(env, cfg, res, settings, command)
-        records[env] = record
-        table += lines
-        text = grid.save(out, env, records, "Fig. 4 ablation", command, table, draw,
-                         "fig4.png")
+        rec = grid.record(env, cfg, res, command)
+        for i, (name, _, _) in enumerate(settings):
+            rec["settings"][name] = {"eval": res["eval"][i].tolist(),
+                                     "beta": res["beta"][i].tolist(),
+                                     **stats.summarize(res["eval"][i])}
+        records[env] = rec
+        text = grid.save(out, env, records, "Fig. 4 ablation", table(records), draw, "fig4.png")
     print(text)
     return 0
 
@@ -67,7 +72,7 @@ def draw(records: dict, path: Path) -> None:
     for ax, (env, rec) in zip(axes[0], records.items()):
         steps = np.array(rec["eval_steps"])
         for name, s in rec["settings"].items():
-            r = np.array(s["eval"])
+            r = np.asarray(s["eval"], float)
             mu, sd = r.mean(0), r.std(0)
             ax.plot(steps, mu, label=name, lw=2 if name == "learned" else 1.2)
             ax.fill_between(steps, mu - sd / 2, mu + sd / 2, alpha=0.15)

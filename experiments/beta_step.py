@@ -7,7 +7,8 @@ beta off the bounds, and which learns better.
 
 Writes <out>/<env>/results.json (<env>: your own env's short name, e.g.
 my_env.line), <out>/summary.md and <out>/beta_step.png (beta and eval return over
-training, one column per env), rebuilt after each env. "Time at a bound" counts
+training, one column per env), rebuilt after each env; --aggregate-only
+rebuilds those two from the results.json files in --out, running nothing. "Time at a bound" counts
 chunk ends from each seed's first beta update on. Per env, P(normalized > literal)
 of the final and of the max returns with 95% bootstrap intervals (jbtd3.stats).
 """
@@ -45,40 +46,51 @@ IMPROVEMENT = ("P(X > Y): P(x > y) + 0.5 P(x = y) for a seed x of setting X and 
 def improvement(a: dict, b: dict) -> dict:
     """{"final", "max"}: P(a seed of setting a > one of b) of the final and of the max
     eval returns, each {"value", "low", "high"} (jbtd3.stats)."""
-    return {k: stats.improvement_with_ci(np.asarray(a[f"per_seed_{k}"]),
-                                         np.asarray(b[f"per_seed_{k}"]))
+    return {k: stats.improvement_with_ci(np.asarray(a[f"per_seed_{k}"], float),
+                                         np.asarray(b[f"per_seed_{k}"], float))
             for k in ("final", "max")}
+
+
+HEADER = ["| env | beta step | time at a bound | final beta (mean +- std) | max eval "
+          "(mean +- std) | final eval (mean +- std) |", "|---" * 6 + "|"]
+
+
+def table(records: dict) -> list[str]:
+    """The summary's table and notes, from the records alone (--aggregate-only
+    rebuilds them from results.json)."""
+    lines, notes = list(HEADER), []
+    for env, rec in records.items():
+        for name, s in rec["settings"].items():
+            b = np.asarray(s["beta"], float)
+            lines.append(f"| {env} | {name} | {s['at_bounds']:.0%} | {b[:, -1].mean():.3f} +- "
+                         f"{b[:, -1].std():.3f} | {s['table1_mean']:.1f} +- "
+                         f"{s['table1_std']:.1f} | {s['final_mean']:.1f} +- "
+                         f"{s['final_std']:.1f} |")
+        p = improvement(rec["settings"]["normalized step"], rec["settings"]["literal step"])
+        notes.append(f"{env}: P(normalized > literal step), final / max returns: "
+                     + " / ".join(stats.interval_text(p[k], 2) for k in ("final", "max")))
+    return lines + ["", *notes, "", IMPROVEMENT]
 
 
 def main(argv=None) -> int:
     args, cfgs = grid.parse(argv, "literal vs normalized beta step",
                             "experiments/results/beta_step")
+    if args.aggregate_only:
+        return grid.aggregate(args, "beta_step.py", "Beta step", table, draw, "beta_step.png")
     out = Path(args.out)
     command = grid.command("beta_step.py", argv)
     records = {}
-    lines = ["| env | beta step | time at a bound | final beta (mean +- std) | max eval "
-             "(mean +- std) | final eval (mean +- std) |", "|---" * 6 + "|"]
-    notes = []
     for env, cfg in cfgs.items():
         res = grid.run_grid(cfg, SETTINGS, cfg.seeds)
         rec = grid.record(env, cfg, res, command)
         for i, (name, *_) in enumerate(SETTINGS):
-            s = stats.summarize(res["eval"][i])
             b = res["beta"][i]
             rec["settings"][name] = {"eval": res["eval"][i].tolist(), "beta": b.tolist(),
-                                     "at_bounds": at_bounds(b), **s}
-            lines.append(f"| {env} | {name} | {at_bounds(b):.0%} | {b[:, -1].mean():.3f} +- "
-                         f"{b[:, -1].std():.3f} | {s['table1_mean']:.1f} +- "
-                         f"{s['table1_std']:.1f} | {s['final_mean']:.1f} +- "
-                         f"{s['final_std']:.1f} |")
+                                     "at_bounds": at_bounds(b), **stats.summarize(res["eval"][i])}
         rec["normalized_over_literal"] = improvement(rec["settings"]["normalized step"],
                                                      rec["settings"]["literal step"])
-        notes.append(f"{env}: P(normalized > literal step), final / max returns: "
-                     + " / ".join(stats.interval_text(rec["normalized_over_literal"][k], 2)
-                                  for k in ("final", "max")))
         records[env] = rec
-        text = grid.save(out, env, records, "Beta step", command,
-                         lines + ["", *notes, "", IMPROVEMENT], draw, "beta_step.png")
+        text = grid.save(out, env, records, "Beta step", table(records), draw, "beta_step.png")
     print(text)
     return 0
 
@@ -90,7 +102,7 @@ def draw(records: dict, path: Path) -> None:
     for j, (env, rec) in enumerate(records.items()):
         steps = np.array(rec["eval_steps"])
         for name, s in rec["settings"].items():
-            b, r = np.array(s["beta"]), np.array(s["eval"])
+            b, r = np.asarray(s["beta"], float), np.asarray(s["eval"], float)
             chunk_steps = steps[1:1 + b.shape[1]]
             axes[0][j].plot(chunk_steps, b.mean(0), label=name)
             axes[0][j].fill_between(chunk_steps, b.mean(0) - b.std(0) / 2,

@@ -9,7 +9,8 @@ pair's stored simulator state (jbtd3/bias.py).
         num_envs=16 --out experiments/results/fig1
 
 Writes <out>/<env>/results.json (<env>: your own env's short name, e.g.
-my_env.line), <out>/summary.md and <out>/fig1.png, rebuilt after each env. A probe
+my_env.line), <out>/summary.md and <out>/fig1.png, rebuilt after each env
+(--aggregate-only rebuilds those two from the results.json files in --out). A probe
 also runs after the last training chunk, so the last column of the summary is the
 end of training. algo is BTD3's code path (the settings give beta); SAC's soft Q
 would not compare with these returns. On a discrete env (cartpole, acrobot,
@@ -38,6 +39,10 @@ DISCRETE_SETTINGS = [("own target (beta=1)", 1.0, 0.0), ("CDQN (beta=0)", 0.0, 0
 DISCRETE_BASELINES = [("dqn", [("DQN (one net, max)", 1.0, 0.0)]),
                       ("ddqn", [("DDQN (one net, online argmax)", 1.0, 0.0)])]
 
+TITLE = "Fig. 1 bias probe"
+HEADER = ["| env | setting | final estimate (mean of critics) | min of critics | true return "
+          "| bias (mean - true) |", "|---" * 6 + "|"]
+
 
 def groups(args, env, cfg):
     """[(Config, settings)]: one compiled program each. Raises config.ConfigError."""
@@ -53,6 +58,8 @@ def main(argv=None) -> int:
         probe_every=(int, 4, "chunks between probes (a chunk is eval_every env steps)"),
         pairs=(int, 1000, "(s, a) pairs per member and probe"),
         horizon=(int, 1000, "rollout steps (gamma**horizon of the tail is left out)"))
+    if args.aggregate_only:
+        return grid.aggregate(args, "fig1_bias.py", TITLE, table, draw, "fig1.png")
     if args.probe_every <= 0 or args.pairs <= 0 or args.horizon <= 0:
         print("fig1_bias.py: error: --probe-every, --pairs and --horizon must be positive",
               file=sys.stderr)
@@ -65,8 +72,6 @@ def main(argv=None) -> int:
     out = Path(args.out)
     command = grid.command("fig1_bias.py", argv)
     records = {}
-    lines = ["| env | setting | final estimate (mean of critics) | min of critics | true return "
-             "| bias (mean - true) |", "|---" * 6 + "|"]
     for env, progs in plan.items():
         rec = None
         for cfg, settings in progs:
@@ -83,14 +88,23 @@ def main(argv=None) -> int:
                 s["eval"] = res["eval"][i].tolist()
                 s["algo"] = cfg.algo
                 rec["settings"][name] = s
-                qm, qn, tr = (res[k][i][:, -1].mean() for k in ("q_mean", "q_min", "true_return"))
-                lines.append(f"| {env} | {name} | {qm:.1f} | {qn:.1f} | {tr:.1f} "
-                             f"| {qm - tr:+.1f} |")
         records[env] = rec
-        text = grid.save(out, env, records, "Fig. 1 bias probe", command, lines, draw,
-                         "fig1.png")
+        text = grid.save(out, env, records, TITLE, table(records), draw, "fig1.png")
     print(text)
     return 0
+
+
+def table(records: dict) -> list[str]:
+    """The summary's table: each setting's estimates and true return at the last
+    probe (the end of training), from the records alone (--aggregate-only rebuilds
+    it from results.json)."""
+    lines = list(HEADER)
+    for env, rec in records.items():
+        for name, s in rec["settings"].items():
+            qm, qn, tr = (np.asarray(s[k], float)[:, -1].mean()
+                          for k in ("q_mean", "q_min", "true_return"))
+            lines.append(f"| {env} | {name} | {qm:.1f} | {qn:.1f} | {tr:.1f} | {qm - tr:+.1f} |")
+    return lines
 
 
 def draw(records: dict, path: Path) -> None:
@@ -103,14 +117,14 @@ def draw(records: dict, path: Path) -> None:
         steps = np.array(rec["probe_steps"])
         top, low = axes[0][j], axes[1][j]
         for name, s in rec["settings"].items():
-            est, true = np.array(s["q_mean"]), np.array(s["true_return"])
+            est, true = np.asarray(s["q_mean"], float), np.asarray(s["true_return"], float)
             (line,) = top.plot(steps, est.mean(0), label=f"{name}: estimate")
             top.plot(steps, true.mean(0), ls=":", color=line.get_color(), label=f"{name}: true")
             bias = est - true
             low.plot(steps, bias.mean(0), color=line.get_color(), label=f"{name}: mean of critics")
             low.fill_between(steps, bias.mean(0) - bias.std(0) / 2, bias.mean(0) + bias.std(0) / 2,
                              color=line.get_color(), alpha=0.15)
-            low.plot(steps, (np.array(s["q_min"]) - true).mean(0), ls="--",
+            low.plot(steps, (np.asarray(s["q_min"], float) - true).mean(0), ls="--",
                      color=line.get_color(), label=f"{name}: min of critics")
         low.axhline(0.0, color="k", lw=0.8)
         top.set(ylabel="value", title=f"{envs.short_name(env)}: critic estimate vs true return")

@@ -41,6 +41,9 @@ def parse(argv, description: str, default_out: str, **extra):
     p.add_argument("--out", default=default_out, help="the results' folder")
     p.add_argument("--envs", default="", help="comma list; default: env= or hopper")
     p.add_argument("--force", action="store_true", help="write into a non-empty --out")
+    p.add_argument("--aggregate-only", action="store_true",
+                   help="run nothing: rebuild summary.md and the figure from the "
+                   "results.json files in --out (of --envs, or all)")
     for name, (kind, default, text) in extra.items():
         p.add_argument(f"--{name.replace('_', '-')}", type=kind, default=default, help=text)
     args, rest = p.parse_known_args(argv)
@@ -49,6 +52,15 @@ def parse(argv, description: str, default_out: str, **extra):
         print(f"{p.prog}: error: {msg}", file=sys.stderr)
         sys.exit(2)
 
+    args.prog = p.prog
+    if args.aggregate_only:
+        if rest:
+            fail(f"--aggregate-only runs nothing: drop {rest[0]!r}")
+        try:
+            args.records = load(Path(args.out), args.envs.split(",") if args.envs else [])
+        except ValueError as e:
+            fail(f"--aggregate-only: {e}")
+        return args, {}
     try:
         over = config.parse_overrides(rest)
         fixed = [k for k in FIXED_KEYS if k in over]
@@ -216,19 +228,74 @@ def record(env: str, cfg, res: dict, cmd: str, **extra) -> dict:
     return rec
 
 
-def save(out: Path, env: str, records: dict, title: str, cmd: str, lines: list[str],
+def load(out: Path, names: list[str]) -> dict:
+    """{env: record} of the results.json files in out's env folders: of `names`
+    (env names as given to --envs), in that order, or of every folder, by name.
+    Raises ValueError (one line) for a missing or unreadable file, or none found."""
+    if names:
+        files = [out / envs.short_name(e) / "results.json" for e in names]
+    else:
+        files = sorted(out.glob("*/results.json"))
+        if not files:
+            raise ValueError(f"no <env>/results.json in {out}")
+    records = {}
+    for f in files:
+        try:
+            rec = logio.read_json(f)
+            records[rec["env"]] = rec
+        except (OSError, ValueError, KeyError, TypeError) as e:
+            raise ValueError(f"{f}: cannot read ({getattr(e, 'strerror', None) or e})") from None
+    return records
+
+
+def aggregate(args, script: str, title: str, table, draw, figure: str) -> int:
+    """--aggregate-only: summary.md and the figure rebuilt from args.records (parse
+    loaded them), `table(records)` the summary's lines; prints the summary. Exit
+    status 0, or 2 with one line, nothing written, where a record is not one that
+    `script` (e.g. "beta_step.py") made or the folder cannot be written."""
+    other = [e for e, r in args.records.items()
+             if not str(r.get("command", "")).startswith(f"python experiments/{script} ")]
+    if other:
+        print(f"{args.prog}: error: --aggregate-only: {args.out}: the results of {other[0]} "
+              f"were not made by {script}", file=sys.stderr)
+        return 2
+    try:
+        text = save(Path(args.out), None, args.records, title, table(args.records), draw,
+                    figure)
+    except (KeyError, TypeError, ValueError, IndexError) as e:
+        print(f"{args.prog}: error: --aggregate-only: the results in {args.out} are not this "
+              f"script's ({type(e).__name__}: {e})", file=sys.stderr)
+        return 2
+    except OSError as e:
+        print(f"{args.prog}: error: --aggregate-only: cannot write into {args.out} "
+              f"({e.strerror or e})", file=sys.stderr)
+        return 2
+    print(text)
+    return 0
+
+
+def _distinct(values) -> list:
+    return list(dict.fromkeys(values))
+
+
+def save(out: Path, env: str | None, records: dict, title: str, lines: list[str],
          draw, figure: str) -> str:
     """Write records[env] to <out>/<envs.short_name(env)>/results.json (a folder
-    inside out, also for env=path/to/file.py:factory), then rebuild <out>/summary.md
-    (title, card, per-env members / steps / wall time, command, table `lines`)
-    and the figure from every record so far, so a run cut short keeps what it
-    finished. Records need members, env_steps and wall_s. Returns the summary."""
-    folder = out / envs.short_name(env)
-    folder.mkdir(parents=True, exist_ok=True)
-    (folder / "results.json").write_text(logio.dumps(records[env], indent=1) + "\n")
+    inside out, also for env=path/to/file.py:factory; env None: no record is
+    written, as with --aggregate-only), then rebuild <out>/summary.md (title, the
+    records' cards, per-env members / steps / wall time, their commands, table
+    `lines`) and the figure from every record so far, so a run cut short keeps what
+    it finished. Records need device, command, members, env_steps and wall_s.
+    Returns the summary."""
+    if env is not None:
+        folder = out / envs.short_name(env)
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / "results.json").write_text(logio.dumps(records[env], indent=1) + "\n")
     head = ", ".join(f"{e}: {r['members']} members, {r['env_steps']:,} steps, "
                      f"{r['wall_s']:.0f} s" for e, r in records.items())
-    text = f"{title} on {device_kind()} ({head}); `{cmd}`\n\n" + "\n".join(lines) + "\n"
+    cards = " and ".join(_distinct(r["device"] for r in records.values()))
+    cmds = "; ".join(f"`{c}`" for c in _distinct(r["command"] for r in records.values()))
+    text = f"{title} on {cards} ({head}); {cmds}\n\n" + "\n".join(lines) + "\n"
     (out / "summary.md").write_text(text)
     draw(records, out / figure)
     return text

@@ -93,6 +93,43 @@ def test_beta_step_script(tmp_path):
     assert f"{lit['final_mean']:.1f} +- {lit['final_std']:.1f} |" in text
 
 
+@pytest.mark.parametrize("script, fig, extra", [
+    (beta_step, "beta_step.png", []),
+    (beta_ablation, "fig4.png", []),
+    (bias_script, "fig1.png", ["--probe-every", "1", "--pairs", "8", "--horizon", "5"])])
+def test_aggregate_only_rebuilds_the_summary_from_results(tmp_path, capsys, script, fig, extra):
+    """--aggregate-only: the summary and figure of two envs' results.json, as the
+    run wrote them, with nothing run; key=value overrides, or another script's
+    results, are one line and exit 2 with nothing written."""
+    out = tmp_path / "o"
+    assert script.main(["--envs", "point,pendulum", *TINY, *extra, "--out", str(out)]) == 0
+    text = (out / "summary.md").read_text()
+    (out / "summary.md").unlink()
+    (out / fig).unlink()
+    capsys.readouterr()
+    assert script.main(["--aggregate-only", "--out", str(out)]) == 0
+    rebuilt = (out / "summary.md").read_text()
+    assert capsys.readouterr().out.strip() == rebuilt.strip() and (out / fig).is_file()
+    head = rebuilt.splitlines()[0]  # (all envs, by folder name: pendulum first)
+    assert head.index("pendulum: ") < head.index("point: ")
+    assert sorted(rebuilt.splitlines()[1:]) == sorted(text.splitlines()[1:])
+    assert script.main(["--aggregate-only", "--envs", "point,pendulum", "--out", str(out)]) == 0
+    assert (out / "summary.md").read_text() == text  # --envs: in that order, as run
+    with pytest.raises(SystemExit) as e:
+        script.main(["--aggregate-only", "--out", str(out), "seeds=3"])
+    err = capsys.readouterr().err.strip()
+    assert e.value.code == 2 and err.endswith("error: --aggregate-only runs nothing: drop "
+                                              "'seeds=3'") and len(err.splitlines()) == 1, err
+    other = beta_ablation if script is not beta_ablation else beta_step
+    assert other.main(["--aggregate-only", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert f"were not made by {other.__name__}.py" in err and len(err.splitlines()) == 1, err
+    assert (out / "summary.md").read_text() == text
+    with pytest.raises(SystemExit) as e:
+        script.main(["--aggregate-only", "--out", str(tmp_path / "none")])
+    assert e.value.code == 2 and "no <env>/results.json in" in capsys.readouterr().err
+
+
 def test_improvement_of_one_setting_over_another_by_hand():
     a = {"per_seed_final": [3.0, 1.0], "per_seed_max": [5.0, 5.0]}
     b = {"per_seed_final": [2.0, 2.0], "per_seed_max": [5.0, 4.0]}

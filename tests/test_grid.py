@@ -54,12 +54,13 @@ def test_a_compile_cache_that_cannot_be_made(tmp_path, capsys, monkeypatch):
 
 
 def test_summary_head_lists_every_env(tmp_path):
-    records = {"point": {"members": 4, "env_steps": 2000, "wall_s": 3.2},
-               "pendulum": {"members": 6, "env_steps": 12000, "wall_s": 41.0}}
+    one = {"device": "cpu", "command": "python x.py"}
+    records = {"point": {"members": 4, "env_steps": 2000, "wall_s": 3.2, **one},
+               "pendulum": {"members": 6, "env_steps": 12000, "wall_s": 41.0, **one}}
     drawn = []
-    text = grid.save(tmp_path, "pendulum", records, "A figure", "python x.py", ["| t |"],
+    text = grid.save(tmp_path, "pendulum", records, "A figure", ["| t |"],
                      lambda recs, path: drawn.append((list(recs), path)), "fig.png")
-    assert text == (f"A figure on {grid.device_kind()} (point: 4 members, 2,000 steps, 3 s, "
+    assert text == ("A figure on cpu (point: 4 members, 2,000 steps, 3 s, "
                     "pendulum: 6 members, 12,000 steps, 41 s); `python x.py`\n\n| t |\n")
     assert (tmp_path / "summary.md").read_text() == text
     assert (tmp_path / "pendulum" / "results.json").is_file()
