@@ -83,8 +83,9 @@ def load_run(folder) -> dict:
         if x is None or (isinstance(x, (int, float)) and not math.isfinite(x)):
             s, t = int(r["seed"]), int(r["env_step"])
             diverged[s] = min(t, diverged.get(s, t))
+    known = set(ev.seeds.tolist())
     for s, t in logio.diverged_seeds(logio.summary_if_readable(folder) or {}).items():
-        if s in set(ev.seeds.tolist()):
+        if s in known:
             diverged[s] = min(t, diverged.get(s, t))
     return {"steps": ev.steps, "seeds": ev.seeds, "metrics": ev.metrics,
             "config": config, "folder": folder, "diverged": dict(sorted(diverged.items()))}
