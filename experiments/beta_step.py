@@ -45,9 +45,10 @@ IMPROVEMENT = ("P(X > Y): P(x > y) + 0.5 P(x = y) for a seed x of setting X and 
 
 def improvement(a: dict, b: dict) -> dict:
     """{"final", "max"}: P(a seed of setting a > one of b) of the final and of the max
-    eval returns, each {"value", "low", "high"} (jbtd3.stats)."""
-    return {k: stats.improvement_with_ci(np.asarray(a[f"per_seed_{k}"], float),
-                                         np.asarray(b[f"per_seed_{k}"], float))
+    eval returns, each {"value", "low", "high"} (jbtd3.stats); a diverged seed (NaN,
+    or null as JSON writes it) ranks below every finite one, as in table1 and compare."""
+    return {k: stats.improvement_with_ci(stats.lowest_for_diverged(_floats(a[f"per_seed_{k}"])),
+                                         stats.lowest_for_diverged(_floats(b[f"per_seed_{k}"])))
             for k in ("final", "max")}
 
 
@@ -70,6 +71,10 @@ def table(records: dict) -> list[str]:
         notes.append(f"{env}: P(normalized > literal step), final / max returns: "
                      + " / ".join(stats.interval_text(p[k], 2) for k in ("final", "max")))
     return lines + ["", *notes, "", IMPROVEMENT]
+
+
+def _floats(values) -> np.ndarray:
+    return np.array([np.nan if v is None else v for v in values], float)
 
 
 def main(argv=None) -> int:

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import jax
@@ -29,17 +30,22 @@ RUN_ONLY_KEYS = ("out", "resume", "time_limit", "checkpoint_every", "tensorboard
 
 def parse(argv, description: str, default_out: str, **extra):
     """--out, --envs, --force and the script's own options, then key=value
-    overrides. Returns (args, {env: Config}). Bad input exits 2 with one line:
+    overrides. Returns (args, {env: Config}); with --aggregate-only (args,
+    {}), args.records holding the results read (load). Bad input exits 2 with
+    one line:
     a bad override, a key the settings fix (algo is BTD3's code path, bdqn's on a
     discrete env; beta, beta_lr and beta_step come from the settings), a key of
     jbtd3.run's run folders (RUN_ONLY_KEYS: out=, resume=, time_limit=, ...),
     env= beside --envs, devices=N beyond those present, or a non-empty --out
-    without --force (results already written are never mixed with new ones)."""
+    without --force (results already written are never mixed with new ones);
+    with --aggregate-only, any override, --force or script option, or results
+    that load refuses."""
     p = logio.OneLineParser(
         description=description, epilog="Any other argument key=value goes to every run "
         "(e.g. seeds=5 total_steps=100000; python -m jbtd3.run --help lists the keys).")
     p.add_argument("--out", default=default_out, help="the results' folder")
-    p.add_argument("--envs", default="", help="comma list; default: env= or hopper")
+    p.add_argument("--envs", default="", help="comma list; default: env= or hopper "
+                   "(with --aggregate-only: every env folder in --out)")
     p.add_argument("--force", action="store_true", help="write into a non-empty --out")
     p.add_argument("--aggregate-only", action="store_true",
                    help="run nothing: rebuild summary.md and the figure from the "
@@ -54,8 +60,10 @@ def parse(argv, description: str, default_out: str, **extra):
 
     args.prog = p.prog
     if args.aggregate_only:
-        if rest:
-            fail(f"--aggregate-only runs nothing: drop {rest[0]!r}")
+        given = [f"--{n.replace('_', '-')}" for n, (_, default, _) in extra.items()
+                 if getattr(args, n) != default] + (["--force"] if args.force else [])
+        if rest or given:
+            fail(f"--aggregate-only runs nothing: drop {(rest or given)[0]!r}")
         try:
             args.records = load(Path(args.out), args.envs.split(",") if args.envs else [])
         except ValueError as e:
@@ -228,31 +236,66 @@ def record(env: str, cfg, res: dict, cmd: str, **extra) -> dict:
     return rec
 
 
+RECORD_KEYS = ("env", "device", "command", "members", "wall_s", "eval_steps", "settings")
+
+
 def load(out: Path, names: list[str]) -> dict:
     """{env: record} of the results.json files in out's env folders: of `names`
-    (env names as given to --envs), in that order, or of every folder, by name.
-    Raises ValueError (one line) for a missing or unreadable file, or none found."""
+    (env names as given to --envs), in that order, or of every folder, by folder
+    name. null values (NaN and infinities as written: logio.strict) read back as
+    NaN; env_steps, which older results lack, is derived as record() does.
+    Raises ValueError (one line) for a name that is no env, a missing, unreadable
+    or incomplete file, two folders of one env, or none found."""
     if names:
+        try:
+            envs.distinct_short_names(names)
+        except ValueError as e:
+            raise ValueError(f"--envs: {e}") from None
+        bad = [n for n in names if not n or envs.short_name(n) in (".", "..")
+               or "/" in envs.short_name(n) or "\\" in envs.short_name(n)]
+        if bad:
+            raise ValueError(f"--envs: {bad[0]!r} is not an env's name")
         files = [out / envs.short_name(e) / "results.json" for e in names]
     else:
         files = sorted(out.glob("*/results.json"))
         if not files:
             raise ValueError(f"no <env>/results.json in {out}")
-    records = {}
+    records, where = {}, {}
     for f in files:
         try:
-            rec = logio.read_json(f)
-            records[rec["env"]] = rec
-        except (OSError, ValueError, KeyError, TypeError) as e:
+            rec = _nan_for_null(logio.read_json(f))
+        except (OSError, ValueError) as e:
             raise ValueError(f"{f}: cannot read ({getattr(e, 'strerror', None) or e})") from None
+        lacks = ([k for k in RECORD_KEYS if k not in rec] if isinstance(rec, dict)
+                 else ["a JSON object"])
+        if not lacks and not (isinstance(rec["settings"], dict) and rec["settings"]
+                              and all(isinstance(v, dict) for v in rec["settings"].values())):
+            lacks = ["settings of its own"]
+        if lacks:
+            raise ValueError(f"{f}: not a figure script's results (no {lacks[0]})")
+        env = str(rec["env"])
+        if env in where:
+            raise ValueError(f"{where[env]} and {f} both hold {env}'s results")
+        where[env] = f
+        rec.setdefault("env_steps", int((rec.get("probe_steps") or rec["eval_steps"] or [0])[-1]))
+        records[env] = rec
     return records
+
+
+def _nan_for_null(obj):
+    if isinstance(obj, dict):
+        return {k: _nan_for_null(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_nan_for_null(v) for v in obj]
+    return float("nan") if obj is None else obj
 
 
 def aggregate(args, script: str, title: str, table, draw, figure: str) -> int:
     """--aggregate-only: summary.md and the figure rebuilt from args.records (parse
     loaded them), `table(records)` the summary's lines; prints the summary. Exit
-    status 0, or 2 with one line, nothing written, where a record is not one that
-    `script` (e.g. "beta_step.py") made or the folder cannot be written."""
+    status 0, or 2 with one line and nothing written, where a record is not one
+    that `script` (e.g. "beta_step.py") made, lacks what its table or figure
+    reads, or the folder cannot be written."""
     other = [e for e, r in args.records.items()
              if not str(r.get("command", "")).startswith(f"python experiments/{script} ")]
     if other:
@@ -260,11 +303,14 @@ def aggregate(args, script: str, title: str, table, draw, figure: str) -> int:
               f"were not made by {script}", file=sys.stderr)
         return 2
     try:
-        text = save(Path(args.out), None, args.records, title, table(args.records), draw,
-                    figure)
-    except (KeyError, TypeError, ValueError, IndexError) as e:
-        print(f"{args.prog}: error: --aggregate-only: the results in {args.out} are not this "
-              f"script's ({type(e).__name__}: {e})", file=sys.stderr)
+        with warnings.catch_warnings():  # (NaN means of a diverged or empty curve)
+            warnings.simplefilter("ignore", RuntimeWarning)
+            text = save(Path(args.out), None, args.records, title, table(args.records), draw,
+                        figure)
+    except (KeyError, TypeError, ValueError, IndexError, AttributeError) as e:
+        print(f"{args.prog}: error: --aggregate-only: the results in {args.out} lack what "
+              f"{script}'s summary reads (made by another version? {type(e).__name__}: {e})",
+              file=sys.stderr)
         return 2
     except OSError as e:
         print(f"{args.prog}: error: --aggregate-only: cannot write into {args.out} "
@@ -282,20 +328,29 @@ def save(out: Path, env: str | None, records: dict, title: str, lines: list[str]
          draw, figure: str) -> str:
     """Write records[env] to <out>/<envs.short_name(env)>/results.json (a folder
     inside out, also for env=path/to/file.py:factory; env None: no record is
-    written, as with --aggregate-only), then rebuild <out>/summary.md (title, the
-    records' cards, per-env members / steps / wall time, their commands, table
-    `lines`) and the figure from every record so far, so a run cut short keeps what
-    it finished. Records need device, command, members, env_steps and wall_s.
-    Returns the summary."""
+    written, as with --aggregate-only), then rebuild the figure and <out>/summary.md
+    (title, per-env members / steps / wall time, the card and command, each env's
+    own where they differ, table `lines`) from every record so far, so a run cut
+    short keeps what it finished; the figure first, so a draw that fails leaves the
+    summary as it was. Records need device, command, members, env_steps and
+    wall_s. Returns the summary."""
     if env is not None:
         folder = out / envs.short_name(env)
         folder.mkdir(parents=True, exist_ok=True)
         (folder / "results.json").write_text(logio.dumps(records[env], indent=1) + "\n")
-    head = ", ".join(f"{e}: {r['members']} members, {r['env_steps']:,} steps, "
-                     f"{r['wall_s']:.0f} s" for e, r in records.items())
-    cards = " and ".join(_distinct(r["device"] for r in records.values()))
-    cmds = "; ".join(f"`{c}`" for c in _distinct(r["command"] for r in records.values()))
-    text = f"{title} on {cards} ({head}); {cmds}\n\n" + "\n".join(lines) + "\n"
+    one = len(_distinct((r["device"], r["command"]) for r in records.values())) == 1
+    head = (", " if one else "; ").join(f"{e}: {r['members']} members, {r['env_steps']:,} steps, "
+                     f"{r['wall_s']:.0f} s" + ("" if one else f", on {r['device']}, "
+                                               f"`{r['command']}`")
+                     for e, r in records.items())
+    first = next(iter(records.values()))
+    text = (f"{title} on {first['device']} ({head}); `{first['command']}`" if one
+            else f"{title} ({head})") + "\n\n" + "\n".join(lines) + "\n"
+    drawn = out / f".{figure}.part{Path(figure).suffix}"  # the figure first: a failed
+    try:                                                 # draw leaves the summary as it was
+        draw(records, drawn)
+        drawn.replace(out / figure)
+    finally:
+        drawn.unlink(missing_ok=True)
     (out / "summary.md").write_text(text)
-    draw(records, out / figure)
     return text

@@ -130,12 +130,65 @@ def test_aggregate_only_rebuilds_the_summary_from_results(tmp_path, capsys, scri
     assert e.value.code == 2 and "no <env>/results.json in" in capsys.readouterr().err
 
 
+def test_aggregate_only_reads_diverged_seeds_and_refuses_what_it_cannot_use(tmp_path, capsys):
+    """A diverged seed's nulls read back as NaN (the summary says nan, the seed ranks
+    lowest); script options, --force, a name that is no env, two folders of one env
+    and a record lacking its table's keys are one line each, exit 2, and leave
+    summary.md as it was; a figure that cannot be drawn leaves it too."""
+    out = tmp_path / "o"
+    assert beta_step.main(["--envs", "point", *TINY, "--out", str(out)]) == 0
+    f = out / "point" / "results.json"
+    rec = json.loads(f.read_text())
+    lit = rec["settings"]["literal step"]
+    lit["eval"][0][-1] = None
+    lit["per_seed_final"][0] = lit["table1_mean"] = None
+    f.write_text(json.dumps(rec))
+    capsys.readouterr()
+    assert beta_step.main(["--aggregate-only", "--out", str(out)]) == 0
+    text = (out / "summary.md").read_text()
+    assert "| point | literal step |" in text and " nan +- " in text
+    assert capsys.readouterr().err == ""
+
+    def refused(argv, msg, code=2):
+        try:
+            got = beta_step.main(["--aggregate-only", "--out", str(out), *argv])
+        except SystemExit as e:
+            got = e.code
+        err = capsys.readouterr().err.strip()
+        assert got == code and msg in err and len(err.splitlines()) == 1, err
+        assert (out / "summary.md").read_text() == text
+
+    refused(["--force"], "--aggregate-only runs nothing: drop '--force'")
+    refused(["--envs", "../o/point"], "--envs: '../o/point' is not an env's name")
+    refused(["--envs", "point,point"], "--envs: 'point' given twice")
+    (out / "copy").mkdir()
+    (out / "copy" / "results.json").write_text(f.read_text())
+    refused([], "both hold point's results")
+    (out / "copy" / "results.json").unlink()
+    (out / "beta_step.png").unlink()
+    (out / "beta_step.png").mkdir()  # the figure cannot be written
+    refused([], "cannot write into")
+    assert not list(out.glob(".*part*"))
+    (out / "beta_step.png").rmdir()
+    del rec["settings"]["normalized step"]["at_bounds"]
+    f.write_text(json.dumps(rec))
+    refused([], "lack what beta_step.py's summary reads")
+    f.write_text(json.dumps({**rec, "settings": "x"}))
+    refused([], "not a figure script's results (no settings of its own)")
+    with pytest.raises(SystemExit) as e:
+        bias_script.main(["--aggregate-only", "--out", str(out), "--pairs", "3"])
+    assert e.value.code == 2 and "drop '--pairs'" in capsys.readouterr().err
+
+
 def test_improvement_of_one_setting_over_another_by_hand():
     a = {"per_seed_final": [3.0, 1.0], "per_seed_max": [5.0, 5.0]}
     b = {"per_seed_final": [2.0, 2.0], "per_seed_max": [5.0, 4.0]}
     p = beta_step.improvement(a, b)
     assert p["final"]["value"] == pytest.approx(0.5)  # (1 + 1 + 0 + 0) / 4
     assert p["max"]["value"] == pytest.approx(0.75)   # (0.5 + 1 + 0.5 + 1) / 4
+    a["per_seed_final"] = [float("nan"), None]  # diverged seeds rank below every finite one
+    assert beta_step.improvement(a, b)["final"]["value"] == 0.0
+    assert beta_step.improvement(b, a)["final"]["value"] == 1.0
 
 
 def test_at_bounds_counts_from_the_first_update():

@@ -59,13 +59,21 @@ def test_summary_head_lists_every_env(tmp_path):
                "pendulum": {"members": 6, "env_steps": 12000, "wall_s": 41.0, **one}}
     drawn = []
     text = grid.save(tmp_path, "pendulum", records, "A figure", ["| t |"],
-                     lambda recs, path: drawn.append((list(recs), path)), "fig.png")
+                     lambda recs, path: drawn.append((list(recs), path.write_text(path.name))),
+                     "fig.png")
     assert text == ("A figure on cpu (point: 4 members, 2,000 steps, 3 s, "
                     "pendulum: 6 members, 12,000 steps, 41 s); `python x.py`\n\n| t |\n")
     assert (tmp_path / "summary.md").read_text() == text
     assert (tmp_path / "pendulum" / "results.json").is_file()
     assert not (tmp_path / "point").exists()  # only the env saved now is written
-    assert drawn == [(["point", "pendulum"], tmp_path / "fig.png")]
+    assert drawn == [(["point", "pendulum"], len(".fig.png.part.png"))]  # drawn beside it,
+    assert (tmp_path / "fig.png").read_text() == ".fig.png.part.png"   # then moved in place
+    records["point"]["device"] = "NVIDIA H200"  # joined from two calls: each env its own
+    text = grid.save(tmp_path, None, records, "A figure", ["| t |"],
+                     lambda recs, path: path.write_text("png"), "fig.png")
+    assert text.splitlines()[0] == (
+        "A figure (point: 4 members, 2,000 steps, 3 s, on NVIDIA H200, `python x.py`; "
+        "pendulum: 6 members, 12,000 steps, 41 s, on cpu, `python x.py`)")
 
 
 class _Stop(Exception):
