@@ -236,7 +236,7 @@ def record(env: str, cfg, res: dict, cmd: str, **extra) -> dict:
     return rec
 
 
-RECORD_KEYS = ("env", "device", "command", "members", "wall_s", "eval_steps", "settings")
+RECORD_KEYS = ("env", "device", "command", "members", "wall_s", "settings")
 
 
 def load(out: Path, names: list[str]) -> dict:
@@ -266,8 +266,11 @@ def load(out: Path, names: list[str]) -> dict:
             rec = _nan_for_null(logio.read_json(f))
         except (OSError, ValueError) as e:
             raise ValueError(f"{f}: cannot read ({getattr(e, 'strerror', None) or e})") from None
-        lacks = ([k for k in RECORD_KEYS if k not in rec] if isinstance(rec, dict)
-                 else ["a JSON object"])
+        if isinstance(rec, dict) and "env_steps" not in rec and (rec.get("probe_steps")
+                                                                 or rec.get("eval_steps")):
+            rec["env_steps"] = int((rec.get("probe_steps") or rec["eval_steps"])[-1])
+        lacks = ([k for k in (*RECORD_KEYS, "env_steps") if k not in rec]
+                 if isinstance(rec, dict) else ["a JSON object"])
         if not lacks and not (isinstance(rec["settings"], dict) and rec["settings"]
                               and all(isinstance(v, dict) for v in rec["settings"].values())):
             lacks = ["settings of its own"]
@@ -277,7 +280,6 @@ def load(out: Path, names: list[str]) -> dict:
         if env in where:
             raise ValueError(f"{where[env]} and {f} both hold {env}'s results")
         where[env] = f
-        rec.setdefault("env_steps", int((rec.get("probe_steps") or rec["eval_steps"] or [0])[-1]))
         records[env] = rec
     return records
 
