@@ -8,9 +8,10 @@ beta off the bounds, and which learns better.
 Writes <out>/<env>/results.json (<env>: your own env's short name, e.g.
 my_env.line), <out>/summary.md and <out>/beta_step.png (beta and eval return over
 training, one column per env), rebuilt after each env; --aggregate-only
-rebuilds those two from the results.json files in --out, running nothing. "Time at a bound" counts
-chunk ends from each seed's first beta update on. Per env, P(normalized > literal)
-of the final and of the max returns with 95% bootstrap intervals (jbtd3.stats).
+rebuilds those two from the results.json files in --out, running nothing. "Time
+at a bound" counts chunk ends from each seed's first beta update on. Per env,
+P(normalized > literal) of the final and of the max returns with 95% bootstrap
+intervals (jbtd3.stats).
 """
 
 from __future__ import annotations
