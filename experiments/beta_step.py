@@ -59,7 +59,8 @@ HEADER = ["| env | beta step | time at a bound | final beta (mean +- std) | max 
 
 def table(records: dict) -> list[str]:
     """The summary's table and notes, from the records alone (--aggregate-only
-    rebuilds them from results.json)."""
+    rebuilds them from results.json); P(normalized > literal) as the record holds
+    it, computed where it lacks it."""
     lines, notes = list(HEADER), []
     for env, rec in records.items():
         for name, s in rec["settings"].items():
@@ -68,7 +69,8 @@ def table(records: dict) -> list[str]:
                          f"{b[:, -1].std():.3f} | {s['table1_mean']:.1f} +- "
                          f"{s['table1_std']:.1f} | {s['final_mean']:.1f} +- "
                          f"{s['final_std']:.1f} |")
-        p = improvement(rec["settings"]["normalized step"], rec["settings"]["literal step"])
+        p = rec.get("normalized_over_literal") or improvement(  # (older results lack it)
+            rec["settings"]["normalized step"], rec["settings"]["literal step"])
         notes.append(f"{env}: P(normalized > literal step), final / max returns: "
                      + " / ".join(stats.interval_text(p[k], 2) for k in ("final", "max")))
     return lines + ["", *notes, "", IMPROVEMENT]

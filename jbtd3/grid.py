@@ -232,8 +232,15 @@ def record(env: str, cfg, res: dict, cmd: str, **extra) -> dict:
            **extra, "settings": {}}
     if "probe_steps" in res:
         rec["probe_steps"] = res["probe_steps"].tolist()
-    rec["env_steps"] = int((rec.get("probe_steps") or rec["eval_steps"])[-1])
+    rec["env_steps"] = last_step(rec)
     return rec
+
+
+def last_step(rec: dict) -> int | None:
+    """A record's env_steps: its last probe's step if it has probes, else its last
+    evaluation's; None where it has neither."""
+    steps = rec.get("probe_steps") or rec.get("eval_steps")
+    return int(steps[-1]) if steps else None
 
 
 RECORD_KEYS = ("env", "device", "command", "members", "wall_s", "settings")
@@ -251,7 +258,7 @@ def load(out: Path, names: list[str]) -> dict:
             envs.distinct_short_names(names)
         except ValueError as e:
             raise ValueError(f"--envs: {e}") from None
-        bad = [n for n in names if not n or envs.short_name(n) in (".", "..")
+        bad = [n for n in names if envs.short_name(n) in ("", ".", "..")
                or "/" in envs.short_name(n) or "\\" in envs.short_name(n)]
         if bad:
             raise ValueError(f"--envs: {bad[0]!r} is not an env's name")
@@ -266,9 +273,8 @@ def load(out: Path, names: list[str]) -> dict:
             rec = _nan_for_null(logio.read_json(f))
         except (OSError, ValueError) as e:
             raise ValueError(f"{f}: cannot read ({getattr(e, 'strerror', None) or e})") from None
-        if isinstance(rec, dict) and "env_steps" not in rec and (rec.get("probe_steps")
-                                                                 or rec.get("eval_steps")):
-            rec["env_steps"] = int((rec.get("probe_steps") or rec["eval_steps"])[-1])
+        if isinstance(rec, dict) and "env_steps" not in rec and last_step(rec) is not None:
+            rec["env_steps"] = last_step(rec)
         lacks = ([k for k in (*RECORD_KEYS, "env_steps") if k not in rec]
                  if isinstance(rec, dict) else ["a JSON object"])
         if not lacks and not (isinstance(rec["settings"], dict) and rec["settings"]
@@ -299,7 +305,7 @@ def aggregate(args, script: str, title: str, table, draw, figure: str) -> int:
     that `script` (e.g. "beta_step.py") made, lacks what its table or figure
     reads, or the folder cannot be written."""
     other = [e for e, r in args.records.items()
-             if not str(r.get("command", "")).startswith(f"python experiments/{script} ")]
+             if not str(r["command"]).startswith(f"python experiments/{script} ")]
     if other:
         print(f"{args.prog}: error: --aggregate-only: {args.out}: the results of {other[0]} "
               f"were not made by {script}", file=sys.stderr)
@@ -322,10 +328,6 @@ def aggregate(args, script: str, title: str, table, draw, figure: str) -> int:
     return 0
 
 
-def _distinct(values) -> list:
-    return list(dict.fromkeys(values))
-
-
 def save(out: Path, env: str | None, records: dict, title: str, lines: list[str],
          draw, figure: str) -> str:
     """Write records[env] to <out>/<envs.short_name(env)>/results.json (a folder
@@ -340,14 +342,13 @@ def save(out: Path, env: str | None, records: dict, title: str, lines: list[str]
         folder = out / envs.short_name(env)
         folder.mkdir(parents=True, exist_ok=True)
         (folder / "results.json").write_text(logio.dumps(records[env], indent=1) + "\n")
-    one = len(_distinct((r["device"], r["command"]) for r in records.values())) == 1
-    head = (", " if one else "; ").join(f"{e}: {r['members']} members, {r['env_steps']:,} steps, "
-                     f"{r['wall_s']:.0f} s" + ("" if one else f", on {r['device']}, "
-                                               f"`{r['command']}`")
-                     for e, r in records.items())
+    one = len({(r["device"], r["command"]) for r in records.values()}) == 1
+    runs = [f"{e}: {r['members']} members, {r['env_steps']:,} steps, {r['wall_s']:.0f} s"
+            + ("" if one else f", on {r['device']}, `{r['command']}`")
+            for e, r in records.items()]
     first = next(iter(records.values()))
-    text = (f"{title} on {first['device']} ({head}); `{first['command']}`" if one
-            else f"{title} ({head})") + "\n\n" + "\n".join(lines) + "\n"
+    text = (f"{title} on {first['device']} ({', '.join(runs)}); `{first['command']}`" if one
+            else f"{title} ({'; '.join(runs)})") + "\n\n" + "\n".join(lines) + "\n"
     drawn = out / f".{figure}.part{Path(figure).suffix}"  # the figure first: a failed
     try:                                                 # draw leaves the summary as it was
         draw(records, drawn)
