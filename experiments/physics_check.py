@@ -1,6 +1,8 @@
 """Validate a `physics=fast` solver preset: re-evaluate a run's trained policies
 with Brax's default ("accurate") MJX solver and compare returns; also roll out
-random actions at a large batch and check that states stay finite.
+random actions at a large batch and check that states stay finite. Each part is
+printed and written to --out as it is measured (`"complete": false` until the last),
+so a check cut short keeps the parts it finished, the policies' returns first.
 
     python experiments/physics_check.py RUN_FOLDER [--batch 4096] [--out check.json]
 """
@@ -40,6 +42,14 @@ def random_rollout_finite(env, batch: int, steps: int, key) -> dict:
             "mean_reward": float(np.nanmean(reward)), "envs_blown_up": int(np.sum(blown))}
 
 
+def _measured(result: dict, out: str, part: str, brief: str) -> None:
+    """One line per part as it is measured, and the JSON so far (`"complete": false`
+    until the last part) in `out`, so a check cut by a time limit keeps what it did."""
+    print(f"physics_check.py: {part}: {brief}", flush=True)
+    if out:
+        logio.write_json(Path(out), result, indent=1)
+
+
 def main(argv=None) -> int:
     p = logio.OneLineParser()
     p.add_argument("run")
@@ -68,23 +78,30 @@ def main(argv=None) -> int:
     except logio.RunFolderError as e:
         print(f"physics_check.py: error: {e}", file=sys.stderr)
         return 2
-    result = {"run": str(folder), "env": cfg.env, "device": jax.devices()[0].device_kind}
+    result = {"run": str(folder), "env": cfg.env, "device": jax.devices()[0].device_kind,
+              "complete": False}
     keys = jax.random.split(jax.random.PRNGKey(123), cfg.seeds)
-    for physics in ("fast", "accurate"):
-        env = envs.make_env(cfg.env, physics)
+    solvers = {physics: envs.make_env(cfg.env, physics) for physics in ("fast", "accurate")}
+    for physics, env in solvers.items():  # the policies first: what the check is for
         ev = jax.jit(jax.vmap(at_network_precision(  # the policy's matmuls as it trained
             cfg, env, lambda e, a, k: evaluate(e, a, k, 10, cfg.episode_length))))
         result[f"solver_{physics}"] = dict(env.solver)
         result[f"returns_{physics}"] = np.asarray(ev(actors, keys)).mean(-1).tolist()
-        result[f"random_{physics}"] = random_rollout_finite(env, args.batch, args.steps,
-                                                            jax.random.PRNGKey(7))
+        _measured(result, args.out, f"returns_{physics}",
+                  f"mean {np.mean(result[f'returns_{physics}']):.1f}")
     f, a = np.array(result["returns_fast"]), np.array(result["returns_accurate"])
     result["mean_abs_diff"] = float(np.abs(f - a).mean())
     result["rel_diff_of_means"] = float(abs(f.mean() - a.mean()) / max(abs(a.mean()), 1e-9))
+    for physics, env in solvers.items():
+        r = result[f"random_{physics}"] = random_rollout_finite(env, args.batch, args.steps,
+                                                                jax.random.PRNGKey(7))
+        _measured(result, args.out, f"random_{physics}",
+                  f"all finite {r['all_finite']}, {r['envs_blown_up']} envs blown up")
+    result["complete"] = True
     text = logio.dumps(result, indent=1)  # (strict JSON: a NaN is written null)
     print(text)
     if args.out:
-        Path(args.out).write_text(text + "\n")
+        logio.write_json(Path(args.out), result, indent=1)
     return 0
 
 

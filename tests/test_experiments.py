@@ -513,6 +513,44 @@ def test_physics_check_of_a_group_runs_algorithm(tmp_path, capsys):
     assert len(res["returns_fast"]) == len(res["returns_accurate"]) == 2
     assert np.all(np.isfinite(res["returns_fast"] + res["returns_accurate"]))
     assert res["random_fast"]["all_finite"] and res["random_accurate"]["all_finite"]
+    assert res["complete"] is True
+    said = [ln.split(":")[1].strip() for ln in capsys.readouterr().out.splitlines()
+            if ln.startswith("physics_check.py: ")]
+    assert said == ["returns_fast", "returns_accurate", "random_fast", "random_accurate"]
+
+
+@pytest.mark.slow
+def test_physics_check_cut_short_keeps_the_parts_it_measured(tmp_path, monkeypatch):
+    """A check stopped during its random rollouts (a time limit's kill, here an
+    exception from the second rollout) has already written both solvers' returns of
+    the policies and the first rollout to --out, marked incomplete."""
+    import physics_check
+    from helpers import fake_group_run
+
+    from jbtd3 import envs, resolve
+
+    over = {"env": "hopper", "seeds": 2, "arch": "tiny", "buffer_size": 5000,
+            "warmup_steps": 1000, "episode_length": 20}
+    cfgs = {a: resolve({**over, "algo": a}) for a in ("btd3", "td3")}
+    fake_group_run(tmp_path / "g", cfgs, envs.make_env("hopper", "fast"))
+    rollout, calls = physics_check.random_rollout_finite, []
+
+    def cut(*a):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt  # (what `timeout`'s SIGTERM would end it with)
+        return rollout(*a)
+
+    monkeypatch.setattr(physics_check, "random_rollout_finite", cut)
+    out = tmp_path / "check.json"
+    with pytest.raises(KeyboardInterrupt):
+        physics_check.main([str(tmp_path / "g" / "btd3"), "--batch", "4", "--steps", "5",
+                            "--out", str(out)])
+    res = json.loads(out.read_text())
+    assert res["complete"] is False and "random_accurate" not in res
+    assert len(res["returns_fast"]) == len(res["returns_accurate"]) == 2
+    assert res["random_fast"]["batch"] == 4 and np.isfinite(res["mean_abs_diff"])
+    assert not list(tmp_path.glob("*.tmp"))
 
 
 def test_random_rollout_counts_the_envs_that_blow_up():

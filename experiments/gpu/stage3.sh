@@ -21,8 +21,11 @@ if [ "${PHYSICS_CHECK_S:-0}" != 0 ]; then  # opt-in: each trained policy re-eval
   pack
   for d in $(find $R/table1 -name metrics.jsonl -printf '%h\n' | sort); do
     name=$(echo ${d#$R/table1/} | tr / _)
+    # its JSON grows part by part ("complete": false until the last), so a cut check keeps
+    # the policies' returns under both solvers; physics.log: its one line per part
     timeout $PHYSICS_CHECK_S python3 experiments/physics_check.py $d --out $R/physics_$name.json \
-      2>&1 | quiet | tail -4 | tee -a $R/physics.log
+      2>&1 | quiet > $R/physics_$name.log
+    { echo "$name:"; grep "^physics_check.py: \|Error" $R/physics_$name.log; } | tee -a $R/physics.log
   done
 fi
 find $R -type d -name 'checkpoint*' -prune -exec rm -rf {} +
