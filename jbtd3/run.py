@@ -898,7 +898,9 @@ def run_training(cfgs, argv, resume, folder, env, layout, main_process,
         return (stop.code if interrupted else 0), {}
     wall = time.perf_counter() - t_start
     train_s = sum(progress["call_s"])
-    steps_done = steps[-1]
+    # the rate: the env steps those calls trained over their time (a stopped run has
+    # trained chunks whose evaluations were still in flight: steps[-1] would undercount)
+    steps_done = steps_trained(progress["next_call"])
     final_beta = np.asarray(parallel.gather(state.agent.beta.value))[:members]
     group = group_record(cfgs)
     if group:

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from helpers import cli, sorted_rows, with_keys
 
-from jbtd3 import logio, resolve
+from jbtd3 import config, logio, resolve
 from jbtd3.train import make_train
 
 ARGS = ["env=point", "seeds=2", "total_steps=4000", "eval_every=500", "checkpoint_every=3",
@@ -44,6 +44,11 @@ def test_stopped_and_resumed_equals_straight(tmp_path):
     assert r.returncode == 0 and "time_limit" in r.stdout
     assert "steps (stopped), 2 seeds): max eval return" in r.stdout
     assert len(logio.read_metrics(split)) < len(logio.read_metrics(straight))
+    # its rate counts the steps its calls trained, not its last evaluation's step
+    s, cfg = logio.read_summary(split), config.from_record(logio.read_config(split))
+    trained = cfg.eval_steps[min(len(s["call_s"]), cfg.num_chunks)]
+    assert trained > s["env_steps_per_seed"]
+    assert s["env_steps_per_s_total"] == pytest.approx(trained * 2 / sum(s["call_s"]))
     r = cli(f"resume={split}")
     assert r.returncode == 0, r.stderr
     assert "resuming at call" in r.stdout
