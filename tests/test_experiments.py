@@ -786,3 +786,32 @@ def test_rejax_peer_refuses_bad_input_in_one_line(tmp_path, capsys):
         assert rejax_td3.main(args) == 2, args
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and msg in err[0], (args, err)
+
+
+RESULTS = Path(__file__).resolve().parents[1] / "experiments" / "results"
+
+
+def test_committed_result_links_resolve_to_run_folders():
+    """Every symlink under experiments/results (the tables joined from several device
+    calls' cells) points at a run folder that is there, inside the repository."""
+    links = [p for p in RESULTS.rglob("*") if p.is_symlink()]
+    assert links
+    for p in links:
+        target = p.resolve()
+        assert target.is_dir() and RESULTS in target.parents, p
+        assert (target / "summary.json").exists() or (target / "config.json").exists(), p
+
+
+def test_committed_gpu_table1_rebuilds_from_its_cells(tmp_path, capsys):
+    """experiments/results/gpu/table1 is what `--aggregate-only` makes of the cells it
+    links (its CALL.md's command): rebuilt from the same cells elsewhere, table1.md is
+    the committed one, byte for byte."""
+    import table1
+
+    done = RESULTS / "gpu" / "table1"
+    for cell in done.iterdir():
+        if cell.is_symlink():
+            (tmp_path / cell.name).symlink_to(cell.resolve())
+    assert table1.main(["--envs", "hopper,walker2d", "--aggregate-only",
+                        "--out", str(tmp_path)]) == 0
+    assert (tmp_path / "table1.md").read_text() == (done / "table1.md").read_text()
