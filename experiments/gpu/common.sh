@@ -16,6 +16,7 @@ R=/tmp/res; mkdir -p $R
 pack() { bash .whl/pack_out.sh $R; }
 quiet() { grep -v -i -E "warp|^\s*$"; }
 versions() {
+  local idx p
   { nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
     python3 -c "import importlib, sys, jax; print('jax', jax.__version__, jax.devices(), *(m + ' ' + getattr(importlib.import_module(m), '__version__', '?') for m in sys.argv[1:]))" "$@"
     git log -1 --format='commit %H' 2>/dev/null
