@@ -538,7 +538,7 @@ def test_physics_check_cut_short_keeps_the_parts_it_measured(tmp_path, monkeypat
     def cut(*a):
         calls.append(1)
         if len(calls) == 2:
-            raise KeyboardInterrupt  # (what `timeout`'s SIGTERM would end it with)
+            raise KeyboardInterrupt  # (a stand-in for `timeout`'s SIGTERM, which ends it here)
         return rollout(*a)
 
     monkeypatch.setattr(physics_check, "random_rollout_finite", cut)
