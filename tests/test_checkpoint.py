@@ -48,7 +48,7 @@ def test_stopped_and_resumed_equals_straight(tmp_path):
     s, cfg = logio.read_summary(split), config.from_record(logio.read_config(split))
     trained = cfg.eval_steps[min(len(s["call_s"]), cfg.num_chunks)]
     assert trained > s["env_steps_per_seed"]
-    assert s["env_steps_per_s_total"] == pytest.approx(trained * 2 / sum(s["call_s"]))
+    assert s["env_steps_per_s_total"] == pytest.approx(trained * cfg.seeds / sum(s["call_s"]))
     r = cli(f"resume={split}")
     assert r.returncode == 0, r.stderr
     assert "resuming at call" in r.stdout

@@ -802,7 +802,7 @@ def test_committed_result_links_resolve_to_run_folders():
         assert (target / "summary.json").exists() or (target / "config.json").exists(), p
 
 
-def test_committed_gpu_table1_rebuilds_from_its_cells(tmp_path, capsys):
+def test_committed_gpu_table1_rebuilds_from_its_cells(tmp_path):
     """experiments/results/gpu/table1 is what `--aggregate-only` makes of the cells it
     links (its CALL.md's command): rebuilt from the same cells elsewhere, table1.md is
     the committed one, byte for byte."""
