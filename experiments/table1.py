@@ -245,11 +245,15 @@ def table(out: Path, envs, algos, reps: int = 10_000, seed: int = 0) -> tuple[st
 
 
 def headline(summary: dict) -> tuple[float, float]:
-    """A cell's paper statistic (mean, std): over the seeds that stayed finite where
-    some diverged (the run's table1_*_finite_seeds), else over every seed."""
-    if "table1_mean_finite_seeds" in summary:
-        return summary["table1_mean_finite_seeds"], summary["table1_std_finite_seeds"]
-    return summary["table1_mean"], summary["table1_std"]
+    """A cell's paper statistic (mean, population std) over the seeds whose max is
+    finite, as its IQM: every seed, or the others where some diverged (NaN from
+    diverged_as_nan; the run's table1_*_finite_seeds) or, in a cell run before
+    jbtd3 left an episode of non-finite physics out of its evaluation's mean, one of
+    its evaluations came back NaN. NaN where none is finite."""
+    from jbtd3 import stats
+
+    x = stats.finite(summary["per_seed_max"])
+    return (float(x.mean()), float(x.std())) if len(x) else (math.nan, math.nan)
 
 
 def diverged_as_nan(summary: dict) -> None:

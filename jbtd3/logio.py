@@ -741,6 +741,18 @@ def read_curves(folder: Path, seeds: int) -> tuple[list[int], list]:
     return [int(t) for t in ev.steps], [ret[:, j] for j in range(len(ev.steps))]
 
 
+def read_eval_faults(folder: Path, seeds: int) -> dict[str, dict[str, int]]:
+    """{seed: {env step: episodes}} of the evaluations written that had episodes
+    step into non-finite physics (the rows' eval_faults; rows from before jbtd3
+    counted them have none)."""
+    ev = read_evals(folder, seeds)
+    n = ev.metrics.get("eval_faults", np.zeros((len(ev.seeds), len(ev.steps))))
+    out: dict[str, dict[str, int]] = {}
+    for i, j in zip(*np.nonzero(np.nan_to_num(n) > 0)):
+        out.setdefault(str(int(ev.seeds[i])), {})[str(int(ev.steps[j]))] = int(n[i, j])
+    return out
+
+
 def load_checkpoint_part(folder: Path, like_state, part: tuple[str, ...],
                          name: str = CHECKPOINT):
     """The subtree of the stored state at attribute path `part` (e.g. ("agent",

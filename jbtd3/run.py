@@ -609,12 +609,15 @@ def is_complete(cfg, next_call: int, evaluations_written: int) -> bool:
     return next_call >= cfg.num_chunks and evaluations_written >= cfg.num_chunks + 1
 
 
-def build_summary(cfg, steps: list[int], curves: list, bad_seeds: dict, **info) -> dict:
+def build_summary(cfg, steps: list[int], curves: list, bad_seeds: dict,
+                  faults: dict | None = None, **info) -> dict:
     """summary.json's content: the statistics of the per-seed evaluation curves
     ([seeds] arrays, one per step in `steps`), over the seeds that stayed finite
     as well where some did not, then `info` (timings, device, flags). A seed's
     evaluations from the env step its losses or parameters were found non-finite
-    count as NaN, whatever the env returned for its policy."""
+    count as NaN, whatever the env returned for its policy. eval_faults: `faults`
+    ({seed: {env step: episodes}}, logio.read_eval_faults) but a diverged seed's
+    from that step on (its NaN actions', not the simulator's)."""
     import numpy as np
 
     from jbtd3 import stats
@@ -623,6 +626,8 @@ def build_summary(cfg, steps: list[int], curves: list, bad_seeds: dict, **info) 
     for s, step in bad_seeds.items():
         curves[int(s), np.asarray(steps) >= step] = np.nan
     finite = NonFinite(bad_seeds).finite(cfg.seeds)
+    kept = {s: {t: n for t, n in at.items() if s not in bad_seeds or int(t) < bad_seeds[s]}
+            for s, at in (faults or {}).items()}
     summary = stats.summarize(curves)
     if bad_seeds and finite:  # the table statistic over the seeds that stayed finite
         summary.update({f"{k}_finite_seeds": v for k, v in
@@ -630,6 +635,7 @@ def build_summary(cfg, steps: list[int], curves: list, bad_seeds: dict, **info) 
     summary.update({"env": cfg.env, "algo": cfg.algo, "seeds": cfg.seeds,
                     "env_steps_per_seed": steps[-1] if steps else 0,
                     "non_finite_seeds": bad_seeds,
+                    "eval_faults": {s: at for s, at in kept.items() if at},
                     "complete": len(steps) >= cfg.num_chunks + 1, **info})
     return summary
 
@@ -653,6 +659,14 @@ def print_summary(cfg, summary: dict, folder, wall: float, compile_s: float) -> 
         print(f"  over the {len(NonFinite(bad).finite(cfg.seeds))} finite seeds: max eval "
               f"return {summary['table1_mean_finite_seeds']:.1f} +- "
               f"{summary['table1_std_finite_seeds']:.1f}")
+    faults = summary.get("eval_faults") or {}
+    if faults:
+        where = "; ".join(f"seed {s}: env step " + ", ".join(f"{int(t):,}" for t in at)
+                          for s, at in faults.items())
+        n = sum(sum(at.values()) for at in faults.values())
+        print(f"  {n} evaluation episode{'s' * (n != 1)} stepped into non-finite physics "
+              f"({where}); each such evaluation averages its other episodes "
+              f"(physics=accurate is Brax's solver)")
     print(f"wall {wall:.1f} s (compile {compile_s:.1f} s); results in {folder}")
 
 
@@ -724,7 +738,7 @@ def run_training(cfgs, argv, resume, folder, env, layout, main_process,
     import jax
     import numpy as np
 
-    from jbtd3 import config, logio, parallel
+    from jbtd3 import config, logio, parallel, stats
     from jbtd3.progress import Reporter
 
     stop = stop or Interrupts()  # (not installed as a handler: a caller's own)
@@ -831,10 +845,20 @@ def run_training(cfgs, argv, resume, folder, env, layout, main_process,
         if e < written:  # already on disk
             return None
         steps.append(step)
-        curves.append(ret.mean(axis=1))
-        rows = [{"seed": s % seeds, "env_step": step, "eval_return": float(ret[s].mean()),
-                 "eval_return_std": float(ret[s].std()), **(trained[s] if trained else {})}
-                for s in range(members)]
+        # over the episodes whose physics stayed finite (stats.episode_stats)
+        mean, std, faults = stats.episode_stats(ret)
+        curves.append(mean)
+        rows = [{"seed": s % seeds, "env_step": step, "eval_return": float(mean[s]),
+                 "eval_return_std": float(std[s]), "eval_faults": int(faults[s]),
+                 **(trained[s] if trained else {})} for s in range(members)]
+        for s in np.flatnonzero(faults):
+            if str(s) not in bad.bad:  # (a diverged seed's are its NaN actions')
+                report.warn(
+                    f"jbtd3: warning: {member_name(s)}'s evaluation at env step {step:,}: "
+                    f"{faults[s]} of {ret.shape[1]} episodes stepped into non-finite "
+                    f"physics (a simulator fault; physics=accurate is Brax's solver); "
+                    + (f"its return averages the other {ret.shape[1] - faults[s]}"
+                       if faults[s] < ret.shape[1] else "its return is NaN"))
         for a, writer in enumerate(writers):
             writer.write([rows[s] for s in mine if s // seeds == a])
         if sink is not None:
@@ -915,6 +939,7 @@ def run_training(cfgs, argv, resume, folder, env, layout, main_process,
                    if int(k) in own}
         summary = build_summary(
             c, steps, [x[own.start:own.stop] for x in curves], bad_own,
+            faults=logio.read_eval_faults(f, c.seeds),
             device=device.device_kind, devices=n_dev, seeds_run=layout.padded,
             jax=jax.__version__, compile_s=progress["compile_s"], train_s=train_s,
             wall_s_this_process=wall,

@@ -56,6 +56,23 @@ def summarize(curves) -> dict:
     }
 
 
+def episode_stats(returns) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(mean, std, faults) over the last axis of evaluation episodes' returns
+    [..., episodes], the mean and the population std over the finite returns only;
+    faults: how many were not finite. With finite parameters a policy's actions are
+    finite and bounded, so a non-finite episode is the simulator's (its state went
+    NaN: a fault of a coarse solver preset, not the policy's return); where no
+    episode is finite (a diverged policy's NaN actions) mean and std are NaN."""
+    r = np.asarray(returns, dtype=np.float64)
+    ok = np.isfinite(r)
+    n = ok.sum(axis=-1)
+    mean = np.where(ok, r, 0.0).sum(axis=-1) / np.maximum(n, 1)
+    var = np.where(ok, (r - mean[..., None]) ** 2, 0.0).sum(axis=-1) / np.maximum(n, 1)
+    none = n == 0
+    return (np.where(none, np.nan, mean), np.where(none, np.nan, np.sqrt(var)),
+            r.shape[-1] - n)
+
+
 def finite(x) -> np.ndarray:
     """The finite values of a 1-D sample (float64)."""
     x = np.asarray(x, dtype=np.float64).ravel()

@@ -380,6 +380,13 @@ def test_build_summary_and_completion():
     assert np.isnan(s["per_seed_final"][2]) and np.isnan(s["per_seed_max"][2])
     assert s["per_seed_max"][:2] == [4.0, 5.0] and s["per_seed_final"][:2] == [2.0, 1.0]
     assert np.isnan(s["table1_mean"]) and s["table1_mean_finite_seeds"] == 4.5
+    assert s["eval_faults"] == {}
+    # eval_faults: a diverged seed's from its step on are its NaN actions', left out
+    faults = {"0": {"500": 1}, "2": {"500": 2, "1000": 10}}
+    s = build_summary(cfg, [0, 500, 1000], rows, {"2": 1000}, faults=faults)
+    assert s["eval_faults"] == {"0": {"500": 1}, "2": {"500": 2}}
+    assert build_summary(cfg, [0, 500, 1000], rows, {"2": 500},
+                         faults=faults)["eval_faults"] == {"0": {"500": 1}}
     # complete: every training call made and all num_chunks + 1 evaluations written
     assert is_complete(cfg, 2, 3) and is_complete(cfg, 4, 3)
     assert not is_complete(cfg, 2, 2) and not is_complete(cfg, 1, 3)
@@ -521,3 +528,48 @@ def test_ctrl_c_just_after_the_claim_removes_the_claimed_folder(tmp_path, monkey
     assert capsys.readouterr().err.strip().splitlines() == [
         f"jbtd3: interrupted before training started; removed {out}"]
     assert not out.exists()
+
+
+def test_an_evaluation_episode_of_nan_physics_is_left_out_and_counted(tmp_path, capsys,
+                                                                      monkeypatch):
+    """A simulator fault in one evaluation episode of a finite policy (seen on
+    halfcheetah under physics=fast): that evaluation averages the other episodes,
+    its row counts the fault, the summary names it, a warning says so, and the
+    seed's max and the table statistic stay finite."""
+    from jbtd3 import logio, run
+
+    real = run.compile_programs
+    calls = {"n": 0, "clean": None}
+
+    def faulty(cfgs, env, layout):
+        state, chunk, agent_finite = real(cfgs, env, layout)
+
+        def chunk_with_fault(state, c):
+            state, m, ret = chunk(state, c)
+            calls["n"] += 1
+            if int(c) == 2:  # the evaluation this call reads out: seed 1's episode 0 NaN
+                calls["clean"] = np.asarray(ret)[1].copy()
+                ret = np.asarray(ret).copy()
+                ret[1, 0] = np.nan
+            return state, m, ret
+        return state, chunk_with_fault, agent_finite
+
+    monkeypatch.setattr(run, "compile_programs", faulty)
+    out = tmp_path / "run"
+    assert run.main(["env=point", "seeds=2", "total_steps=2000", "eval_every=500",
+                     "warmup_steps=500", "eval_episodes=4", "tensorboard=false",
+                     f"out={out}"]) == 0
+    captured = capsys.readouterr()
+    rows = logio.read_metrics(out)
+    hit = [r for r in rows if r["eval_faults"]]
+    assert len(hit) == 1 and hit[0]["seed"] == 1 and hit[0]["eval_faults"] == 1
+    assert hit[0]["eval_return"] == pytest.approx(calls["clean"][1:].mean())
+    assert hit[0]["eval_return_std"] == pytest.approx(calls["clean"][1:].std())
+    assert all(r["eval_faults"] == 0 for r in rows if r is not hit[0])
+    step = hit[0]["env_step"]
+    summary = logio.read_summary(out)
+    assert summary["eval_faults"] == {"1": {str(step): 1}}
+    assert summary["non_finite_seeds"] == {}
+    assert all(np.isfinite(summary["per_seed_max"])) and np.isfinite(summary["table1_mean"])
+    assert f"seed 1's evaluation at env step {step:,}: 1 of 4 episodes" in captured.err
+    assert "1 evaluation episode stepped into non-finite physics (seed 1: env step" in captured.out

@@ -2,6 +2,7 @@
 
 import json
 import os
+import re
 import sys
 from pathlib import Path
 
@@ -812,6 +813,7 @@ def test_committed_gpu_table1_rebuilds_from_its_cells(tmp_path):
     for cell in done.iterdir():
         if cell.is_symlink():
             (tmp_path / cell.name).symlink_to(cell.resolve())
-    assert table1.main(["--envs", "hopper,walker2d", "--aggregate-only",
-                        "--out", str(tmp_path)]) == 0
+    envs = re.search(r"--envs (\S+) --aggregate-only", (done / "CALL.md").read_text()).group(1)
+    assert set(envs.split(",")) == {c.name.split("-")[0] for c in tmp_path.iterdir()}
+    assert table1.main(["--envs", envs, "--aggregate-only", "--out", str(tmp_path)]) == 0
     assert (tmp_path / "table1.md").read_text() == (done / "table1.md").read_text()

@@ -6,6 +6,8 @@ per sample, in the order of the samples, and the percentile interval is the
 linear-interpolated 2.5% and 97.5% quantiles of the statistic over the resamples.
 """
 
+import math
+
 import numpy as np
 import pytest
 import scipy.stats
@@ -175,3 +177,25 @@ def test_interval_text_by_hand():
     assert stats.interval_text({"value": 0.5, "low": 0.25, "high": 0.756}, 2) == "0.50 [0.25, 0.76]"
     assert stats.interval_text({"value": 3.0, "low": float("nan"), "high": float("nan")},
                                1) == "3.0 [n/a, n/a]"
+
+
+def test_episode_stats_leave_non_finite_episodes_out_and_count_them():
+    rets = np.array([[1.0, 2.0, np.nan, 6.0],  # one episode's physics went NaN
+                     [3.0, 3.0, 3.0, 3.0],
+                     [np.nan, np.nan, np.inf, np.nan]])  # a diverged policy: none finite
+    mean, std, faults = stats.episode_stats(rets)
+    for row, m, s, f in zip(rets, mean, std, faults):  # the plain loop
+        kept = [float(x) for x in row if math.isfinite(x)]
+        assert f == len(row) - len(kept)
+        if not kept:
+            assert math.isnan(m) and math.isnan(s)
+            continue
+        mu = sum(kept) / len(kept)
+        assert m == pytest.approx(mu)
+        assert s == pytest.approx(math.sqrt(sum((x - mu) ** 2 for x in kept) / len(kept)))
+    assert faults.tolist() == [1, 0, 4] and mean[0] == 3.0
+    # all finite: numpy's own mean and population std
+    x = np.random.default_rng(0).normal(size=(5, 10))
+    m, s, f = stats.episode_stats(x)
+    np.testing.assert_allclose(m, x.mean(axis=1)), np.testing.assert_allclose(s, x.std(axis=1))
+    assert not f.any()
