@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jbtd3 import bias, config, envs, logio, parallel, train
+from jbtd3 import bias, config, envs, logio, parallel, stats, train
 
 FIXED_KEYS = ("algo", "beta", "beta_lr", "beta_step")  # the settings set these
 # keys of a jbtd3.run run's folder and logs, which a grid (one program, results.json
@@ -139,9 +139,11 @@ def run_grid(cfg, settings, seeds: int, probe_every: int = 0, probe_pairs: int =
     (beta_step "literal" | "normalized"; default cfg.beta_step). Members =
     settings x seeds (the same seed keys as `jbtd3.run` for every setting), sharded
     over `cfg.devices` like the CLI's seeds (padded members dropped). Returns numpy
-    arrays shaped [S, seeds, ...]: eval [.., evals], beta [.., chunks], and with
-    probe_every > 0 the probe's q_mean / q_min / true_return [.., probes] at
-    probe_steps (every probe_every chunks and after the last training chunk)."""
+    arrays shaped [S, seeds, ...]: eval [.., evals] (each the mean over the
+    evaluation's episodes of finite physics; eval_faults counts the others, as
+    jbtd3.run's rows do), beta [.., chunks], and with probe_every > 0 the probe's
+    q_mean / q_min / true_return [.., probes] at probe_steps (every probe_every
+    chunks and after the last training chunk)."""
     env = envs.make_env(cfg.env, cfg.physics)
     trainer = train.make_train(cfg, env)
     n_set = len(settings)
@@ -183,7 +185,7 @@ def run_grid(cfg, settings, seeds: int, probe_every: int = 0, probe_pairs: int =
     def host(x):  # every member's values, padding dropped
         return jax.tree_util.tree_map(lambda a: np.asarray(a)[:members], parallel.gather(x))
 
-    rets, betas, probes, probe_steps = [], [], [], []
+    rets, betas, probes, probe_steps, faults = [], [], [], [], 0
     probe_key = jax.random.PRNGKey(cfg.seed + 7919)
     for c in range(cfg.num_calls):
         state, m, ret = chunk(state, np.int32(c))
@@ -193,8 +195,10 @@ def run_grid(cfg, settings, seeds: int, probe_every: int = 0, probe_pairs: int =
                 probe_key, k = jax.random.split(probe_key)
                 probes.append(host(probe(state, jax.random.split(k, layout.padded))))
                 probe_steps.append(cfg.eval_steps[c + 1])
-        if parallel.eval_index(cfg, c) is not None:
-            rets.append(host(ret).mean(-1))
+        if parallel.eval_index(cfg, c) is not None:  # over the finite episodes, as jbtd3.run
+            mean, _, n = stats.episode_stats(host(ret))
+            rets.append(mean)
+            faults += int(n.sum())
         if (c + 1) % max(1, cfg.num_calls // 10) == 0:
             log(f"{cfg.env}: call {c + 1}/{cfg.num_calls}, {time.perf_counter() - t0:.0f} s")
     shape = (n_set, seeds, -1)
@@ -205,6 +209,7 @@ def run_grid(cfg, settings, seeds: int, probe_every: int = 0, probe_pairs: int =
         "compile_s": compile_s,
         "wall_s": time.perf_counter() - t0,
         "members": members,
+        "eval_faults": faults,  # evaluation episodes of non-finite physics, left out
     }
     if probes:
         for field in bias.BiasProbe._fields[:3]:
@@ -229,7 +234,7 @@ def record(env: str, cfg, res: dict, cmd: str, **extra) -> dict:
     rec = {"env": env, "seeds": cfg.seeds, "num_envs": cfg.num_envs, "device": device_kind(),
            "programs": 1, "members": res["members"], "compile_s": res["compile_s"],
            "wall_s": res["wall_s"], "command": cmd, "eval_steps": res["eval_steps"].tolist(),
-           **extra, "settings": {}}
+           "eval_faults": res.get("eval_faults", 0), **extra, "settings": {}}
     if "probe_steps" in res:
         rec["probe_steps"] = res["probe_steps"].tolist()
     rec["env_steps"] = last_step(rec)

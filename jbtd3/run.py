@@ -152,6 +152,7 @@ def train_row(m, s: int) -> dict:
         "beta_g": float(m.beta_g[s]), "critic_loss": float(m.critic_loss[s]),
         "actor_loss": float(m.actor_loss[s]), "q_mean": float(m.q_mean[s]),
         "train_return": float(m.train_return[s]), "train_episodes": int(m.episodes[s]),
+        "train_faults": int(m.train_faults[s]),
         "alpha": float(m.alpha[s]),  # SAC's temperature; NaN for the TD3 family
     }
 
@@ -659,6 +660,10 @@ def print_summary(cfg, summary: dict, folder, wall: float, compile_s: float) -> 
         print(f"  over the {len(NonFinite(bad).finite(cfg.seeds))} finite seeds: max eval "
               f"return {summary['table1_mean_finite_seeds']:.1f} +- "
               f"{summary['table1_std_finite_seeds']:.1f}")
+    train = summary.get("train_faults") or {}
+    if train:
+        print("  training env steps with non-finite observations: " + ", ".join(
+            f"seed {s} {n}" for s, n in train.items()) + " (physics=accurate is Brax's solver)")
     faults = summary.get("eval_faults") or {}
     if faults:
         where = "; ".join(f"seed {s}: env step " + ", ".join(f"{int(t):,}" for t in at)
@@ -820,15 +825,22 @@ def run_training(cfgs, argv, resume, folder, env, layout, main_process,
         latest["beta"] = m.beta
         if c < cfg.num_chunks:  # call c trained env steps eval_steps[c] .. [c + 1]
             pending[str(cfg.eval_steps[c + 1])] = [train_row(m, s) for s in range(members)]
+            faults = progress.setdefault("train_faults", {})  # {member: env steps}, so far
+            for s in np.flatnonzero(m.train_faults):
+                faults[str(s)] = faults.get(str(s), 0) + int(m.train_faults[s])
             # Losses and Q during the chunk, and the parameters it ended with.
             for s in bad.record(m.finite & ok, cfg.eval_steps[c + 1]):
                 with stop.writes():
                     kept = logio.keep_last_finite(folder) if main_process else None
                 at = (steps_trained(logio.read_json(kept / "progress.json")["next_call"])
                       if kept else None)
+                n = progress["train_faults"].get(str(s), 0)
                 report.warn(
                     f"jbtd3: warning: {member_name(s)} produced non-finite losses, Q values "
-                    f"or parameters by env step {cfg.eval_steps[c + 1]}; "
+                    f"or parameters by env step {cfg.eval_steps[c + 1]}"
+                    + (f" after {n} of its training env steps gave non-finite observations "
+                       f"(a simulator fault; physics=accurate is Brax's solver)" if n else "")
+                    + "; "
                     + ("the other seeds go on" if len(bad.bad) < members else
                        "no seed is left finite")
                     + (f"; last finite checkpoint (env step {at}) kept in {kept}"
@@ -935,11 +947,11 @@ def run_training(cfgs, argv, resume, folder, env, layout, main_process,
             summaries.append(logio.read_summary(f))
             continue
         own = range(a * seeds, (a + 1) * seeds)  # this algorithm's members
-        bad_own = {str(int(k) - own.start): v for k, v in progress["bad_seeds"].items()
-                   if int(k) in own}
+        bad_own, faults_own = ({str(int(k) - own.start): v for k, v in d.items() if int(k) in own}
+                               for d in (progress["bad_seeds"], progress.get("train_faults", {})))
         summary = build_summary(
             c, steps, [x[own.start:own.stop] for x in curves], bad_own,
-            faults=logio.read_eval_faults(f, c.seeds),
+            faults=logio.read_eval_faults(f, c.seeds), train_faults=faults_own,
             device=device.device_kind, devices=n_dev, seeds_run=layout.padded,
             jax=jax.__version__, compile_s=progress["compile_s"], train_s=train_s,
             wall_s_this_process=wall,

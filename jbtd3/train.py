@@ -75,6 +75,8 @@ class ChunkMetrics(NamedTuple):
     beta_updates: jax.Array
     episodes: jax.Array  # training episodes finished in the chunk
     train_return: jax.Array  # mean undiscounted return of those episodes
+    train_faults: jax.Array  # training env steps with a non-finite observation (the
+    # simulator's state went NaN: such transitions poison the buffer, the seed diverges)
     finite: jax.Array  # bool: losses and Q stayed finite
 
 
@@ -217,7 +219,7 @@ def make_train(cfg, env: envs_lib.Env | None = None, init: Callable | None = Non
         greedy envs) in one batched call each. While draining (after the last
         training chunk) only the evaluations advance: training envs and buffers
         are left as they are."""
-        episodes, ret_sum = jnp.float32(0.0), jnp.float32(0.0)
+        episodes, ret_sum, faults = jnp.float32(0.0), jnp.float32(0.0), jnp.float32(0.0)
         for k in jax.random.split(key, spi):
             k_act, k_env = jax.random.split(k)
             action, bonus = act(state, k_act, warm)
@@ -245,7 +247,8 @@ def make_train(cfg, env: envs_lib.Env | None = None, init: Callable | None = Non
             live = jnp.where(drain, 0.0, 1.0)
             episodes += live * jnp.sum(tr.done)
             ret_sum += live * jnp.sum(finished)
-        return state, episodes, ret_sum
+            faults += live * jnp.sum(~jnp.all(jnp.isfinite(tr.next_obs), axis=-1))
+        return state, episodes, ret_sum, faults
 
     def learn(agent, buffer, key):
         # The buffer does not change while the iteration learns, so all its
@@ -275,7 +278,8 @@ def make_train(cfg, env: envs_lib.Env | None = None, init: Callable | None = Non
         # gradient steps on every train_frequency-th iteration only (UTD 1 / f)
         learning = trained if cfg.train_frequency == 1 else (
             trained & ((it - cfg.warmup_iters) % cfg.train_frequency == 0))
-        state, episodes, ret_sum = collect(state, k_collect, it < cfg.warmup_iters, drain)
+        state, episodes, ret_sum, faults = collect(state, k_collect, it < cfg.warmup_iters,
+                                                   drain)
         agent, m = jax.lax.cond(learning, learn, no_learn, state.agent, state.buffer, k_learn)
         state = state._replace(agent=agent)
         g = jnp.float32(jnp.nan)
@@ -292,7 +296,7 @@ def make_train(cfg, env: envs_lib.Env | None = None, init: Callable | None = Non
             )
             state = state._replace(agent=state.agent._replace(beta=beta))
         return state, {**m, "learning": learning, "episodes": episodes, "ret_sum": ret_sum,
-                       "beta_g": g}
+                       "faults": faults, "beta_g": g}
 
     # Call c runs chunk_iters[c] iterations from iteration first_iter[c]. Chunks
     # may differ by one iteration (num_envs not dividing eval_every), so the
@@ -342,6 +346,7 @@ def make_train(cfg, env: envs_lib.Env | None = None, init: Callable | None = Non
             beta_updates=state.agent.beta.updates,
             episodes=episodes,
             train_return=jnp.sum(m["ret_sum"]) / jnp.maximum(episodes, 1.0),
+            train_faults=jnp.sum(m["faults"]),
             finite=jnp.all(finite & jnp.isfinite(m["actor_loss"])),
         )
         done = index - (cfg.eval_slots - 1)

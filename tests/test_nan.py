@@ -157,3 +157,51 @@ def test_one_seed_goes_nan(tmp_path, monkeypatch, capsys, when, call, ckpt_every
     then = {k[len("checkpoint/"):]: v for k, v in snapshot.items()
             if k.startswith("checkpoint/")}
     assert then and file_hashes(out / "checkpoint_last_finite") == then
+
+
+FAULTY_ENV = '''
+import jax.numpy as jnp
+from jbtd3 import envs
+
+
+def point():
+    """point, but a step with action[0] above 0.98 blows the simulator up: the state
+    and the observation go NaN (as MJX's does under too coarse a solver)."""
+    env = envs.point_env()
+
+    def step(state, action):
+        state, obs, reward, terminated = env.step(state, action)
+        blown = action[0] > 0.98
+        state = tuple(jnp.where(blown, jnp.nan, x) for x in state)
+        return state, jnp.where(blown, jnp.nan, obs), reward, terminated
+
+    return env._replace(step=step)
+'''
+
+
+def test_a_training_env_of_nan_physics_is_named_as_the_cause(tmp_path, capsys, monkeypatch):
+    """A training env whose simulator goes NaN (random warm-up actions hit the
+    fault) puts NaN into the replay buffer and the seed diverges: the warning says
+    how many of its training env steps went into non-finite physics, and the rows
+    count them (train_faults)."""
+    (tmp_path / "faulty.py").write_text(FAULTY_ENV)
+    monkeypatch.chdir(tmp_path)
+    out = tmp_path / "run"
+    rc = run_mod.main(["env=faulty.py:point", "seeds=2", "total_steps=3000", "eval_every=500",
+                       "warmup_steps=500", "buffer_size=5000", "tensorboard=false",
+                       f"out={out}"])
+    text = capsys.readouterr()
+    assert rc == 0, text.err
+    rows = [r for r in logio.read_metrics(out) if "train_faults" in r]
+    faults = {s: sum(r["train_faults"] for r in rows if r["seed"] == s) for s in (0, 1)}
+    assert all(n > 0 for n in faults.values()), faults  # uniform warm-up actions: ~1% of steps
+    warnings = [ln for ln in text.err.splitlines() if "non-finite losses" in ln]
+    assert len(warnings) == 2, text.err
+    for s in (0, 1):
+        line = next(ln for ln in warnings if f"seed {s} " in ln)
+        step = logio.read_summary(out)["non_finite_seeds"][str(s)]
+        n = sum(r["train_faults"] for r in rows if r["seed"] == s and r["env_step"] <= step)
+        assert f"after {n} of its training env steps gave non-finite observations" in line
+    assert logio.read_summary(out)["train_faults"] == {str(s): n for s, n in faults.items()}
+    assert f"seed 0 {faults[0]}, seed 1 {faults[1]}" in text.out
+    assert "Traceback" not in text.err
