@@ -1,6 +1,9 @@
 """Validate a `physics=fast` solver preset: re-evaluate a run's trained policies
 with Brax's default ("accurate") MJX solver and compare returns; also roll out
-random actions at a large batch and check that states stay finite. Each part is
+random actions at a large batch and check that states stay finite. A policy's
+return per seed is the mean over its episodes of finite physics; `faults_<solver>`
+counts the others (an episode of a finite policy that steps into NaN is the solver's
+fault, docs/algorithm.md 3). Each part is
 printed and written to --out as it is measured (`"complete": false` until the last),
 so a check cut short keeps the parts it finished, the policies' returns first.
 
@@ -16,11 +19,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jbtd3 import config, envs, logio
+from jbtd3 import config, envs, logio, stats
 from jbtd3.evaluate import evaluate
 from jbtd3.train import at_network_precision, make_train
 
 BLOWN_UP = 1e4  # an observation entry this large (or non-finite) counts as blown up
+EPISODES = 10  # evaluation episodes per seed and solver
 
 
 def random_rollout_finite(env, batch: int, steps: int, key) -> dict:
@@ -84,11 +88,14 @@ def main(argv=None) -> int:
     solvers = {physics: envs.make_env(cfg.env, physics) for physics in ("fast", "accurate")}
     for physics, env in solvers.items():  # the policies first: what the check is for
         ev = jax.jit(jax.vmap(at_network_precision(  # the policy's matmuls as it trained
-            cfg, env, lambda e, a, k: evaluate(e, a, k, 10, cfg.episode_length))))
+            cfg, env, lambda e, a, k: evaluate(e, a, k, EPISODES, cfg.episode_length))))
         result[f"solver_{physics}"] = dict(env.solver)
-        result[f"returns_{physics}"] = np.asarray(ev(actors, keys)).mean(-1).tolist()
+        # per seed: the mean over its episodes of finite physics, and how many were not
+        mean, _, faults = stats.episode_stats(np.asarray(ev(actors, keys)))
+        result[f"returns_{physics}"], result[f"faults_{physics}"] = mean.tolist(), faults.tolist()
         _measured(result, args.out, f"returns_{physics}",
-                  f"mean {np.mean(result[f'returns_{physics}']):.1f}")
+                  f"mean {np.mean(mean):.1f}, {int(faults.sum())} of {faults.size * EPISODES} "
+                  f"episodes into non-finite physics")
     f, a = np.array(result["returns_fast"]), np.array(result["returns_accurate"])
     result["mean_abs_diff"] = float(np.abs(f - a).mean())
     result["rel_diff_of_means"] = float(abs(f.mean() - a.mean()) / max(abs(a.mean()), 1e-9))

@@ -513,6 +513,7 @@ def test_physics_check_of_a_group_runs_algorithm(tmp_path, capsys):
     res = json.loads(out.read_text())
     assert len(res["returns_fast"]) == len(res["returns_accurate"]) == 2
     assert np.all(np.isfinite(res["returns_fast"] + res["returns_accurate"]))
+    assert res["faults_fast"] == res["faults_accurate"] == [0, 0]
     assert res["random_fast"]["all_finite"] and res["random_accurate"]["all_finite"]
     assert res["complete"] is True
     said = [ln.split(":")[1].strip() for ln in capsys.readouterr().out.splitlines()
