@@ -539,14 +539,13 @@ def test_an_evaluation_episode_of_nan_physics_is_left_out_and_counted(tmp_path, 
     from jbtd3 import logio, run
 
     real = run.compile_programs
-    calls = {"n": 0, "clean": None}
+    calls = {"clean": None}
 
     def faulty(cfgs, env, layout):
         state, chunk, agent_finite = real(cfgs, env, layout)
 
         def chunk_with_fault(state, c):
             state, m, ret = chunk(state, c)
-            calls["n"] += 1
             if int(c) == 2:  # the evaluation this call reads out: seed 1's episode 0 NaN
                 calls["clean"] = np.asarray(ret)[1].copy()
                 ret = np.asarray(ret).copy()
