@@ -4,9 +4,13 @@
 Writes returns.png (eval return), beta.png and q_estimate.png (critic estimate on training
 batches), each the mean over seeds +- one std over seeds (population std, ddof=0), one line
 per run, and plot_data.json with the plotted arrays. Non-finite values (NaN, +-inf) are
-missing: a point averages the seeds that have it. A seed is diverged if its eval_return is
-non-finite somewhere or summary.json's non_finite_seeds names it; its values from that env
-step on are left out, the legend counts it ("5 seeds, 1 diverged") and a note names it.
+missing: a point averages the seeds that have it. A seed is diverged if summary.json's
+non_finite_seeds names it or an eval_return of it is non-finite in a row whose training
+values (critic_loss, actor_loss, q_mean) are not all finite numbers; its values from that
+env step on are left out, the legend counts it ("5 seeds, 1 diverged") and a note names it.
+A non-finite eval_return in a row that trained finitely is the simulator's (every episode
+of that evaluation stepped into non-finite physics, or, before jbtd3 averaged the finite
+episodes, one did): that point alone is missing, and a note names it.
 A run without a finite eval_return is left out of returns.png with a note (none at all: an
 error). Only the env steps that every seed has reached are used, so a partial run plots fine.
 --smooth N (odd: a centred window) applies a moving average of width N to the return curves
@@ -53,11 +57,13 @@ class PlotError(ValueError):
 
 def load_run(folder) -> dict:
     """Read a run folder: {"steps": [E], "seeds": [S], "metrics": {key: [S, E]}, "config",
-    "diverged": {seed: env step}}.
+    "diverged": {seed: env step}, "faulted": {seed: [env steps]}}.
 
     Keeps the env steps all seeds share; a key missing from a row (e.g. beta at step 0) is NaN.
     A seed is diverged from the first env step of any of its rows with a non-finite (or null)
-    eval_return, or from the step summary.json's non_finite_seeds gives it, if earlier.
+    eval_return whose training values are not all finite (trained_finitely), or from the
+    step summary.json's non_finite_seeds gives it, if earlier. A non-finite eval_return in a
+    row that trained finitely, before the seed diverged, is "faulted" (the simulator's).
     """
     folder = Path(folder)
     if not folder.is_dir():
@@ -78,17 +84,39 @@ def load_run(folder) -> dict:
     if not len(ev.steps):
         raise PlotError(f"{str(folder)!r}: the seeds share no env step")
     diverged: dict[int, int] = {}
+    odd: list[tuple[int, int]] = []  # (seed, step) of non-finite evaluations of finite training
     for r in rows:
-        x = r.get("eval_return", 0.0)
-        if x is None or (isinstance(x, (int, float)) and not math.isfinite(x)):
+        if not _finite_number(r.get("eval_return", 0.0)):
             s, t = int(r["seed"]), int(r["env_step"])
-            diverged[s] = min(t, diverged.get(s, t))
+            if trained_finitely(r):
+                odd.append((s, t))
+            else:
+                diverged[s] = min(t, diverged.get(s, t))
     known = set(ev.seeds.tolist())
     for s, t in logio.diverged_seeds(logio.summary_if_readable(folder) or {}).items():
         if s in known:
             diverged[s] = min(t, diverged.get(s, t))
+    faulted: dict[int, list[int]] = {}
+    for s, t in sorted(odd):
+        if s in known and t < diverged.get(s, t + 1):
+            faulted.setdefault(s, []).append(t)
     return {"steps": ev.steps, "seeds": ev.seeds, "metrics": ev.metrics,
-            "config": config, "folder": folder, "diverged": dict(sorted(diverged.items()))}
+            "config": config, "folder": folder, "diverged": dict(sorted(diverged.items())),
+            "faulted": faulted}
+
+
+TRAINING = ("critic_loss", "actor_loss", "q_mean")
+
+
+def _finite_number(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def trained_finitely(row: dict) -> bool:
+    """Whether a metrics row's training values (TRAINING) are all there and finite: the
+    trainer's own test of a seed (a non-finite one marks it diverged), so a non-finite
+    evaluation in such a row came from the simulator, not from the policy."""
+    return all(_finite_number(row.get(k)) for k in TRAINING)
 
 
 def seed_stats(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -188,6 +216,17 @@ def curves(runs: list[dict], n: int = 1) -> list[dict]:
         out.append({"label": label, "folder": str(run["folder"]), "seeds": len(run["seeds"]),
                     "diverged": dict(run["diverged"]), "steps": run["steps"], "stats": stats})
     return out
+
+
+def faulted_note(run: dict) -> str:
+    """The note on a run's faulted evaluations ("" if none)."""
+    bad = run.get("faulted") or {}
+    if not bad:
+        return ""
+    where = "; ".join(f"seed {s} at env step{'s' * (len(ts) > 1)} " + ", ".join(f"{t:,}" for t in ts)
+                      for s, ts in list(bad.items())[:8]) + "; ..." * (len(bad) > 8)
+    return (f"{run['folder']}: non-finite evaluation return with finite training ({where}): "
+            "the simulator's, not a divergence; that point averages the other seeds")
 
 
 def diverged_note(d: dict) -> str:
@@ -361,9 +400,10 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"jbtd3.plot: note: --smooth {args.smooth} is as wide as the "
                       f"{len(run['steps'])} evaluations of {run['folder']}: its return "
                       "curve is close to flat", file=sys.stderr)
-        for d in data:
-            if diverged_note(d):
-                print(f"jbtd3.plot: note: {diverged_note(d)}", file=sys.stderr)
+        for run, d in zip(runs, data):
+            for note in (faulted_note(run), diverged_note(d)):
+                if note:
+                    print(f"jbtd3.plot: note: {note}", file=sys.stderr)
         if no_returns:
             print(f"jbtd3.plot: note: {', '.join(no_returns)}: no finite eval_return, left out "
                   "of returns.png", file=sys.stderr)

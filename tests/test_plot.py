@@ -405,6 +405,36 @@ def test_non_finite_values_are_missing_and_a_diverged_seed_is_counted(tmp_path, 
     assert per_figure(lines)[0] == ["btd3 hopper (3 seeds, 1 diverged)"]
 
 
+def test_a_non_finite_evaluation_of_finite_training_is_a_fault_not_a_divergence(
+        tmp_path, capsys, lines):
+    # seed 1's evaluation at step 1000 is NaN while its row trained finitely (a simulator
+    # fault, as in a legacy halfcheetah cell): only that point is missing, and seed 1 counts
+    # again after it; seed 2's NaN evaluation at 2000 comes with a NaN critic loss: diverged
+    nan = float("nan")
+    ret = {0: [1.0, 2.0, 3.0, 4.0], 1: [5.0, nan, 7.0, 8.0], 2: [9.0, 10.0, nan, nan]}
+    loss = {0: [0.5] * 4, 1: [0.5] * 4, 2: [0.5, 0.5, nan, nan]}
+    rows = [{"seed": s, "env_step": 1000 * t, "eval_return": ret[s][t],
+             "critic_loss": loss[s][t], "actor_loss": -1.0, "q_mean": 2.0}
+            for t in range(4) for s in range(3)]
+    a = write_rows(tmp_path / "a", rows, summary={"non_finite_seeds": {}})
+    out = tmp_path / "f"
+    assert plot.main([str(a), "--out", str(out)]) == 0
+    assert capsys.readouterr().err == (
+        f"jbtd3.plot: note: {a}: non-finite evaluation return with finite training (seed 1 "
+        "at env step 1,000): the simulator's, not a divergence; that point averages the "
+        "other seeds\n"
+        f"jbtd3.plot: note: {a}: seed 2 of 3 diverged (from env step 2,000): its curve "
+        "points after that average the other seeds\n")
+    (r,) = json.loads((out / "plot_data.json").read_text())["runs"]
+    # by hand: step 0 (1, 5, 9), 1000 (2, 10), 2000 (3, 7), 3000 (4, 8)
+    np.testing.assert_allclose(r["eval_return"]["mean"], [5, 6, 5, 6])
+    assert r["diverged_seeds"] == {"2": 2000}
+    assert per_figure(lines)[0] == ["btd3 hopper (3 seeds, 1 diverged)"]
+    # a row without its training values (a hand-made or step-0 row) reads as before
+    assert plot.load_run(write_rows(tmp_path / "b", [
+        {"seed": 0, "env_step": 0, "eval_return": nan}]))["diverged"] == {0: 0}
+
+
 def test_seeds_named_in_summary_non_finite_seeds_are_diverged(tmp_path, capsys, lines):
     # fake_run's returns: seed s at step t is 10 t + s (steps 0, 1000, 2000 shared)
     a = fake_run(tmp_path / "a")
