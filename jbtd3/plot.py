@@ -223,8 +223,9 @@ def faulted_note(run: dict) -> str:
     bad = run.get("faulted") or {}
     if not bad:
         return ""
-    where = "; ".join(f"seed {s} at env step{'s' * (len(ts) > 1)} " + ", ".join(f"{t:,}" for t in ts)
-                      for s, ts in list(bad.items())[:8]) + "; ..." * (len(bad) > 8)
+    at = [f"seed {s} at env step{'s' * (len(ts) > 1)} " + ", ".join(f"{t:,}" for t in ts)
+          for s, ts in list(bad.items())[:8]]
+    where = "; ".join(at) + "; ..." * (len(bad) > 8)
     return (f"{run['folder']}: non-finite evaluation return with finite training ({where}): "
             "the simulator's, not a divergence; that point averages the other seeds")
 
