@@ -457,9 +457,10 @@ def start(argv: list[str], stop: Interrupts) -> int:
              f"ending at {steps:,} steps instead of {resume.old.eval_steps[-1]:,}")
     print(
         f"jbtd3: {label} on {cfg.env} ({env.obs_size} obs, {env.action_size} act), "
-        f"{cfg.seeds} seeds x {steps:,} steps"
+        f"{cfg.seeds} seed{'s' * (cfg.seeds != 1)} x {steps:,} steps"
         f"{f' x {len(cfgs)} algorithms in one program' if group else ''}, "
-        f"{cfg.num_envs} envs/seed, on {n_dev} x {jax.devices()[0].device_kind}"
+        f"{cfg.num_envs} env{'s' * (cfg.num_envs != 1)}/seed, "
+        f"on {n_dev} x {jax.devices()[0].device_kind}"
         f"{f' ({layout.padded} {kind} run, padded)' if layout.padded != layout.seeds else ''}"
         f"; replay "
         f"{per_seed / 2**20:.0f} MiB/seed; {doing} {folder}",
@@ -652,8 +653,9 @@ def print_summary(cfg, summary: dict, folder, wall: float, compile_s: float) -> 
     print(
         f"\nTable 1 ({cfg.algo}, {cfg.env}, {summary['env_steps_per_seed']:,} steps"
         f"{'' if summary.get('complete', True) else ' (stopped)'}, "
-        f"{cfg.seeds} seeds): max eval return {summary['table1_mean']:.1f} +- "
-        f"{summary['table1_std']:.1f}; max of mean curve {summary['max_of_mean']:.1f}; final "
+        f"{cfg.seeds} seed{'s' * (cfg.seeds != 1)}): max eval return "
+        f"{summary['table1_mean']:.1f} +- {summary['table1_std']:.1f}; max of mean curve "
+        f"{summary['max_of_mean']:.1f}; final "
         f"{summary['final_mean']:.1f} +- {summary['final_std']:.1f}"
     )
     if "table1_mean_finite_seeds" in summary:
