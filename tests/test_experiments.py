@@ -818,3 +818,30 @@ def test_committed_gpu_table1_rebuilds_from_its_cells(tmp_path):
     assert set(envs.split(",")) == {c.name.split("-")[0] for c in tmp_path.iterdir()}
     assert table1.main(["--envs", envs, "--aggregate-only", "--out", str(tmp_path)]) == 0
     assert (tmp_path / "table1.md").read_text() == (done / "table1.md").read_text()
+
+
+def test_readme_table1_summary_is_the_committed_cells():
+    """The README's "Table 1 on MJX so far" table states each committed cell's paper
+    statistic (table1.headline of experiments/results/gpu/table1/table1.json, to one
+    decimal) and "not run" for each cell that is not there."""
+    import table1
+
+    readme = (RESULTS.parents[1] / "README.md").read_text()
+    part = readme.split("### Table 1 on MJX so far (GPU)\n", 1)[1].split("\n### ", 1)[0]
+    rows = [line.split("|")[1:-1] for line in part.splitlines() if line.startswith("| ")]
+    algos = [a.strip().lower() for a in rows[0][1:]]
+    cells = json.loads((RESULTS / "gpu" / "table1" / "table1.json").read_text())
+    envs = {c.split("-")[0] for c in cells if "-" in c}
+    seen = set()
+    for row in rows[1:]:
+        env = row[0].split()[0]
+        seen.add(env)
+        for algo, text in zip(algos, row[1:]):
+            cell = cells.get(f"{env}-{algo}")
+            if cell is None:
+                assert text.strip() == "not run", (env, algo, text)
+                continue
+            mean, std = table1.headline(cell)
+            got = re.search(r"([\d.]+) \+- ([\d.]+)", text).groups()
+            assert got == (f"{mean:.1f}", f"{std:.1f}"), (env, algo, text)
+    assert seen == envs
