@@ -10,7 +10,8 @@ the env steps every seed of the run reached (as in summary.json; the output name
 seeds whose rows end early). A diverged seed (a non-finite evaluation, or named in
 summary.json's non_finite_seeds) is left out of the paper's statistic and the IQM
 and ranked below every finite seed in P(A > B); seeds of config.json with no rows in
-the metrics files are left out; the output says so. Percentile bootstrap
+the metrics files are left out, and so are rows of seeds beyond config.json's seeds (a
+folder's files joined from another run?); the output says so. Percentile bootstrap
 with --reps resamples (default 10000) from --seed (default 0), each run's seeds
 resampled on their own. Bad input (a missing or non-run folder, runs of different
 envs or episode lengths, no evaluation) gets one line on stderr and exit status 2;
@@ -45,20 +46,24 @@ def load(folder) -> dict:
         raise CompareError(hint)
     try:
         cfg = logio.read_config(folder)
-        ev = logio.read_evals(folder)
+        rows = logio.read_metrics(folder)
     except logio.RunFolderError as e:
         raise CompareError(str(e)) from None
     if "env" not in cfg or "algo" not in cfg:
         raise CompareError(f"{folder / logio.CONFIG}: no env or algo: not a jbtd3 run")
+    n = cfg.get("seeds")
+    counted = isinstance(n, int) and not isinstance(n, bool)
+    extra = sorted({int(r["seed"]) for r in rows if not 0 <= int(r["seed"]) < n}) if counted else []
+    ev = logio.eval_table([r for r in rows if int(r["seed"]) not in extra])
     if "eval_return" not in ev.metrics or not len(ev.steps):
         raise CompareError(f"{str(folder)!r}: no evaluation that every seed reached "
                            "(metrics*.jsonl)")
-    n = cfg.get("seeds")
-    missing = sorted(set(range(n)) - set(ev.seeds.tolist())) if isinstance(n, int) else []
+    missing = sorted(set(range(n)) - set(ev.seeds.tolist())) if counted else []
     summary = logio.summary_if_readable(folder)
     return {"folder": str(folder), "env": cfg["env"], "algo": cfg["algo"], "config": cfg,
             "curves": ev.metrics["eval_return"], "env_steps": int(ev.steps[-1]),
-            "missing_seeds": missing, "cut_short": logio.seeds_cut_short(ev),
+            "missing_seeds": missing, "extra_seeds": extra,
+            "cut_short": logio.seeds_cut_short(ev),
             "seed_ids": ev.seeds.tolist(),
             "flagged_seeds": sorted(logio.diverged_seeds(summary or {})),
             "ended": None if summary is None else summary.get("complete", True)}
@@ -73,6 +78,7 @@ def run_record(run: dict, reps: int, seed: int) -> dict:
     ok = np.isfinite(c).all(axis=1) & np.array([s not in flagged for s in ids], dtype=bool)
     rec = {k: run[k] for k in ("folder", "env", "algo", "env_steps")}
     rec["missing_seeds"] = run.get("missing_seeds", [])
+    rec["extra_seeds"] = run.get("extra_seeds", [])
     rec.update(seeds=len(c), seeds_used=int(ok.sum()),
                diverged_seeds=[int(s) for s, good in zip(ids, ok) if not good])
     if not ok.any():
@@ -111,6 +117,11 @@ def compare(a: dict, b: dict, reps: int = stats.REPS, seed: int = 0) -> dict:
                          f"{r['seeds'] + len(m)} ha{'ve' if len(m) > 1 else 's'} no rows in "
                          "metrics*.jsonl (a process's metrics file missing?) and "
                          f"{'are' if len(m) > 1 else 'is'} left out")
+        if r["extra_seeds"]:
+            x = r["extra_seeds"]
+            notes.append(f"{name}: metrics*.jsonl has rows of {_seeds(x)}, beyond the "
+                         f"{r['seeds'] + len(r['missing_seeds'])} seeds of its config.json: "
+                         "left out")
         bad = r["diverged_seeds"]
         if bad:
             notes.append(f"{name}: {_seeds(bad)} of {r['seeds']} diverged (non-finite returns "

@@ -179,6 +179,29 @@ def test_seeds_without_rows_are_named_and_left_out(tmp_path):
         "and is left out"]
 
 
+def test_rows_of_seeds_beyond_the_config_are_named_and_left_out(tmp_path):
+    """Rows of seeds the run's config.json does not have (metrics files joined from
+    another run) are not compared, with a note; without a seed count all rows count."""
+    a = fake_run(tmp_path / "a", "btd3", A)
+    logio.write_config(a, resolve({"env": "pendulum", "algo": "btd3", "seeds": 8}))
+    b = fake_run(tmp_path / "b", "td3", B)
+    rec = compare.compare(compare.load(a), compare.load(b))
+    assert rec["a"]["extra_seeds"] == [8, 9] and rec["a"]["seeds_used"] == 8
+    assert rec["a"]["paper"]["table1_mean"] == pytest.approx(np.mean(A[:8]))
+    assert rec["notes"] == ["A: metrics*.jsonl has rows of seeds 8, 9, beyond the 8 seeds "
+                            "of its config.json: left out"]
+    # with a missing seed too: 0..8 configured, 0..9 written minus seed 3
+    c = fake_run(tmp_path / "c", "btd3", A)
+    rows = [r for r in logio.read_metrics(c) if r["seed"] != 3]
+    (c / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    logio.write_config(c, resolve({"env": "pendulum", "algo": "btd3", "seeds": 9}))
+    assert compare.compare(compare.load(c), compare.load(b))["notes"] == [
+        "A: seed 3 of 9 has no rows in metrics*.jsonl (a process's metrics file missing?) "
+        "and is left out",
+        "A: metrics*.jsonl has rows of seed 9, beyond the 9 seeds of its config.json: "
+        "left out"]
+
+
 def text_rows(out):
     """The text output's table rows: {label: the cells after it, single-spaced}."""
     rows = {}
