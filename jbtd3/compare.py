@@ -51,13 +51,13 @@ def load(folder) -> dict:
         raise CompareError(str(e)) from None
     if "env" not in cfg or "algo" not in cfg:
         raise CompareError(f"{folder / logio.CONFIG}: no env or algo: not a jbtd3 run")
-    n = cfg.get("seeds")
-    counted = isinstance(n, int) and not isinstance(n, bool)
-    extra = sorted({int(r["seed"]) for r in rows if not 0 <= int(r["seed"]) < n}) if counted else []
-    ev = logio.eval_table([r for r in rows if int(r["seed"]) not in extra])
+    rows, extra = logio.config_seed_rows(rows, cfg)
+    ev = logio.eval_table(rows)
     if "eval_return" not in ev.metrics or not len(ev.steps):
         raise CompareError(f"{str(folder)!r}: no evaluation that every seed reached "
                            "(metrics*.jsonl)")
+    n = cfg.get("seeds")
+    counted = isinstance(n, int) and not isinstance(n, bool)
     missing = sorted(set(range(n)) - set(ev.seeds.tolist())) if counted else []
     summary = logio.summary_if_readable(folder)
     return {"folder": str(folder), "env": cfg["env"], "algo": cfg["algo"], "config": cfg,

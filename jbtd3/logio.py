@@ -733,6 +733,17 @@ def _num(x) -> float:
     return float("nan") if x is None else float(x)
 
 
+def config_seed_rows(rows: list[dict], config: dict) -> tuple[list[dict], list[int]]:
+    """The rows of the seeds config.json counts (0..seeds-1) and the seed ids of the
+    others, sorted (metrics files joined from another run); a config without an integer
+    `seeds` keeps every row."""
+    n = config.get("seeds")
+    if not isinstance(n, int) or isinstance(n, bool):
+        return rows, []
+    extra = sorted({int(r["seed"]) for r in rows if not 0 <= int(r["seed"]) < n})
+    return [r for r in rows if 0 <= int(r["seed"]) < n], extra
+
+
 def read_evals(folder, seeds: int | None = None) -> Evals:
     """eval_table of the folder's metrics rows."""
     return eval_table(read_metrics(folder), seeds)

@@ -57,9 +57,10 @@ class PlotError(ValueError):
 
 def load_run(folder) -> dict:
     """Read a run folder: {"steps": [E], "seeds": [S], "metrics": {key: [S, E]}, "config",
-    "diverged": {seed: env step}, "faulted": {seed: [env steps]}}.
+    "diverged": {seed: env step}, "faulted": {seed: [env steps]}, "extra_seeds"}.
 
     Keeps the env steps all seeds share; a key missing from a row (e.g. beta at step 0) is NaN.
+    Rows of seeds beyond config.json's `seeds` are left out (their ids: "extra_seeds").
     A seed is diverged from the first env step of any of its rows with a non-finite (or null)
     eval_return whose training values are not all finite (trained_finitely), or from the
     step summary.json's non_finite_seeds gives it, if earlier. A non-finite eval_return in a
@@ -74,9 +75,9 @@ def load_run(folder) -> dict:
     if not logio.metrics_files(folder):
         raise PlotError(f"{str(folder)!r} has no metrics.jsonl")
     try:
-        rows = logio.read_metrics(folder)
-        ev = logio.eval_table(rows)
         config = logio.read_config(folder) if (folder / logio.CONFIG).is_file() else {}
+        rows, extra = logio.config_seed_rows(logio.read_metrics(folder), config)
+        ev = logio.eval_table(rows)
     except logio.RunFolderError as e:
         raise PlotError(str(e)) from None
     if not len(ev.seeds):
@@ -102,7 +103,7 @@ def load_run(folder) -> dict:
             faulted.setdefault(s, []).append(t)
     return {"steps": ev.steps, "seeds": ev.seeds, "metrics": ev.metrics,
             "config": config, "folder": folder, "diverged": dict(sorted(diverged.items())),
-            "faulted": faulted}
+            "faulted": faulted, "extra_seeds": extra}
 
 
 TRAINING = ("critic_loss", "actor_loss", "q_mean")
@@ -216,6 +217,16 @@ def curves(runs: list[dict], n: int = 1) -> list[dict]:
         out.append({"label": label, "folder": str(run["folder"]), "seeds": len(run["seeds"]),
                     "diverged": dict(run["diverged"]), "steps": run["steps"], "stats": stats})
     return out
+
+
+def extra_note(run: dict) -> str:
+    """The note on rows of seeds beyond the run's config.json ("" if none)."""
+    x = run.get("extra_seeds") or []
+    if not x:
+        return ""
+    ids = ", ".join(map(str, x[:8])) + ", ..." * (len(x) > 8)
+    return (f"{run['folder']}: metrics*.jsonl has rows of seed{'s' * (len(x) > 1)} {ids}, "
+            f"beyond the {run['config']['seeds']} seeds of its config.json: left out")
 
 
 def faulted_note(run: dict) -> str:
@@ -402,7 +413,7 @@ def main(argv: list[str] | None = None) -> int:
                       f"{len(run['steps'])} evaluations of {run['folder']}: its return "
                       "curve is close to flat", file=sys.stderr)
         for run, d in zip(runs, data):
-            for note in (faulted_note(run), diverged_note(d)):
+            for note in (extra_note(run), faulted_note(run), diverged_note(d)):
                 if note:
                     print(f"jbtd3.plot: note: {note}", file=sys.stderr)
         if no_returns:

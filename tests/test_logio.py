@@ -357,3 +357,11 @@ def test_diverged_seeds_of_a_summary(tmp_path):
     assert logio.summary_if_readable(tmp_path) is None
     logio.write_summary(tmp_path, {"non_finite_seeds": {"0": 100}})
     assert logio.diverged_seeds(logio.summary_if_readable(tmp_path)) == {0: 100}
+
+
+def test_config_seed_rows_keeps_the_configured_seeds():
+    rows = [{"seed": s, "env_step": 0} for s in (0, 3, 1, 2, 3, -1)]
+    kept, extra = logio.config_seed_rows(rows, {"seeds": 2})
+    assert [r["seed"] for r in kept] == [0, 1] and extra == [-1, 2, 3]
+    for cfg in ({}, {"seeds": True}, {"seeds": "2"}):  # no integer count: every row
+        assert logio.config_seed_rows(rows, cfg) == (rows, [])

@@ -435,6 +435,19 @@ def test_a_non_finite_evaluation_of_finite_training_is_a_fault_not_a_divergence(
         {"seed": 0, "env_step": 0, "eval_return": nan}]))["diverged"] == {0: 0}
 
 
+def test_rows_of_seeds_beyond_the_config_are_left_out_with_a_note(tmp_path, capsys):
+    # fake_run's returns: seed s at step t is 10 t + s; config.json says 2 seeds
+    a = fake_run(tmp_path / "a")
+    (a / "config.json").write_text(json.dumps({"env": "hopper", "algo": "btd3", "seeds": 2}))
+    assert plot.main([str(a), "--out", str(tmp_path / "f")]) == 0
+    assert capsys.readouterr().err == (
+        f"jbtd3.plot: note: {a}: metrics*.jsonl has rows of seed 2, beyond the 2 seeds of "
+        "its config.json: left out\n")
+    (r,) = json.loads((tmp_path / "f" / "plot_data.json").read_text())["runs"]
+    np.testing.assert_allclose(r["eval_return"]["mean"], [0.5, 10.5, 20.5, 30.5])
+    assert r["seeds"] == 2
+
+
 def test_seeds_named_in_summary_non_finite_seeds_are_diverged(tmp_path, capsys, lines):
     # fake_run's returns: seed s at step t is 10 t + s (steps 0, 1000, 2000 shared)
     a = fake_run(tmp_path / "a")
