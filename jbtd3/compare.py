@@ -7,11 +7,14 @@ of improvement P(A > B) = P(X > Y) + 0.5 P(X = Y) for a seed X of A and a seed Y
 B, of the max and of the final returns, with its interval (Agarwal et al. 2021;
 jbtd3.stats). The returns are the seed-mean evaluation returns in metrics*.jsonl at
 the env steps every seed of the run reached (as in summary.json; the output names
-seeds whose rows end early). A diverged seed (a non-finite evaluation, or named in
-summary.json's non_finite_seeds) is left out of the paper's statistic and the IQM
-and ranked below every finite seed in P(A > B); seeds of config.json with no rows in
-the metrics files are left out, and so are rows of seeds beyond config.json's seeds (a
-folder's files joined from another run?); the output says so. Percentile bootstrap
+seeds whose rows end early). A diverged seed (named in summary.json's
+non_finite_seeds, or a non-finite evaluation in a row that did not train finitely) is
+left out of the paper's statistic and the IQM and ranked below every finite seed in
+P(A > B); so is a seed with a non-finite evaluation whose row trained finitely (a
+simulator fault, logio.classify_evals), which the output names as such; seeds of
+config.json with no rows in the metrics files are left out, and so are rows of seeds
+beyond config.json's seeds (a folder's files joined from another run?); the output says
+so. Percentile bootstrap
 with --reps resamples (default 10000) from --seed (default 0), each run's seeds
 resampled on their own. Bad input (a missing or non-run folder, runs of different
 envs or episode lengths, no evaluation) gets one line on stderr and exit status 2;
@@ -60,12 +63,14 @@ def load(folder) -> dict:
     counted = isinstance(n, int) and not isinstance(n, bool)
     missing = sorted(set(range(n)) - set(ev.seeds.tolist())) if counted else []
     summary = logio.summary_if_readable(folder)
+    diverged, faulted = logio.classify_evals(rows, summary, ev.steps)
     return {"folder": str(folder), "env": cfg["env"], "algo": cfg["algo"], "config": cfg,
             "curves": ev.metrics["eval_return"], "env_steps": int(ev.steps[-1]),
             "missing_seeds": missing, "extra_seeds": extra,
             "cut_short": logio.seeds_cut_short(ev),
             "seed_ids": ev.seeds.tolist(),
             "flagged_seeds": sorted(logio.diverged_seeds(summary or {})),
+            "faulted_seeds": sorted(s for s in faulted if s not in diverged),
             "ended": None if summary is None else summary.get("complete", True)}
 
 
@@ -79,8 +84,11 @@ def run_record(run: dict, reps: int, seed: int) -> dict:
     rec = {k: run[k] for k in ("folder", "env", "algo", "env_steps")}
     rec["missing_seeds"] = run.get("missing_seeds", [])
     rec["extra_seeds"] = run.get("extra_seeds", [])
+    faulted = set(run.get("faulted_seeds", []))  # non-finite: simulator faults only
+    out = [int(s) for s, good in zip(ids, ok) if not good]
     rec.update(seeds=len(c), seeds_used=int(ok.sum()),
-               diverged_seeds=[int(s) for s, good in zip(ids, ok) if not good])
+               diverged_seeds=[s for s in out if s not in faulted],
+               faulted_seeds=[s for s in out if s in faulted])
     if not ok.any():
         raise CompareError(f"{run['folder']!r}: no seed has finite returns")
     s = stats.summarize(c[ok])
@@ -122,6 +130,12 @@ def compare(a: dict, b: dict, reps: int = stats.REPS, seed: int = 0) -> dict:
             notes.append(f"{name}: metrics*.jsonl has rows of {_seeds(x)}, beyond the "
                          f"{r['seeds'] + len(r['missing_seeds'])} seeds of its config.json: "
                          "left out")
+        if r["faulted_seeds"]:
+            f = r["faulted_seeds"]
+            notes.append(f"{name}: {_seeds(f)} of {r['seeds']} ha{'ve' if len(f) > 1 else 's'} "
+                         "a non-finite evaluation with finite training (a simulator fault, "
+                         "not a divergence): left out of the mean +- std and the IQM, ranked "
+                         "below every finite seed in P(A > B), as a diverged seed")
         bad = r["diverged_seeds"]
         if bad:
             notes.append(f"{name}: {_seeds(bad)} of {r['seeds']} diverged (non-finite returns "

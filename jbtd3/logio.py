@@ -33,6 +33,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import os
 import sys
 from pathlib import Path
@@ -742,6 +743,50 @@ def config_seed_rows(rows: list[dict], config: dict) -> tuple[list[dict], list[i
         return rows, []
     extra = sorted({int(r["seed"]) for r in rows if not 0 <= int(r["seed"]) < n})
     return [r for r in rows if 0 <= int(r["seed"]) < n], extra
+
+
+TRAINING = ("critic_loss", "actor_loss", "q_mean")  # a metrics row's training values
+
+
+def finite_number(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def trained_finitely(row: dict) -> bool:
+    """Whether a metrics row's training values (TRAINING) are all there and finite.
+    The trainer marks a seed diverged where they are not, or where its parameters are
+    not (that shows in summary.json's non_finite_seeds), so a non-finite evaluation in
+    such a row of a seed the summary does not name came from the simulator."""
+    return all(finite_number(row.get(k)) for k in TRAINING)
+
+
+def classify_evals(rows: list[dict], summary: dict | None,
+                   steps=None) -> tuple[dict[int, int], dict[int, list[int]]]:
+    """(diverged {seed: env step}, faulted {seed: [env steps]}) of a run's metrics rows
+    (a later row for a (seed, step) replaces an earlier one, as in eval_table). A seed
+    is diverged from the first step whose eval_return is non-finite in a row that did
+    not train finitely (trained_finitely), or from the step summary.json's
+    non_finite_seeds gives it, if earlier; a non-finite eval_return in a row that
+    trained finitely, before the seed diverged, is faulted (the simulator's: that
+    evaluation's every episode, or before jbtd3 averaged the finite ones one episode,
+    stepped into non-finite physics), kept to `steps` where given."""
+    last = {(int(r["seed"]), int(r["env_step"])): r for r in rows}
+    diverged: dict[int, int] = {}
+    odd = []
+    for (s, t), r in sorted(last.items()):
+        if not finite_number(r.get("eval_return", 0.0)):
+            if trained_finitely(r):
+                odd.append((s, t))
+            else:
+                diverged[s] = min(t, diverged.get(s, t))
+    for s, t in diverged_seeds(summary or {}).items():
+        diverged[s] = min(t, diverged.get(s, t))
+    keep = None if steps is None else {int(t) for t in steps}
+    faulted: dict[int, list[int]] = {}
+    for s, t in odd:
+        if t < diverged.get(s, t + 1) and (keep is None or t in keep):
+            faulted.setdefault(s, []).append(t)
+    return dict(sorted(diverged.items())), faulted
 
 
 def read_evals(folder, seeds: int | None = None) -> Evals:

@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import sys
 import warnings
@@ -61,10 +60,8 @@ def load_run(folder) -> dict:
 
     Keeps the env steps all seeds share; a key missing from a row (e.g. beta at step 0) is NaN.
     Rows of seeds beyond config.json's `seeds` are left out (their ids: "extra_seeds").
-    A seed is diverged from the first env step of any of its rows with a non-finite (or null)
-    eval_return whose training values are not all finite (trained_finitely), or from the
-    step summary.json's non_finite_seeds gives it, if earlier. A non-finite eval_return in a
-    row that trained finitely, before the seed diverged, is "faulted" (the simulator's).
+    "diverged" and "faulted" (at the steps kept): logio.classify_evals of the rows and
+    summary.json.
     """
     folder = Path(folder)
     if not folder.is_dir():
@@ -84,40 +81,13 @@ def load_run(folder) -> dict:
         raise PlotError(f"{str(folder)!r}: metrics.jsonl has no rows")
     if not len(ev.steps):
         raise PlotError(f"{str(folder)!r}: the seeds share no env step")
-    diverged: dict[int, int] = {}
-    odd: list[tuple[int, int]] = []  # (seed, step) of non-finite evaluations of finite training
-    for r in rows:
-        if not _finite_number(r.get("eval_return", 0.0)):
-            s, t = int(r["seed"]), int(r["env_step"])
-            if trained_finitely(r):
-                odd.append((s, t))
-            else:
-                diverged[s] = min(t, diverged.get(s, t))
+    diverged, faulted = logio.classify_evals(rows, logio.summary_if_readable(folder), ev.steps)
     known = set(ev.seeds.tolist())
-    for s, t in logio.diverged_seeds(logio.summary_if_readable(folder) or {}).items():
-        if s in known:
-            diverged[s] = min(t, diverged.get(s, t))
-    faulted: dict[int, list[int]] = {}
-    for s, t in sorted(odd):
-        if s in known and t < diverged.get(s, t + 1):
-            faulted.setdefault(s, []).append(t)
     return {"steps": ev.steps, "seeds": ev.seeds, "metrics": ev.metrics,
-            "config": config, "folder": folder, "diverged": dict(sorted(diverged.items())),
-            "faulted": faulted, "extra_seeds": extra}
-
-
-TRAINING = ("critic_loss", "actor_loss", "q_mean")
-
-
-def _finite_number(x) -> bool:
-    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
-
-
-def trained_finitely(row: dict) -> bool:
-    """Whether a metrics row's training values (TRAINING) are all there and finite: the
-    trainer's own test of a seed (a non-finite one marks it diverged), so a non-finite
-    evaluation in such a row came from the simulator, not from the policy."""
-    return all(_finite_number(row.get(k)) for k in TRAINING)
+            "config": config, "folder": folder,
+            "diverged": {s: t for s, t in diverged.items() if s in known},
+            "faulted": {s: ts for s, ts in faulted.items() if s in known},
+            "extra_seeds": extra}
 
 
 def seed_stats(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -215,7 +185,8 @@ def curves(runs: list[dict], n: int = 1) -> list[dict]:
                 mean, std = smooth(mean, n), smooth(std, n)
             stats[key] = (mean, std)
         out.append({"label": label, "folder": str(run["folder"]), "seeds": len(run["seeds"]),
-                    "diverged": dict(run["diverged"]), "steps": run["steps"], "stats": stats})
+                    "diverged": dict(run["diverged"]), "faulted": dict(run.get("faulted", {})),
+                    "steps": run["steps"], "stats": stats})
     return out
 
 
@@ -234,7 +205,8 @@ def faulted_note(run: dict) -> str:
     bad = run.get("faulted") or {}
     if not bad:
         return ""
-    at = [f"seed {s} at env step{'s' * (len(ts) > 1)} " + ", ".join(f"{t:,}" for t in ts)
+    at = [f"seed {s} at env step{'s' * (len(ts) > 1)} "
+          + ", ".join(f"{t:,}" for t in ts[:8]) + ", ..." * (len(ts) > 8)
           for s, ts in list(bad.items())[:8]]
     where = "; ".join(at) + "; ..." * (len(bad) > 8)
     return (f"{run['folder']}: non-finite evaluation return with finite training ({where}): "
@@ -321,6 +293,7 @@ def draw(data: list[dict], out: Path, n: int, band: str = "std") -> list[Path]:
     record = {"smooth": n, "band": band, "runs": [
         {"label": d["label"], "folder": d["folder"], "seeds": d["seeds"],
          "diverged_seeds": {str(k): int(v) for k, v in d["diverged"].items()},
+         "faulted_evaluations": {str(k): list(v) for k, v in d.get("faulted", {}).items()},
          "steps": np.asarray(d["steps"]).tolist(),
          **{k: {"mean": m, "std": s} for k, (m, s) in d["stats"].items()}}
         for d in data]}

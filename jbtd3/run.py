@@ -410,7 +410,8 @@ def start(argv: list[str], stop: Interrupts) -> int:
         return fail(
             f"replay buffers and env states need {per_device / 2**30:.1f} GiB per device "
             f"({per_seed / 2**20:.0f} + {states / 2**20:.0f} MiB per seed x "
-            f"{layout.padded // n_dev} seeds{' of all algorithms' if len(cfgs) > 1 else ''}) "
+            f"{layout.padded // n_dev} seed{'s' * (layout.padded // n_dev != 1)}"
+            f"{' of all algorithms' if len(cfgs) > 1 else ''}) "
             f"but {holder} {limit / 2**30:.1f} GiB; lower seeds, buffer_size, eval_episodes "
             "or reset_pool, or add devices"
         )
@@ -659,7 +660,8 @@ def print_summary(cfg, summary: dict, folder, wall: float, compile_s: float) -> 
         f"{summary['final_mean']:.1f} +- {summary['final_std']:.1f}"
     )
     if "table1_mean_finite_seeds" in summary:
-        print(f"  over the {len(NonFinite(bad).finite(cfg.seeds))} finite seeds: max eval "
+        n = len(NonFinite(bad).finite(cfg.seeds))
+        print(f"  over the {n} finite seed{'s' * (n != 1)}: max eval "
               f"return {summary['table1_mean_finite_seeds']:.1f} +- "
               f"{summary['table1_std_finite_seeds']:.1f}")
     train = summary.get("train_faults") or {}

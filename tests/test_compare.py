@@ -92,6 +92,26 @@ def test_json_record(tmp_path, capsys):
                             "seed in P(A > B)"]
 
 
+def test_a_non_finite_evaluation_of_finite_training_is_named_a_fault(tmp_path):
+    """Seed 8's last evaluation is NaN while its row trained finitely (a simulator fault):
+    the statistics treat it as a diverged seed's, the note says what it is."""
+    b = fake_run(tmp_path / "b", "td3", B, nan_seed=8)
+    rows = [{**r, "critic_loss": 1.0, "actor_loss": -1.0, "q_mean": 2.0}
+            for r in logio.read_metrics(b)]
+    (b / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    rec = compare.compare(compare.load(fake_run(tmp_path / "a", "btd3", A)), compare.load(b))
+    assert rec["b"]["diverged_seeds"] == [] and rec["b"]["faulted_seeds"] == [8]
+    assert rec["b"]["seeds_used"] == 9 and np.isnan(rec["b"]["per_seed_final"][8])
+    assert rec["notes"] == ["B: seed 8 of 10 has a non-finite evaluation with finite training "
+                            "(a simulator fault, not a divergence): left out of the mean +- "
+                            "std and the IQM, ranked below every finite seed in P(A > B), "
+                            "as a diverged seed"]
+    # the summary naming seed 8 makes it a divergence again
+    (b / "summary.json").write_text(json.dumps({"non_finite_seeds": {"8": 2000}}))
+    rec = compare.compare(compare.load(fake_run(tmp_path / "c", "btd3", A)), compare.load(b))
+    assert rec["b"]["diverged_seeds"] == [8] and rec["b"]["faulted_seeds"] == []
+
+
 def test_module_runs_as_a_command(tmp_path):
     a = fake_run(tmp_path / "a", "btd3", A[:4], steps=2)
     b = fake_run(tmp_path / "b", "td3", B[:3], steps=3)

@@ -842,6 +842,6 @@ def test_readme_table1_summary_is_the_committed_cells():
                 assert text.strip() == "not run", (env, algo, text)
                 continue
             mean, std = table1.headline(cell)
-            got = re.search(r"([\d.]+) \+- ([\d.]+)", text).groups()
+            got = re.search(r"(-?[\d.]+) \+- ([\d.]+)", text).groups()
             assert got == (f"{mean:.1f}", f"{std:.1f}"), (env, algo, text)
     assert seen == envs

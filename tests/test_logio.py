@@ -365,3 +365,27 @@ def test_config_seed_rows_keeps_the_configured_seeds():
     assert [r["seed"] for r in kept] == [0, 1] and extra == [-1, 2, 3]
     for cfg in ({}, {"seeds": True}, {"seeds": "2"}):  # no integer count: every row
         assert logio.config_seed_rows(rows, cfg) == (rows, [])
+
+
+def test_classify_evals_by_hand():
+    nan = float("nan")
+    ok = {"critic_loss": 1.0, "actor_loss": -1.0, "q_mean": 2.0}
+    bad = {**ok, "q_mean": None}  # null: how a NaN is written
+    rows = [
+        {"seed": 0, "env_step": 1000, "eval_return": nan, **ok},  # a fault ...
+        {"seed": 0, "env_step": 1000, "eval_return": 5.0, **ok},  # ... rewritten finite
+        {"seed": 0, "env_step": 2000, "eval_return": None, **ok},  # a fault
+        {"seed": 1, "env_step": 1000, "eval_return": nan, **ok},  # a fault before ...
+        {"seed": 1, "env_step": 3000, "eval_return": nan, **bad},  # ... a divergence
+        {"seed": 1, "env_step": 4000, "eval_return": nan, **ok},  # after it: not a fault
+        {"seed": 2, "env_step": 2000, "eval_return": nan, **ok},  # summary: diverged by 2000
+        {"seed": 3, "env_step": 0, "eval_return": nan},  # no training values: diverged
+        {"seed": 4, "env_step": 5000, "eval_return": nan, **ok},  # a fault at an undrawn step
+    ]
+    summary = {"non_finite_seeds": {"2": 2000}}
+    assert logio.classify_evals(rows, summary) == (
+        {1: 3000, 2: 2000, 3: 0}, {0: [2000], 1: [1000], 4: [5000]})
+    assert logio.classify_evals(rows, summary, steps=[0, 1000, 2000, 3000]) == (
+        {1: 3000, 2: 2000, 3: 0}, {0: [2000], 1: [1000]})
+    assert logio.classify_evals(rows, None)[0] == {1: 3000, 3: 0}
+    assert logio.classify_evals(rows, None)[1][2] == [2000]  # no summary: seed 2's a fault
