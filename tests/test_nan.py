@@ -134,7 +134,7 @@ def test_one_seed_goes_nan(tmp_path, monkeypatch, capsys, when, call, ckpt_every
     best = [max(r["eval_return"] for r in rows if r["seed"] == s) for s in good]
     assert summary["table1_mean_finite_seeds"] == pytest.approx(np.mean(best))
     assert summary["table1_std_finite_seeds"] == pytest.approx(np.std(best))
-    assert f"over the {len(good)} finite seeds" in text.out
+    assert f"over the {len(good)} finite seed{'s' * (len(good) != 1)}: max eval" in text.out
 
     # the kept checkpoint is the one written before the failure, finite for that
     # seed; the final checkpoint holds the NaN
