@@ -263,8 +263,7 @@ def diverged_seeds(summary: dict) -> dict[int, int]:
     for k, t in (flagged.items() if isinstance(flagged, dict) else ()):
         if not str(k).isdigit():
             continue
-        ok = isinstance(t, (int, float)) and not isinstance(t, bool) and np.isfinite(t)
-        out[int(k)] = int(t) if ok else 0
+        out[int(k)] = int(t) if finite_number(t) else 0
     return out
 
 
