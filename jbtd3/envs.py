@@ -406,14 +406,24 @@ def auto_reset(env: Env, episode_length: int, carry: EnvCarry, action, stepped, 
     pool of reset states, `vector_reset(pool_size=)`). With `store_sim` the
     transitions carry the simulator state behind their obs (Transition.sim).
 
+    A step whose observation or reward is non-finite (the simulator blew up: a
+    fault, not an outcome of the policy) ends its episode there as a truncation,
+    and its transition keeps s' = s and a reward of 0 where the reward is not
+    finite, so that nothing non-finite reaches a replay buffer; its env restarts.
+
     Returns the new carry, the E transitions (with the true s' and separate
-    termination / episode-end flags), and the finished episodes' returns [E]
-    (0 where the episode goes on).
+    termination / episode-end flags), the finished episodes' returns [E] (0 where
+    the episode goes on or faulted) and the faulted steps [E] (bool).
     """
     state, next_obs, reward, terminated = stepped
+    fault = ~(jnp.all(jnp.isfinite(next_obs.reshape(next_obs.shape[0], -1)), axis=-1)
+              & jnp.isfinite(reward))
+    next_obs = jnp.where(fault.reshape((-1,) + (1,) * (next_obs.ndim - 1)), carry.obs, next_obs)
+    reward = jnp.where(jnp.isfinite(reward), reward, 0.0)
     t = carry.t + 1
     terminated = terminated.astype(jnp.float32)
-    done = jnp.maximum(terminated, (t >= episode_length).astype(jnp.float32))
+    done = jnp.maximum(jnp.maximum(terminated, (t >= episode_length).astype(jnp.float32)),
+                       fault.astype(jnp.float32))
     ep_return = carry.ep_return + reward
     if carry.pool is None:
         fresh_state, fresh_obs = jax.vmap(env.reset)(jax.random.split(key, action.shape[0]))
@@ -431,7 +441,7 @@ def auto_reset(env: Env, episode_length: int, carry: EnvCarry, action, stepped, 
     )
     sim = jax.vmap(env.sim_state)(carry.state) if store_sim else None
     tr = Transition(carry.obs, action, reward, next_obs, terminated, done, sim)
-    return new, tr, jnp.where(is_done, ep_return, 0.0)
+    return new, tr, jnp.where(is_done & ~fault, ep_return, 0.0), fault
 
 
 def step_together(env: Env, states, actions):

@@ -831,6 +831,16 @@ def run_training(cfgs, argv, resume, folder, env, layout, main_process,
             pending[str(cfg.eval_steps[c + 1])] = [train_row(m, s) for s in range(members)]
             faults = progress.setdefault("train_faults", {})  # {member: env steps}, so far
             for s in np.flatnonzero(m.train_faults):
+                # the first for this seed, said once; a diverged policy's NaN actions
+                # make NaN physics too: that seed's own warning is the one that matters
+                if str(s) not in faults and bool((m.finite & ok)[s]) and str(s) not in bad.bad:
+                    report.warn(
+                        f"jbtd3: warning: {member_name(s)}: {int(m.train_faults[s])} training "
+                        f"env step{'s' * (int(m.train_faults[s]) != 1)} by env step "
+                        f"{cfg.eval_steps[c + 1]} gave non-finite observations (a simulator "
+                        f"fault; physics=accurate is Brax's solver): each ended its episode "
+                        f"as a truncation with s' = s, nothing non-finite is stored; later "
+                        f"ones are counted in summary.json's train_faults")
                 faults[str(s)] = faults.get(str(s), 0) + int(m.train_faults[s])
             # Losses and Q during the chunk, and the parameters it ended with.
             for s in bad.record(m.finite & ok, cfg.eval_steps[c + 1]):
@@ -838,13 +848,9 @@ def run_training(cfgs, argv, resume, folder, env, layout, main_process,
                     kept = logio.keep_last_finite(folder) if main_process else None
                 at = (steps_trained(logio.read_json(kept / "progress.json")["next_call"])
                       if kept else None)
-                n = progress["train_faults"].get(str(s), 0)
                 report.warn(
                     f"jbtd3: warning: {member_name(s)} produced non-finite losses, Q values "
-                    f"or parameters by env step {cfg.eval_steps[c + 1]}"
-                    + (f" after {n} of its training env steps gave non-finite observations "
-                       f"(a simulator fault; physics=accurate is Brax's solver)" if n else "")
-                    + "; "
+                    f"or parameters by env step {cfg.eval_steps[c + 1]}; "
                     + ("the other seeds go on" if len(bad.bad) < members else
                        "no seed is left finite")
                     + (f"; last finite checkpoint (env step {at}) kept in {kept}"

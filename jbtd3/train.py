@@ -75,8 +75,8 @@ class ChunkMetrics(NamedTuple):
     beta_updates: jax.Array
     episodes: jax.Array  # training episodes finished in the chunk
     train_return: jax.Array  # mean undiscounted return of those episodes
-    train_faults: jax.Array  # training env steps with a non-finite observation (the
-    # simulator's state went NaN: such transitions poison the buffer, the seed diverges)
+    train_faults: jax.Array  # training env steps with a non-finite observation or
+    # reward (the simulator's state went NaN): each ends its episode, s' = s is stored
     finite: jax.Array  # bool: losses and Q stayed finite
 
 
@@ -209,7 +209,7 @@ def make_train(cfg, env: envs_lib.Env | None = None, init: Callable | None = Non
         return kept._replace(pool=old.pool)
 
     def probe_step(probe: Probe, action, stepped, key, drain, pool) -> Probe:
-        carry, tr, _ = envs_lib.auto_reset(env, cfg.episode_length,
+        carry, tr, _, _ = envs_lib.auto_reset(env, cfg.episode_length,
                                            probe.env._replace(pool=pool), action, stepped, key)
         return Probe(keep_unless(drain, probe.env, carry),  # (pool: the probe's None)
                      replay.add(probe.buffer, tr, skip=drain))
@@ -230,7 +230,7 @@ def make_train(cfg, env: envs_lib.Env | None = None, init: Callable | None = Non
                 states.append(state.probe.env.state)
                 actions.append(probe_action)
             train_out, eval_out, *probe_out = envs_lib.step_together(env, states, actions)
-            env_carry, tr, finished = envs_lib.auto_reset(
+            env_carry, tr, finished, fault = envs_lib.auto_reset(
                 env, cfg.episode_length, state.env, action, train_out, k_env,
                 cfg.store_sim_state,
             )
@@ -245,9 +245,9 @@ def make_train(cfg, env: envs_lib.Env | None = None, init: Callable | None = Non
                     state.probe, probe_action, probe_out[0], jax.random.fold_in(k, 2),
                     drain, state.env.pool))
             live = jnp.where(drain, 0.0, 1.0)
-            episodes += live * jnp.sum(tr.done)
+            episodes += live * jnp.sum(tr.done * ~fault)  # (a faulted one is no episode)
             ret_sum += live * jnp.sum(finished)
-            faults += live * jnp.sum(~jnp.all(jnp.isfinite(tr.next_obs), axis=-1))
+            faults += live * jnp.sum(fault)
         return state, episodes, ret_sum, faults
 
     def learn(agent, buffer, key):

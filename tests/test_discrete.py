@@ -159,7 +159,7 @@ def test_auto_reset_keeps_final_obs_and_separates_flags():
         a = action if t % 2 == 0 else alt  # env 1 alternates: no termination by 30
         stepped = jax.vmap(env.step)(carry.state, a)
         raw_next = stepped[1]
-        carry, tr, _ = envs.auto_reset(env, 30, carry, a, stepped, jax.random.PRNGKey(t))
+        carry, tr, _, _ = envs.auto_reset(env, 30, carry, a, stepped, jax.random.PRNGKey(t))
         np.testing.assert_array_equal(tr.next_obs, raw_next)  # the true s', not the reset
         for e in range(2):
             if tr.terminal[e] == 1:

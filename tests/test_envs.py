@@ -34,7 +34,7 @@ def run(env, length, n_steps, num_envs=2):
     out = []
     for i in range(n_steps):
         a = jnp.zeros((num_envs, 1))
-        new, tr, fin = vector_step(env, length, carry, a, jax.random.PRNGKey(i + 1))
+        new, tr, fin, _ = vector_step(env, length, carry, a, jax.random.PRNGKey(i + 1))
         out.append((carry, new, tr, fin))
         carry = new
     return out
@@ -54,6 +54,38 @@ def test_termination_keeps_true_next_obs_and_fresh_reset():
     for _, _, tr_early, fin_early in steps[:-1]:
         np.testing.assert_array_equal(tr_early.done, [0, 0])
         np.testing.assert_array_equal(fin_early, [0, 0])
+
+
+def test_a_non_finite_step_truncates_its_episode_and_stores_nothing_non_finite():
+    """The counter env, but env 0's second step blows up (obs and reward NaN, as a
+    simulator fault does): that env's transition keeps s' = s and reward 0, ends
+    its episode as a truncation (not a termination), returns no finished episode
+    and restarts; env 1 is untouched. Hand-computed."""
+    base = counter_env(terminate_at=10)
+
+    def step(state, action):
+        state, obs, reward, terminated = base.step(state, action)
+        blown = (state[0] == 2.0) & (action[0] > 0)
+        return state, jnp.where(blown, jnp.nan, obs), jnp.where(blown, jnp.nan, reward), terminated
+
+    env = base._replace(step=step)
+    carry = envs.vector_reset(env, jax.random.PRNGKey(0), 2)
+    a = jnp.array([[1.0], [-1.0]])  # env 0 faults at count 2, env 1 never
+    carry, _, _, fault1 = vector_step(env, 10, carry, a, jax.random.PRNGKey(1))
+    before = carry
+    new, tr, fin, fault = vector_step(env, 10, carry, a, jax.random.PRNGKey(2))
+    np.testing.assert_array_equal(fault1, [False, False])
+    np.testing.assert_array_equal(fault, [True, False])
+    np.testing.assert_array_equal(tr.next_obs[0], before.obs[0])  # s' = s: [1, tag]
+    np.testing.assert_array_equal(tr.next_obs[1, 0], 2.0)
+    np.testing.assert_array_equal(tr.reward, [0.0, 2.0])
+    np.testing.assert_array_equal(tr.terminal, [0, 0])
+    np.testing.assert_array_equal(tr.done, [1, 0])
+    np.testing.assert_array_equal(fin, [0.0, 0.0])  # no finished episode, no NaN return
+    assert np.isfinite(np.asarray(new.obs)).all() and np.isfinite(np.asarray(new.ep_return)).all()
+    np.testing.assert_array_equal(new.t, [0, 2])
+    np.testing.assert_array_equal(new.obs[:, 0], [0.0, 2.0])  # env 0 restarts
+    np.testing.assert_array_equal(new.ep_return, [0.0, 3.0])
 
 
 def test_episodes_after_a_reset_restart_the_simulator_and_the_return_oracle():
@@ -106,7 +138,7 @@ def test_brax_hopper_adapter_true_terminal_obs():
     for _ in range(400):
         key, ka, ks = jax.random.split(key, 3)
         a = jax.random.uniform(ka, (2, env.action_size), minval=-1, maxval=1)
-        new, tr, fin = step(carry, a, ks)
+        new, tr, fin, _ = step(carry, a, ks)
         if float(tr.terminal.max()) > 0:
             e = int(np.argmax(np.asarray(tr.terminal)))
             assert float(tr.done[e]) == 1.0
@@ -135,7 +167,7 @@ def test_reset_pool_restarts_from_its_states_only():
     for t in range(30):
         action = jnp.zeros((8, 2))
         stepped = jax.vmap(env.step)(carry.state, action)
-        carry, tr, _ = envs.auto_reset(env, 3, carry, action, stepped, jax.random.PRNGKey(t))
+        carry, tr, _, _ = envs.auto_reset(env, 3, carry, action, stepped, jax.random.PRNGKey(t))
         np.testing.assert_array_equal(carry.pool[1], pool_obs)  # the pool never changes
         if t % 3 == 2:  # every env hit the 3-step limit: all restarted from the pool
             for o in np.asarray(carry.obs):

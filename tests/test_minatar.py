@@ -111,7 +111,7 @@ def test_breakout_terminates_with_true_final_obs_and_freeway_never_does():
     terminal_seen = False
     for t in range(300):
         raw = jax.vmap(env.step)(carry.state, noop)
-        carry, tr, _ = step(carry, noop, jax.random.PRNGKey(t))
+        carry, tr, _, _ = step(carry, noop, jax.random.PRNGKey(t))
         np.testing.assert_array_equal(tr.next_obs, raw[1])  # the true s', not the reset
         if np.any(np.asarray(tr.terminal) == 1):
             terminal_seen = True

@@ -179,11 +179,11 @@ def point():
 '''
 
 
-def test_a_training_env_of_nan_physics_is_named_as_the_cause(tmp_path, capsys, monkeypatch):
+def test_a_training_env_of_nan_physics_is_survived_and_counted(tmp_path, capsys, monkeypatch):
     """A training env whose simulator goes NaN (random warm-up actions hit the
-    fault) puts NaN into the replay buffer and the seed diverges: the warning says
-    how many of its training env steps went into non-finite physics, and the rows
-    count them (train_faults)."""
+    fault, ~1% of steps) ends that episode and stores nothing non-finite: both seeds
+    stay finite and learn on, the rows count the faulted steps (train_faults), one
+    warning per seed names the first of them, and the summary sums them."""
     (tmp_path / "faulty.py").write_text(FAULTY_ENV)
     monkeypatch.chdir(tmp_path)
     out = tmp_path / "run"
@@ -194,14 +194,20 @@ def test_a_training_env_of_nan_physics_is_named_as_the_cause(tmp_path, capsys, m
     assert rc == 0, text.err
     rows = [r for r in logio.read_metrics(out) if "train_faults" in r]
     faults = {s: sum(r["train_faults"] for r in rows if r["seed"] == s) for s in (0, 1)}
-    assert all(n > 0 for n in faults.values()), faults  # uniform warm-up actions: ~1% of steps
-    warnings = [ln for ln in text.err.splitlines() if "non-finite losses" in ln]
+    assert all(n > 0 for n in faults.values()), faults
+    summary = logio.read_summary(out)
+    assert not summary.get("non_finite_seeds"), summary.get("non_finite_seeds")
+    assert "non-finite losses" not in text.err
+    assert all(logio.trained_finitely(r) for r in rows if r["env_step"] > 500), rows
+    assert all(np.isfinite(x) for x in summary["per_seed_max"] + summary["per_seed_final"])
+    warnings = [ln for ln in text.err.splitlines() if "gave non-finite observations" in ln]
     assert len(warnings) == 2, text.err
     for s in (0, 1):
-        line = next(ln for ln in warnings if f"seed {s} " in ln)
-        step = logio.read_summary(out)["non_finite_seeds"][str(s)]
-        n = sum(r["train_faults"] for r in rows if r["seed"] == s and r["env_step"] <= step)
-        assert f"after {n} of its training env steps gave non-finite observations" in line
-    assert logio.read_summary(out)["train_faults"] == {str(s): n for s, n in faults.items()}
+        first = next(r for r in rows if r["seed"] == s and r["train_faults"])
+        line = next(ln for ln in warnings if f"seed {s}: " in ln)
+        assert (f"seed {s}: {first['train_faults']} training env step"
+                f"{'s' * (first['train_faults'] != 1)} by env step {first['env_step']} "
+                f"gave non-finite observations") in line, line
+    assert summary["train_faults"] == {str(s): n for s, n in faults.items()}
     assert f"seed 0 {faults[0]}, seed 1 {faults[1]}" in text.out
     assert "Traceback" not in text.err
