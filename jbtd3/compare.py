@@ -59,9 +59,8 @@ def load(folder) -> dict:
     if "eval_return" not in ev.metrics or not len(ev.steps):
         raise CompareError(f"{str(folder)!r}: no evaluation that every seed reached "
                            "(metrics*.jsonl)")
-    n = cfg.get("seeds")
-    counted = isinstance(n, int) and not isinstance(n, bool)
-    missing = sorted(set(range(n)) - set(ev.seeds.tolist())) if counted else []
+    n = logio.config_seeds(cfg)
+    missing = sorted(set(range(n)) - set(ev.seeds.tolist())) if n is not None else []
     summary = logio.summary_if_readable(folder)
     diverged, faulted = logio.classify_evals(rows, summary, ev.steps)
     return {"folder": str(folder), "env": cfg["env"], "algo": cfg["algo"], "config": cfg,
@@ -126,10 +125,8 @@ def compare(a: dict, b: dict, reps: int = stats.REPS, seed: int = 0) -> dict:
                          "metrics*.jsonl (a process's metrics file missing?) and "
                          f"{'are' if len(m) > 1 else 'is'} left out")
         if r["extra_seeds"]:
-            x = r["extra_seeds"]
-            notes.append(f"{name}: metrics*.jsonl has rows of {_seeds(x)}, beyond the "
-                         f"{r['seeds'] + len(r['missing_seeds'])} seeds of its config.json: "
-                         "left out")
+            notes.append(f"{name}: " + logio.extra_seeds_note(
+                r["extra_seeds"], r["seeds"] + len(r["missing_seeds"])))
         if r["faulted_seeds"]:
             f = r["faulted_seeds"]
             notes.append(f"{name}: {_seeds(f)} of {r['seeds']} ha{'ve' if len(f) > 1 else 's'} "

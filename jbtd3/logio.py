@@ -733,15 +733,29 @@ def _num(x) -> float:
     return float("nan") if x is None else float(x)
 
 
+def config_seeds(config: dict) -> int | None:
+    """config.json's `seeds` where it is an integer, else None."""
+    n = config.get("seeds")
+    return n if isinstance(n, int) and not isinstance(n, bool) else None
+
+
 def config_seed_rows(rows: list[dict], config: dict) -> tuple[list[dict], list[int]]:
     """The rows of the seeds config.json counts (0..seeds-1) and the seed ids of the
     others, sorted (metrics files joined from another run); a config without an integer
     `seeds` keeps every row."""
-    n = config.get("seeds")
-    if not isinstance(n, int) or isinstance(n, bool):
+    n = config_seeds(config)
+    if n is None:
         return rows, []
     extra = sorted({int(r["seed"]) for r in rows if not 0 <= int(r["seed"]) < n})
     return [r for r in rows if 0 <= int(r["seed"]) < n], extra
+
+
+def extra_seeds_note(extra: list[int], seeds: int) -> str:
+    """What plot and compare say of the rows of seeds `extra` (config_seed_rows) that
+    they leave out; at most 8 ids are named."""
+    ids = ", ".join(map(str, extra[:8])) + ", ..." * (len(extra) > 8)
+    return (f"metrics*.jsonl has rows of seed{'s' * (len(extra) > 1)} {ids}, beyond the "
+            f"{seeds} seeds of its config.json: left out")
 
 
 TRAINING = ("critic_loss", "actor_loss", "q_mean")  # a metrics row's training values

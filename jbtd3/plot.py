@@ -193,11 +193,7 @@ def curves(runs: list[dict], n: int = 1) -> list[dict]:
 def extra_note(run: dict) -> str:
     """The note on rows of seeds beyond the run's config.json ("" if none)."""
     x = run.get("extra_seeds") or []
-    if not x:
-        return ""
-    ids = ", ".join(map(str, x[:8])) + ", ..." * (len(x) > 8)
-    return (f"{run['folder']}: metrics*.jsonl has rows of seed{'s' * (len(x) > 1)} {ids}, "
-            f"beyond the {run['config']['seeds']} seeds of its config.json: left out")
+    return f"{run['folder']}: " + logio.extra_seeds_note(x, run["config"]["seeds"]) if x else ""
 
 
 def faulted_note(run: dict) -> str:
