@@ -782,13 +782,15 @@ def classify_evals(rows: list[dict], summary: dict | None,
     non_finite_seeds gives it, if earlier; a non-finite eval_return in a row that
     trained finitely, before the seed diverged, is faulted (the simulator's: that
     evaluation's every episode, or before jbtd3 averaged the finite ones one episode,
-    stepped into non-finite physics), kept to `steps` where given."""
+    stepped into non-finite physics), kept to `steps` where given. So is one at env
+    step 0, whose row has no training values: the initial policy's parameters are
+    finite (the trainer's summary names a seed whose are not)."""
     last = {(int(r["seed"]), int(r["env_step"])): r for r in rows}
     diverged: dict[int, int] = {}
     odd = []
     for (s, t), r in sorted(last.items()):
         if not finite_number(r.get("eval_return", 0.0)):
-            if trained_finitely(r):
+            if trained_finitely(r) or (t == 0 and not any(k in r for k in TRAINING)):
                 odd.append((s, t))
             else:
                 diverged[s] = min(t, diverged.get(s, t))

@@ -379,13 +379,16 @@ def test_classify_evals_by_hand():
         {"seed": 1, "env_step": 3000, "eval_return": nan, **bad},  # ... a divergence
         {"seed": 1, "env_step": 4000, "eval_return": nan, **ok},  # after it: not a fault
         {"seed": 2, "env_step": 2000, "eval_return": nan, **ok},  # summary: diverged by 2000
-        {"seed": 3, "env_step": 0, "eval_return": nan},  # no training values: diverged
+        {"seed": 3, "env_step": 0, "eval_return": nan},  # the initial policy's: a fault
         {"seed": 4, "env_step": 5000, "eval_return": nan, **ok},  # a fault at an undrawn step
+        {"seed": 5, "env_step": 1000, "eval_return": nan},  # no training values: diverged
+        {"seed": 6, "env_step": 0, "eval_return": nan},  # the summary: diverged at 0
     ]
-    summary = {"non_finite_seeds": {"2": 2000}}
+    summary = {"non_finite_seeds": {"2": 2000, "6": 0}}
     assert logio.classify_evals(rows, summary) == (
-        {1: 3000, 2: 2000, 3: 0}, {0: [2000], 1: [1000], 4: [5000]})
+        {1: 3000, 2: 2000, 5: 1000, 6: 0}, {0: [2000], 1: [1000], 3: [0], 4: [5000]})
     assert logio.classify_evals(rows, summary, steps=[0, 1000, 2000, 3000]) == (
-        {1: 3000, 2: 2000, 3: 0}, {0: [2000], 1: [1000]})
-    assert logio.classify_evals(rows, None)[0] == {1: 3000, 3: 0}
+        {1: 3000, 2: 2000, 5: 1000, 6: 0}, {0: [2000], 1: [1000], 3: [0]})
+    assert logio.classify_evals(rows, None)[0] == {1: 3000, 5: 1000}
     assert logio.classify_evals(rows, None)[1][2] == [2000]  # no summary: seed 2's a fault
+    assert logio.classify_evals(rows, None)[1][6] == [0]

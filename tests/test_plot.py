@@ -430,9 +430,13 @@ def test_a_non_finite_evaluation_of_finite_training_is_a_fault_not_a_divergence(
     np.testing.assert_allclose(r["eval_return"]["mean"], [5, 6, 5, 6])
     assert r["diverged_seeds"] == {"2": 2000}
     assert per_figure(lines)[0] == ["btd3 hopper (3 seeds, 1 diverged)"]
-    # a row without its training values (a hand-made or step-0 row) reads as before
-    assert plot.load_run(write_rows(tmp_path / "b", [
-        {"seed": 0, "env_step": 0, "eval_return": nan}]))["diverged"] == {0: 0}
+    # a row without its training values: at step 0 the initial policy's, a fault;
+    # later (a hand-made row) a divergence
+    b = plot.load_run(write_rows(tmp_path / "b", [
+        {"seed": 0, "env_step": 0, "eval_return": nan},
+        {"seed": 1, "env_step": 0, "eval_return": 1.0},
+        {"seed": 1, "env_step": 1000, "eval_return": nan}]))
+    assert (b["diverged"], b["faulted"]) == ({1: 1000}, {0: [0]})
 
 
 def test_rows_of_seeds_beyond_the_config_are_left_out_with_a_note(tmp_path, capsys):
