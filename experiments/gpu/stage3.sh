@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Issue 12, stage 3 on one GPU, one device call: Table 1 cells on MJX, 10 seeds,
+# Issue 12, stage 3 on one GPU, one device call: Table 1 cells on MJX, the paper's
+# trials (10 seeds; humanoid 5, 2M steps: jbtd3's env presets; seeds=N after ALGOS overrides),
 # the paper's 400-300 nets, UTD 1, the paper's evaluations (every 5,000 steps, 10
 # episodes). btd3 and td3 run as ONE program (table1.py --together btd3,td3):
 #   bash experiments/gpu/stage3.sh ENV NUM_ENVS TIME_LIMIT_S [ALGOS] [key=value ...]
@@ -12,7 +13,7 @@ versions
 env=${1:-hopper}; ne=${2:-32}; tl=${3:-420}; algos=${4:-btd3,td3}
 shift $(( $# < 4 ? $# : 4 ))
 ( while sleep 45; do pack > /dev/null; done ) &  # a time-out keeps the curves so far
-python3 experiments/table1.py --envs $env --algos $algos --together btd3,td3 --out $R/table1 seeds=10 \
+python3 experiments/table1.py --envs $env --algos $algos --together btd3,td3 --out $R/table1 \
   num_envs=$ne time_limit=$tl checkpoint_every=0 progress=lines "$@" 2>&1 | quiet | tee $R/table1.log | tail -60
 kill %1 2>/dev/null
 if [ "${PHYSICS_CHECK_S:-0}" != 0 ]; then  # opt-in: each trained policy re-evaluated under
