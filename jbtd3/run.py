@@ -666,7 +666,7 @@ def print_summary(cfg, summary: dict, folder, wall: float, compile_s: float) -> 
               f"{summary['table1_std_finite_seeds']:.1f}")
     train = summary.get("train_faults") or {}
     if train:
-        print("  training env steps with non-finite observations: " + ", ".join(
+        print("  training env steps with non-finite observations or rewards: " + ", ".join(
             f"seed {s} {n}" for s, n in train.items()) + " (physics=accurate is Brax's solver)")
     faults = summary.get("eval_faults") or {}
     if faults:
@@ -837,8 +837,8 @@ def run_training(cfgs, argv, resume, folder, env, layout, main_process,
                     report.warn(
                         f"jbtd3: warning: {member_name(s)}: {int(m.train_faults[s])} training "
                         f"env step{'s' * (int(m.train_faults[s]) != 1)} by env step "
-                        f"{cfg.eval_steps[c + 1]} gave non-finite observations (a simulator "
-                        f"fault; physics=accurate is Brax's solver): each ended its episode "
+                        f"{cfg.eval_steps[c + 1]} gave non-finite observations or rewards (a "
+                        f"simulator fault; physics=accurate is Brax's solver): each ended its episode "
                         f"as a truncation with s' = s, nothing non-finite is stored; later "
                         f"ones are counted in summary.json's train_faults")
                 faults[str(s)] = faults.get(str(s), 0) + int(m.train_faults[s])

@@ -210,7 +210,8 @@ def make_train(cfg, env: envs_lib.Env | None = None, init: Callable | None = Non
 
     def probe_step(probe: Probe, action, stepped, key, drain, pool) -> Probe:
         carry, tr, _, _ = envs_lib.auto_reset(env, cfg.episode_length,
-                                           probe.env._replace(pool=pool), action, stepped, key)
+                                              probe.env._replace(pool=pool), action, stepped,
+                                              key)
         return Probe(keep_unless(drain, probe.env, carry),  # (pool: the probe's None)
                      replay.add(probe.buffer, tr, skip=drain))
 
