@@ -838,9 +838,9 @@ def run_training(cfgs, argv, resume, folder, env, layout, main_process,
                         f"jbtd3: warning: {member_name(s)}: {int(m.train_faults[s])} training "
                         f"env step{'s' * (int(m.train_faults[s]) != 1)} by env step "
                         f"{cfg.eval_steps[c + 1]} gave non-finite observations or rewards (a "
-                        f"simulator fault; physics=accurate is Brax's solver): each ended its episode "
-                        f"as a truncation with s' = s, nothing non-finite is stored; later "
-                        f"ones are counted in summary.json's train_faults")
+                        f"simulator fault; physics=accurate is Brax's solver): each ended its "
+                        f"episode as a truncation with s' = s, nothing non-finite is stored; "
+                        f"later ones are counted in summary.json's train_faults")
                 faults[str(s)] = faults.get(str(s), 0) + int(m.train_faults[s])
             # Losses and Q during the chunk, and the parameters it ended with.
             for s in bad.record(m.finite & ok, cfg.eval_steps[c + 1]):
