@@ -421,7 +421,8 @@ def auto_reset(env: Env, episode_length: int, carry: EnvCarry, action, stepped, 
     next_obs = jnp.where(fault.reshape((-1,) + (1,) * (next_obs.ndim - 1)), carry.obs, next_obs)
     reward = jnp.where(jnp.isfinite(reward), reward, 0.0)
     t = carry.t + 1
-    terminated = terminated.astype(jnp.float32)
+    # (an env's health test on a NaN state may read it as a fall: not a termination)
+    terminated = jnp.where(fault, 0.0, terminated.astype(jnp.float32))
     done = jnp.maximum(jnp.maximum(terminated, (t >= episode_length).astype(jnp.float32)),
                        fault.astype(jnp.float32))
     ep_return = carry.ep_return + reward

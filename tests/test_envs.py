@@ -59,14 +59,17 @@ def test_termination_keeps_true_next_obs_and_fresh_reset():
 def test_a_non_finite_step_truncates_its_episode_and_stores_nothing_non_finite():
     """The counter env, but env 0's second step blows up (obs and reward NaN, as a
     simulator fault does): that env's transition keeps s' = s and reward 0, ends
-    its episode as a truncation (not a termination), returns no finished episode
-    and restarts; env 1 is untouched. Hand-computed."""
+    its episode as a truncation (not a termination, though the env's health test
+    reads the NaN state as a fall, as Brax's hopper does), returns no finished
+    episode and restarts; env 1 is untouched. Hand-computed."""
     base = counter_env(terminate_at=10)
 
     def step(state, action):
         state, obs, reward, terminated = base.step(state, action)
         blown = (state[0] == 2.0) & (action[0] > 0)
-        return state, jnp.where(blown, jnp.nan, obs), jnp.where(blown, jnp.nan, reward), terminated
+        obs = jnp.where(blown, jnp.nan, obs)
+        healthy = jnp.all(obs < 100.0)  # False on NaN
+        return state, obs, jnp.where(blown, jnp.nan, reward), jnp.maximum(terminated, ~healthy)
 
     env = base._replace(step=step)
     carry = envs.vector_reset(env, jax.random.PRNGKey(0), 2)
