@@ -31,7 +31,9 @@ class BiasProbe(NamedTuple):
     q_mean: jax.Array  # [], mean over pairs of the critics' mean estimate
     q_min: jax.Array  # [], ... of the min over critics
     true_return: jax.Array  # [], ... of the rolled-out discounted return
-    pairs: jax.Array  # [], int32: pairs probed (0 when the buffer is empty)
+    pairs: jax.Array  # [], int32: pairs counted (0 when the buffer is empty)
+    faulted: jax.Array  # [], int32: pairs left out, their rollout non-finite (the
+    # simulator's fault: a finite policy's rollout that stepped into NaN physics)
 
 
 def true_returns(env: Env, actor, sim, action, reward, terminal, gamma,
@@ -65,7 +67,10 @@ def true_returns(env: Env, actor, sim, action, reward, terminal, gamma,
 
 
 def probe(env: Env, agent, buffer: ReplayState, key, pairs: int, horizon: int) -> BiasProbe:
-    """Fig. 1's measurement for one seed: `pairs` uniform draws from the buffer."""
+    """Fig. 1's measurement for one seed: `pairs` uniform draws from the buffer. A
+    draw whose rollout turns non-finite (the simulator blew up while the episode
+    was alive) is left out of all three means and counted in `faulted`; if every
+    draw is, the means are NaN."""
     if buffer.data.sim is None:
         raise ValueError("the bias probe needs store_sim_state=true")
     batch = replay.sample(buffer, key, pairs)
@@ -73,13 +78,17 @@ def probe(env: Env, agent, buffer: ReplayState, key, pairs: int, horizon: int) -
     true = true_returns(env, agent.actor, batch.sim, batch.action, batch.reward,
                         batch.terminal, agent.hyper.gamma, horizon)
     filled = buffer.rows > 0
+    ok = jnp.isfinite(true)
+    n = jnp.sum(ok)
 
     def mean(x):
-        return jnp.where(filled, jnp.mean(x), 0.0)
+        m = jnp.where(n > 0, jnp.sum(jnp.where(ok, x, 0.0)) / jnp.maximum(n, 1), jnp.nan)
+        return jnp.where(filled, m, 0.0)
 
     return BiasProbe(
         q_mean=mean(q.mean(0)),
         q_min=mean(q.min(0)),
         true_return=mean(true),
-        pairs=jnp.where(buffer.rows > 0, pairs, 0).astype(jnp.int32),
+        pairs=jnp.where(filled, n, 0).astype(jnp.int32),
+        faulted=jnp.where(filled, pairs - n, 0).astype(jnp.int32),
     )

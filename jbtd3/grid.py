@@ -215,6 +215,8 @@ def run_grid(cfg, settings, seeds: int, probe_every: int = 0, probe_pairs: int =
         for field in bias.BiasProbe._fields[:3]:
             result[field] = np.stack([getattr(p, field) for p in probes], 1).reshape(shape)
         result["probe_steps"] = np.array(probe_steps)
+        # rollouts of non-finite physics, left out of the probes' means
+        result["probe_faults"] = int(sum(int(np.sum(p.faulted)) for p in probes))
     return result
 
 
@@ -234,7 +236,9 @@ def record(env: str, cfg, res: dict, cmd: str, **extra) -> dict:
     rec = {"env": env, "seeds": cfg.seeds, "num_envs": cfg.num_envs, "device": device_kind(),
            "programs": 1, "members": res["members"], "compile_s": res["compile_s"],
            "wall_s": res["wall_s"], "command": cmd, "eval_steps": res["eval_steps"].tolist(),
-           "eval_faults": res.get("eval_faults", 0), **extra, "settings": {}}
+           "eval_faults": res.get("eval_faults", 0),
+           **({"probe_faults": res["probe_faults"]} if "probe_faults" in res else {}),
+           **extra, "settings": {}}
     if "probe_steps" in res:
         rec["probe_steps"] = res["probe_steps"].tolist()
     rec["env_steps"] = last_step(rec)

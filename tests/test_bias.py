@@ -184,3 +184,50 @@ def test_probe_oracle_on_a_hand_filled_buffer():
     empty = bias.probe(env, agent, buf._replace(rows=jnp.int32(0)), key, pairs, horizon)
     assert int(empty.pairs) == 0
     assert [float(x) for x in empty[:3]] == [0.0, 0.0, 0.0]
+
+
+def test_probe_leaves_out_rollouts_of_non_finite_physics():
+    """A 1-D env whose step from x >= 2 blows up (NaN state, obs and reward) while
+    alive: draws starting at x = 0 roll out finitely, those at x = 2 fault. The
+    probe's means are over the finite draws only (by hand: the same draws probed
+    in a buffer of the finite rows alone), `faulted` counts the others, and if every
+    draw faults the means are NaN."""
+
+    def step(x, a):
+        nx = jnp.where(x >= 2, jnp.nan, x + 1)
+        return nx, jnp.stack([nx]), nx * 0 + 1.0, jnp.float32(0.0)
+
+    env = envs.Env("blow", 1, 1, None, step, lambda x: jnp.stack([x]), lambda s: (s[0], s))
+    actor = networks.actor_init(jax.random.PRNGKey(0), 1, 1, (4,))
+    critic = networks.critic_init(jax.random.PRNGKey(1), 1, 1, (4,), 2)
+
+    class Agent:  # the fields bias.probe reads
+        pass
+
+    agent = Agent()
+    agent.actor, agent.critic = actor, critic
+    agent.hyper = type("H", (), {"gamma": 0.5})()
+
+    def buffer(starts):
+        n = len(starts)
+        x = jnp.array(starts, jnp.float32)[:, None]
+        rows = Transition(x, jnp.zeros((n, 1)), jnp.ones(n), x + 1, jnp.zeros(n), jnp.zeros(n), x)
+        buf = replay.init(jax.tree_util.tree_map(lambda v: v[:1], rows), 8)
+        for i in range(n):
+            buf = replay.add(buf, jax.tree_util.tree_map(lambda v, i=i: v[i:i + 1], rows))
+        return buf
+
+    key, pairs, horizon = jax.random.PRNGKey(3), 12, 2
+    mixed = buffer([0.0, 2.0, 0.0, 2.0])  # rows 0, 2 finite; 1, 3 fault
+    out = bias.probe(env, agent, mixed, key, pairs, horizon)
+    batch = replay.sample(mixed, key, pairs)
+    good = np.asarray(batch.obs[:, 0]) == 0.0
+    q = np.asarray(networks.critic_apply(critic, batch.obs, batch.action), np.float64)
+    # from x = 0: reward 1 (stored, the step to x = 1), then the step to x = 2: 1 + 0.5
+    assert int(out.pairs) == good.sum() and int(out.faulted) == pairs - good.sum() > 0
+    np.testing.assert_allclose(
+        [out.q_mean, out.q_min, out.true_return],
+        [q.mean(0)[good].mean(), q.min(0)[good].mean(), 1 + 0.5], rtol=1e-5)
+    bad = bias.probe(env, agent, buffer([2.0]), key, pairs, horizon)
+    assert int(bad.pairs) == 0 and int(bad.faulted) == pairs
+    assert all(np.isnan(float(x)) for x in bad[:3])
