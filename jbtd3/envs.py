@@ -416,15 +416,13 @@ def auto_reset(env: Env, episode_length: int, carry: EnvCarry, action, stepped, 
     the episode goes on or faulted) and the faulted steps [E] (bool).
     """
     state, next_obs, reward, terminated = stepped
-    fault = ~(jnp.all(jnp.isfinite(next_obs.reshape(next_obs.shape[0], -1)), axis=-1)
-              & jnp.isfinite(reward))
-    next_obs = jnp.where(fault.reshape((-1,) + (1,) * (next_obs.ndim - 1)), carry.obs, next_obs)
+    fault = ~(jnp.all(jnp.isfinite(next_obs), axis=-1) & jnp.isfinite(reward))  # (obs [E, O])
+    next_obs = jnp.where(fault[:, None], carry.obs, next_obs)
     reward = jnp.where(jnp.isfinite(reward), reward, 0.0)
     t = carry.t + 1
     # (an env's health test on a NaN state may read it as a fall: not a termination)
     terminated = jnp.where(fault, 0.0, terminated.astype(jnp.float32))
-    done = jnp.maximum(jnp.maximum(terminated, (t >= episode_length).astype(jnp.float32)),
-                       fault.astype(jnp.float32))
+    done = jnp.maximum(terminated, ((t >= episode_length) | fault).astype(jnp.float32))
     ep_return = carry.ep_return + reward
     if carry.pool is None:
         fresh_state, fresh_obs = jax.vmap(env.reset)(jax.random.split(key, action.shape[0]))

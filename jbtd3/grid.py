@@ -236,11 +236,10 @@ def record(env: str, cfg, res: dict, cmd: str, **extra) -> dict:
     rec = {"env": env, "seeds": cfg.seeds, "num_envs": cfg.num_envs, "device": device_kind(),
            "programs": 1, "members": res["members"], "compile_s": res["compile_s"],
            "wall_s": res["wall_s"], "command": cmd, "eval_steps": res["eval_steps"].tolist(),
-           "eval_faults": res.get("eval_faults", 0),
-           **({"probe_faults": res["probe_faults"]} if "probe_faults" in res else {}),
-           **extra, "settings": {}}
+           "eval_faults": res.get("eval_faults", 0), **extra, "settings": {}}
     if "probe_steps" in res:
         rec["probe_steps"] = res["probe_steps"].tolist()
+        rec["probe_faults"] = res["probe_faults"]
     rec["env_steps"] = last_step(rec)
     return rec
 

@@ -831,17 +831,18 @@ def run_training(cfgs, argv, resume, folder, env, layout, main_process,
             pending[str(cfg.eval_steps[c + 1])] = [train_row(m, s) for s in range(members)]
             faults = progress.setdefault("train_faults", {})  # {member: env steps}, so far
             for s in np.flatnonzero(m.train_faults):
+                n = int(m.train_faults[s])
                 # the first for this seed, said once; a diverged policy's NaN actions
                 # make NaN physics too: that seed's own warning is the one that matters
                 if str(s) not in faults and bool((m.finite & ok)[s]) and str(s) not in bad.bad:
                     report.warn(
-                        f"jbtd3: warning: {member_name(s)}: {int(m.train_faults[s])} training "
-                        f"env step{'s' * (int(m.train_faults[s]) != 1)} by env step "
+                        f"jbtd3: warning: {member_name(s)}: {n} training "
+                        f"env step{'s' * (n != 1)} by env step "
                         f"{cfg.eval_steps[c + 1]} gave non-finite observations or rewards (a "
                         f"simulator fault; physics=accurate is Brax's solver): each ended its "
                         f"episode as a truncation with s' = s, nothing non-finite is stored; "
                         f"later ones are counted in summary.json's train_faults")
-                faults[str(s)] = faults.get(str(s), 0) + int(m.train_faults[s])
+                faults[str(s)] = faults.get(str(s), 0) + n
             # Losses and Q during the chunk, and the parameters it ended with.
             for s in bad.record(m.finite & ok, cfg.eval_steps[c + 1]):
                 with stop.writes():
