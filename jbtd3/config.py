@@ -196,6 +196,12 @@ class Config:
     physics: str = "fast"
     """MJX solver preset: fast (per-env validated settings) or accurate (Brax's);
     your own env (module:factory) keeps its own settings."""
+    fault_bound: float = 1e4
+    """A training env step whose observation or reward has an entry beyond
+    +-fault_bound (or a non-finite one: always) is a simulator fault: it ends its
+    episode as a truncation, stores s' = s and reward 0, and is counted
+    (train_faults). The built-in Brax envs stay within +-120 under random actions; 0:
+    only non-finite values are faults."""
     matmul_precision: str = "default"
     """Precision of the networks' float32 matmuls (forward and gradients): default
     (JAX's setting, i.e. $JAX_DEFAULT_MATMUL_PRECISION, else XLA's choice: TF32 on
@@ -423,7 +429,7 @@ _POSITIVE = ("seeds", "total_steps", "num_envs", "batch_size", "buffer_size", "t
              "beta_envs", "eval_every", "eval_episodes", "alpha", "target_every",
              "eps_decay_steps")  # (eps_decay_steps: None, or positive)
 _NONNEG = ("checkpoint_every", "time_limit", "warmup_steps", "lr", "beta_lr", "tau",
-           "expl_noise", "policy_noise", "noise_clip", "conv", "reset_pool")
+           "expl_noise", "policy_noise", "noise_clip", "conv", "reset_pool", "fault_bound")
 
 
 def _kind(name: str):

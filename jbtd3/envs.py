@@ -400,25 +400,30 @@ def vector_reset(env: Env, key: jax.Array, num_envs: int, pool_size: int = 0) ->
 
 
 def auto_reset(env: Env, episode_length: int, carry: EnvCarry, action, stepped, key,
-               store_sim: bool = False):
+               store_sim: bool = False, bound: float = 0.0):
     """Turn E raw env steps `stepped` = (state, obs, reward, terminated) into
     transitions, resetting finished envs with fresh noise (or from the carry's
     pool of reset states, `vector_reset(pool_size=)`). With `store_sim` the
     transitions carry the simulator state behind their obs (Transition.sim).
 
-    A step whose observation or reward is non-finite (the simulator blew up: a
-    fault, not an outcome of the policy) ends its episode there as a truncation,
-    and its transition keeps s' = s and a reward of 0 where the reward is not
-    finite, so that nothing non-finite reaches a replay buffer; its env restarts.
+    A step whose observation or reward is non-finite, or (with `bound` > 0) has an
+    entry beyond +-bound (the simulator blew up: a fault, not an outcome of the
+    policy) ends its episode there as a truncation, and its transition keeps
+    s' = s and a reward of 0 (a blown-up state's reward may be finite but huge:
+    halfcheetah's is the x displacement over dt), so that nothing from the
+    blow-up reaches a replay buffer; its env restarts.
 
     Returns the new carry, the E transitions (with the true s' and separate
     termination / episode-end flags), the finished episodes' returns [E] (0 where
     the episode goes on or faulted) and the faulted steps [E] (bool).
     """
     state, next_obs, reward, terminated = stepped
-    fault = ~(jnp.all(jnp.isfinite(next_obs), axis=-1) & jnp.isfinite(reward))  # (obs [E, O])
+    ok = jnp.all(jnp.isfinite(next_obs), axis=-1) & jnp.isfinite(reward)  # (obs [E, O])
+    if bound > 0:  # (NaN compares False: these only narrow ok)
+        ok &= jnp.all(jnp.abs(next_obs) <= bound, axis=-1) & (jnp.abs(reward) <= bound)
+    fault = ~ok
     next_obs = jnp.where(fault[:, None], carry.obs, next_obs)
-    reward = jnp.where(jnp.isfinite(reward), reward, 0.0)
+    reward = jnp.where(fault, 0.0, reward)
     t = carry.t + 1
     # (an env's health test on a NaN state may read it as a fall: not a termination)
     terminated = jnp.where(fault, 0.0, terminated.astype(jnp.float32))

@@ -666,7 +666,8 @@ def print_summary(cfg, summary: dict, folder, wall: float, compile_s: float) -> 
               f"{summary['table1_std_finite_seeds']:.1f}")
     train = summary.get("train_faults") or {}
     if train:
-        print("  training env steps with non-finite observations or rewards: " + ", ".join(
+        print("  training env steps with non-finite or out-of-bound (fault_bound) observations "
+              "or rewards: " + ", ".join(
             f"seed {s} {n}" for s, n in train.items()) + " (physics=accurate is Brax's solver)")
     faults = summary.get("eval_faults") or {}
     if faults:
@@ -838,10 +839,11 @@ def run_training(cfgs, argv, resume, folder, env, layout, main_process,
                     report.warn(
                         f"jbtd3: warning: {member_name(s)}: {n} training "
                         f"env step{'s' * (n != 1)} by env step "
-                        f"{cfg.eval_steps[c + 1]} gave non-finite observations or rewards (a "
-                        f"simulator fault; physics=accurate is Brax's solver): each ended its "
-                        f"episode as a truncation with s' = s, nothing non-finite is stored; "
-                        f"later ones are counted in summary.json's train_faults")
+                        f"{cfg.eval_steps[c + 1]} gave non-finite or out-of-bound "
+                        f"(beyond +-fault_bound) observations or rewards (a simulator fault; "
+                        f"physics=accurate is Brax's solver): each ended its episode as a "
+                        f"truncation with s' = s and reward 0, so nothing from the blow-up is "
+                        f"stored; later ones are counted in summary.json's train_faults")
                 faults[str(s)] = faults.get(str(s), 0) + n
             # Losses and Q during the chunk, and the parameters it ended with.
             for s in bad.record(m.finite & ok, cfg.eval_steps[c + 1]):

@@ -211,7 +211,7 @@ def make_train(cfg, env: envs_lib.Env | None = None, init: Callable | None = Non
     def probe_step(probe: Probe, action, stepped, key, drain, pool) -> Probe:
         carry, tr, _, _ = envs_lib.auto_reset(env, cfg.episode_length,
                                               probe.env._replace(pool=pool), action, stepped,
-                                              key)
+                                              key, bound=cfg.fault_bound)
         return Probe(keep_unless(drain, probe.env, carry),  # (pool: the probe's None)
                      replay.add(probe.buffer, tr, skip=drain))
 
@@ -233,7 +233,7 @@ def make_train(cfg, env: envs_lib.Env | None = None, init: Callable | None = Non
             train_out, eval_out, *probe_out = envs_lib.step_together(env, states, actions)
             env_carry, tr, finished, fault = envs_lib.auto_reset(
                 env, cfg.episode_length, state.env, action, train_out, k_env,
-                cfg.store_sim_state,
+                cfg.store_sim_state, cfg.fault_bound,
             )
             buffer = replay.add(state.buffer, tr._replace(bonus=bonus), skip=drain)
             state = state._replace(

@@ -8,10 +8,10 @@ import pytest
 from jbtd3 import envs
 
 
-def vector_step(env, episode_length, carry, action, key):
+def vector_step(env, episode_length, carry, action, key, bound=0.0):
     """E env steps then the auto-reset, as the trainer composes them."""
     stepped = jax.vmap(env.step)(carry.state, action)
-    return envs.auto_reset(env, episode_length, carry, action, stepped, key)
+    return envs.auto_reset(env, episode_length, carry, action, stepped, key, bound=bound)
 
 
 def counter_env(terminate_at=3):
@@ -89,6 +89,71 @@ def test_a_non_finite_step_truncates_its_episode_and_stores_nothing_non_finite()
     np.testing.assert_array_equal(new.t, [0, 2])
     np.testing.assert_array_equal(new.obs[:, 0], [0.0, 2.0])  # env 0 restarts
     np.testing.assert_array_equal(new.ep_return, [0.0, 3.0])
+
+
+def blowing_up_env(obs_value, reward_value):
+    """The counter env, but env 0's (action > 0) second step returns obs
+    [obs_value, tag] and reward `reward_value`, the other env's the counter's."""
+    base = counter_env(terminate_at=10)
+
+    def step(state, action):
+        state, obs, reward, terminated = base.step(state, action)
+        blown = (state[0] == 2.0) & (action[0] > 0)
+        obs = jnp.where(blown, jnp.stack([obs_value, obs[1]]), obs)
+        return state, obs, jnp.where(blown, reward_value, reward), terminated
+
+    return base._replace(step=step)
+
+
+def second_step(env, bound):
+    carry = envs.vector_reset(env, jax.random.PRNGKey(0), 2)
+    a = jnp.array([[1.0], [-1.0]])
+    carry, _, _, _ = vector_step(env, 10, carry, a, jax.random.PRNGKey(1), bound)
+    return carry, vector_step(env, 10, carry, a, jax.random.PRNGKey(2), bound)
+
+
+def test_a_fault_whose_reward_is_finite_stores_reward_0():
+    """A blown-up state's reward may stay finite (halfcheetah's is the x
+    displacement over dt): NaN obs with reward 1e20 is a fault, and the stored
+    reward is 0, not 1e20. Hand-computed."""
+    before, (new, tr, fin, fault) = second_step(blowing_up_env(jnp.nan, 1e20), bound=0.0)
+    np.testing.assert_array_equal(fault, [True, False])
+    np.testing.assert_array_equal(tr.reward, [0.0, 2.0])
+    np.testing.assert_array_equal(tr.next_obs[0], before.obs[0])
+    np.testing.assert_array_equal(new.ep_return, [0.0, 3.0])
+
+
+@pytest.mark.parametrize("bound, value, faults", [
+    (1e4, 5e4, True),     # beyond the bound: a fault
+    (1e4, -5e4, True),    # either sign
+    (1e4, 1e4, False),    # at the bound: kept
+    (0.0, 5e4, False),    # bound 0: only non-finite values are faults
+])
+def test_an_observation_beyond_fault_bound_is_a_fault(bound, value, faults):
+    """With fault_bound > 0 a finite obs entry beyond +-bound is a fault (s' = s,
+    reward 0, a truncation); at the bound, or with bound 0, the step is stored
+    as it came. Hand-computed."""
+    before, (new, tr, fin, fault) = second_step(blowing_up_env(jnp.float32(value), 2.0), bound)
+    np.testing.assert_array_equal(fault, [faults, False])
+    if faults:
+        np.testing.assert_array_equal(tr.next_obs[0], before.obs[0])
+        np.testing.assert_array_equal(tr.reward, [0.0, 2.0])
+        np.testing.assert_array_equal(tr.done, [1, 0])
+        np.testing.assert_array_equal(new.t, [0, 2])
+    else:
+        np.testing.assert_array_equal(tr.next_obs[0, 0], value)
+        np.testing.assert_array_equal(tr.reward, [2.0, 2.0])
+        np.testing.assert_array_equal(tr.done, [0, 0])
+        np.testing.assert_array_equal(new.t, [2, 2])
+    np.testing.assert_array_equal(tr.terminal, [0, 0])
+
+
+def test_a_reward_beyond_fault_bound_is_a_fault():
+    """A finite obs with reward 1e6 beyond bound 1e4: a fault, stored reward 0."""
+    _, (_, tr, fin, fault) = second_step(blowing_up_env(jnp.float32(2.0), 1e6), bound=1e4)
+    np.testing.assert_array_equal(fault, [True, False])
+    np.testing.assert_array_equal(tr.reward, [0.0, 2.0])
+    np.testing.assert_array_equal(fin, [0.0, 0.0])
 
 
 def test_episodes_after_a_reset_restart_the_simulator_and_the_return_oracle():
