@@ -88,7 +88,8 @@ def main(argv=None) -> int:
     solvers = {physics: envs.make_env(cfg.env, physics) for physics in ("fast", "accurate")}
     for physics, env in solvers.items():  # the policies first: what the check is for
         ev = jax.jit(jax.vmap(at_network_precision(  # the policy's matmuls as it trained
-            cfg, env, lambda e, a, k: evaluate(e, a, k, EPISODES, cfg.episode_length))))
+            cfg, env, lambda e, a, k: evaluate(e, a, k, EPISODES, cfg.episode_length,
+                                              cfg.fault_bound))))
         result[f"solver_{physics}"] = dict(env.solver)
         # per seed: the mean over its episodes of finite physics, and how many were not
         mean, _, faults = stats.episode_stats(np.asarray(ev(actors, keys)))

@@ -24,12 +24,14 @@ class EvalSlots(NamedTuple):
     total: jax.Array  # [K, N]: undiscounted return so far
 
 
-def evaluate(env: Env, actor, key, n_episodes: int, episode_length: int) -> jax.Array:
+def evaluate(env: Env, actor, key, n_episodes: int, episode_length: int,
+             bound: float = 0.0) -> jax.Array:
     """Undiscounted returns [n_episodes] of the deterministic policy pi(s).
 
     Every episode runs for at most `episode_length` steps; rewards after an
     episode's termination are masked out (the env keeps stepping, unused). A step
-    into a non-finite observation makes the episode's return NaN (`diverged`).
+    into a non-finite observation (or, with `bound` > 0, an observation or reward
+    entry beyond +-bound) makes the episode's return NaN (`diverged`).
     """
     state, obs = fresh_starts(env, key, n_episodes)
 
@@ -37,7 +39,7 @@ def evaluate(env: Env, actor, key, n_episodes: int, episode_length: int) -> jax.
         state, obs, alive, total = carry
         action = networks.actor_apply(actor, obs)
         state, obs, reward, terminated = jax.vmap(env.step)(state, action)
-        total = total + jnp.where(alive, diverged(reward, obs), 0.0)
+        total = total + jnp.where(alive, diverged(reward, obs, bound), 0.0)
         alive = alive & (terminated == 0)
         return (state, obs, alive, total), None
 
@@ -46,12 +48,17 @@ def evaluate(env: Env, actor, key, n_episodes: int, episode_length: int) -> jax.
     return total
 
 
-def diverged(reward, obs):
+def diverged(reward, obs, bound: float = 0.0):
     """The reward, NaN where the observation it came with ([..., O]) is not
     finite: a diverged policy (NaN actions) makes the physics NaN, and an env whose
     termination test compares a NaN never ends, collecting a reward that does not
-    depend on the state (inverted_pendulum's 1 per step, a perfect 1000)."""
-    ok = jnp.all(jnp.isfinite(obs.reshape(obs.shape[: reward.ndim] + (-1,))), axis=-1)
+    depend on the state (inverted_pendulum's 1 per step, a perfect 1000). With
+    `bound` > 0 also where an obs entry or the reward is beyond +-bound (a blown-up
+    state's reward can be finite and huge: fault_bound, envs.auto_reset)."""
+    obs = obs.reshape(obs.shape[: reward.ndim] + (-1,))
+    ok = jnp.all(jnp.isfinite(obs), axis=-1)
+    if bound > 0:  # (NaN compares False: this only narrows ok)
+        ok &= jnp.all(jnp.abs(obs) <= bound, axis=-1) & (jnp.abs(reward) <= bound)
     return jnp.where(ok, reward, jnp.nan)
 
 
@@ -111,8 +118,10 @@ def flat_states(slots: EvalSlots):
     )
 
 
-def slots_absorb(slots: EvalSlots, stepped, episode_length: int) -> EvalSlots:
-    """Take one env step's results (leaves [K * N, ...]) into the slots."""
+def slots_absorb(slots: EvalSlots, stepped, episode_length: int,
+                 bound: float = 0.0) -> EvalSlots:
+    """Take one env step's results (leaves [K * N, ...]) into the slots (`bound`:
+    as `evaluate`'s)."""
     k, n = slots.alive.shape
     state, obs, reward, terminated = jax.tree_util.tree_map(
         lambda x: x.reshape((k, n) + x.shape[1:]), stepped
@@ -124,5 +133,5 @@ def slots_absorb(slots: EvalSlots, stepped, episode_length: int) -> EvalSlots:
         obs=obs,
         t=slots.t + 1,
         alive=slots.alive & (terminated == 0),
-        total=slots.total + jnp.where(counting, diverged(reward, obs), 0.0),
+        total=slots.total + jnp.where(counting, diverged(reward, obs, bound), 0.0),
     )

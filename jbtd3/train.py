@@ -75,8 +75,9 @@ class ChunkMetrics(NamedTuple):
     beta_updates: jax.Array
     episodes: jax.Array  # training episodes finished in the chunk
     train_return: jax.Array  # mean undiscounted return of those episodes
-    train_faults: jax.Array  # training env steps with a non-finite observation or
-    # reward (the simulator's state went NaN): each ends its episode, s' = s is stored
+    train_faults: jax.Array  # training env steps with a non-finite (or beyond fault_bound)
+    # observation or reward (the simulator blew up): each ends its episode, s' = s and
+    # reward 0 are stored
     finite: jax.Array  # bool: losses and Q stayed finite
 
 
@@ -239,7 +240,7 @@ def make_train(cfg, env: envs_lib.Env | None = None, init: Callable | None = Non
             state = state._replace(
                 env=keep_unless(drain, state.env, env_carry),
                 buffer=buffer,
-                eval=ev.slots_absorb(state.eval, eval_out, cfg.episode_length),
+                eval=ev.slots_absorb(state.eval, eval_out, cfg.episode_length, cfg.fault_bound),
             )
             if greedy:  # k's third key, its own (k_env's subkeys are the training envs')
                 state = state._replace(probe=probe_step(

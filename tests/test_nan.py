@@ -200,14 +200,14 @@ def test_a_training_env_of_nan_physics_is_survived_and_counted(tmp_path, capsys,
     assert "non-finite losses" not in text.err
     assert all(logio.trained_finitely(r) for r in rows if r["env_step"] > 500), rows
     assert all(np.isfinite(x) for x in summary["per_seed_max"] + summary["per_seed_final"])
-    warnings = [ln for ln in text.err.splitlines() if "gave non-finite observations" in ln]
+    warnings = [ln for ln in text.err.splitlines() if "gave non-finite or out-of-bound" in ln]
     assert len(warnings) == 2, text.err
     for s in (0, 1):
         first = next(r for r in rows if r["seed"] == s and r["train_faults"])
         line = next(ln for ln in warnings if f"seed {s}: " in ln)
         assert (f"seed {s}: {first['train_faults']} training env step"
                 f"{'s' * (first['train_faults'] != 1)} by env step {first['env_step']} "
-                f"gave non-finite observations") in line, line
+                f"gave non-finite or out-of-bound") in line, line
     assert summary["train_faults"] == {str(s): n for s, n in faults.items()}
     assert f"seed 0 {faults[0]}, seed 1 {faults[1]}" in text.out
     assert "Traceback" not in text.err
