@@ -96,7 +96,7 @@ def main(argv=None) -> int:
         result[f"returns_{physics}"], result[f"faults_{physics}"] = mean.tolist(), faults.tolist()
         _measured(result, args.out, f"returns_{physics}",
                   f"mean {np.mean(mean):.1f}, {int(faults.sum())} of {faults.size * EPISODES} "
-                  f"episodes into non-finite physics")
+                  f"episodes into non-finite physics (or beyond fault_bound)")
     f, a = np.array(result["returns_fast"]), np.array(result["returns_accurate"])
     result["mean_abs_diff"] = float(np.abs(f - a).mean())
     result["rel_diff_of_means"] = float(abs(f.mean() - a.mean()) / max(abs(a.mean()), 1e-9))
