@@ -22,6 +22,7 @@ import jax.numpy as jnp
 
 from jbtd3 import networks, replay
 from jbtd3.envs import Env
+from jbtd3.evaluate import diverged
 from jbtd3.replay import ReplayState
 
 
@@ -37,7 +38,7 @@ class BiasProbe(NamedTuple):
 
 
 def true_returns(env: Env, actor, sim, action, reward, terminal, gamma,
-                 horizon: int) -> jax.Array:
+                 horizon: int, bound: float = 0.0) -> jax.Array:
     """Discounted return of taking `action` [N, A] in the states `sim` [N, S], then
     the deterministic policy `actor`, for at most `horizon` steps: [N].
 
@@ -47,7 +48,9 @@ def true_returns(env: Env, actor, sim, action, reward, terminal, gamma,
     reward would differ from the one the critics learned from. The next state is
     the restored state stepped (the dynamics read only q and qd). After an
     episode terminates its rewards are masked with `where`, so a fallen body's
-    later (possibly non-finite) physics cannot leak into the sum."""
+    later (possibly non-finite) physics cannot leak into the sum. A live step into
+    a non-finite observation (or, with `bound` > 0, an observation or reward entry
+    beyond +-bound: `evaluate.diverged`) makes the return NaN."""
     if env.restore is None:
         raise ValueError(f"env {env.name!r} cannot rebuild a state (no restore)")
     state, _ = jax.vmap(env.restore)(sim)
@@ -58,7 +61,7 @@ def true_returns(env: Env, actor, sim, action, reward, terminal, gamma,
         state, obs, ret, alive, disc = carry
         a = networks.actor_apply(actor, obs)
         state, obs, r, term = jax.vmap(env.step)(state, a)
-        ret = ret + jnp.where(alive, disc * r, 0.0)
+        ret = ret + jnp.where(alive, disc * diverged(r, obs, bound), 0.0)
         return (state, obs, ret, alive & (term <= 0), disc * gamma), None
 
     init = (state, obs, reward.astype(jnp.float32), alive, jnp.float32(gamma))
@@ -66,17 +69,18 @@ def true_returns(env: Env, actor, sim, action, reward, terminal, gamma,
     return ret
 
 
-def probe(env: Env, agent, buffer: ReplayState, key, pairs: int, horizon: int) -> BiasProbe:
+def probe(env: Env, agent, buffer: ReplayState, key, pairs: int, horizon: int,
+          bound: float = 0.0) -> BiasProbe:
     """Fig. 1's measurement for one seed: `pairs` uniform draws from the buffer. A
     draw whose rollout turns non-finite (the simulator blew up while the episode
-    was alive) is left out of all three means and counted in `faulted`; if every
-    draw is, the means are NaN."""
+    was alive; with `bound` > 0, or stepped beyond +-bound: fault_bound) is left out
+    of all three means and counted in `faulted`; if every draw is, the means are NaN."""
     if buffer.data.sim is None:
         raise ValueError("the bias probe needs store_sim_state=true")
     batch = replay.sample(buffer, key, pairs)
     q = networks.critic_apply(agent.critic, batch.obs, batch.action)  # [K, N]
     true = true_returns(env, agent.actor, batch.sim, batch.action, batch.reward,
-                        batch.terminal, agent.hyper.gamma, horizon)
+                        batch.terminal, agent.hyper.gamma, horizon, bound)
     filled = buffer.rows > 0
     ok = jnp.isfinite(true)
     n = jnp.sum(ok)

@@ -176,7 +176,7 @@ def run_grid(cfg, settings, seeds: int, probe_every: int = 0, probe_pairs: int =
     if probe_every:
         probe = jax.jit(jax.vmap(train.at_network_precision(  # the critics as trained
             cfg, env, lambda e, s, k: bias.probe(e, s.agent, s.buffer, k, probe_pairs,
-                                                 probe_horizon))))
+                                                 probe_horizon, cfg.fault_bound))))
         probe = probe.lower(state, keys).compile()
     compile_s = time.perf_counter() - t0
     log(f"{cfg.env}: {members} members compiled in {compile_s:.0f} s"

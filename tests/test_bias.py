@@ -231,3 +231,25 @@ def test_probe_leaves_out_rollouts_of_non_finite_physics():
     bad = bias.probe(env, agent, buffer([2.0]), key, pairs, horizon)
     assert int(bad.pairs) == 0 and int(bad.faulted) == pairs
     assert all(np.isnan(float(x)) for x in bad[:3])
+
+
+def test_true_returns_with_a_bound_fault_on_a_step_beyond_it():
+    """A 1-D env whose state grows 100-fold per step (obs = state, reward 1),
+    from x = 1, horizon 3, gamma 0.5: the rollout's obs are 100 (the stored
+    step's), 1e4, 1e6. Without a bound the return is 1 + .5 + .25; with bound 1e5
+    the third step is beyond it, so the return is NaN (a fault, left out by
+    `probe`); with bound 1e7 nothing is."""
+
+    def step(x, a):
+        return x * 100.0, jnp.stack([x * 100.0]), jnp.float32(1.0), jnp.float32(0.0)
+
+    env = envs.Env("grow", 1, 1, None, step, lambda x: jnp.stack([x]), lambda s: (s[0], s))
+    actor = networks.actor_init(jax.random.PRNGKey(0), 1, 1, (4,))
+
+    def ret(bound):
+        return bias.true_returns(env, actor, jnp.array([[1.0]]), jnp.zeros((1, 1)), jnp.ones(1),
+                                 jnp.zeros(1), 0.5, 3, bound)
+
+    np.testing.assert_allclose(ret(0.0), [1.75])
+    assert np.isnan(np.asarray(ret(1e5))).all()
+    np.testing.assert_allclose(ret(1e7), [1.75])
