@@ -196,12 +196,15 @@ class Config:
     physics: str = "fast"
     """MJX solver preset: fast (per-env validated settings) or accurate (Brax's);
     your own env (module:factory) keeps its own settings."""
-    fault_bound: float = 1e4
+    fault_bound: float = 1e3
     """A training env step whose observation or reward has an entry beyond
     +-fault_bound (or a non-finite one: always) is a simulator fault: it ends its
     episode as a truncation, stores s' = s and reward 0, and is counted
-    (train_faults). The built-in Brax envs stay within +-120 under random actions; 0:
-    only non-finite values are faults."""
+    (train_faults); evaluations and the bias probe apply it too. The built-in Brax
+    envs stay within +-120 under random actions (humanoid's actuator forces; every
+    velocity within +-40), and the step before a blow-up often carries 1e3-1e25
+    (experiments/blowup_probe.py). An env of larger healthy values needs a larger
+    bound; 0: only non-finite values are faults."""
     matmul_precision: str = "default"
     """Precision of the networks' float32 matmuls (forward and gradients): default
     (JAX's setting, i.e. $JAX_DEFAULT_MATMUL_PRECISION, else XLA's choice: TF32 on

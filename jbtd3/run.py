@@ -843,7 +843,9 @@ def run_training(cfgs, argv, resume, folder, env, layout, main_process,
                         f"(beyond +-fault_bound) observations or rewards (a simulator fault; "
                         f"physics=accurate is Brax's solver): each ended its episode as a "
                         f"truncation with s' = s and reward 0, so nothing from the blow-up is "
-                        f"stored; later ones are counted in summary.json's train_faults")
+                        f"stored; later ones are counted in summary.json's train_faults (an env "
+                        f"whose healthy values pass fault_bound={cfg.fault_bound:g} needs a "
+                        f"larger one)")
                 faults[str(s)] = faults.get(str(s), 0) + n
             # Losses and Q during the chunk, and the parameters it ended with.
             for s in bad.record(m.finite & ok, cfg.eval_steps[c + 1]):

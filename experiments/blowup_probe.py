@@ -1,0 +1,57 @@
+"""What a simulator blow-up looks like in the steps before it: a Brax env with its
+timestep scaled up (to make blow-ups common), uniform random actions, and for
+each env that reaches a non-finite observation, the reward of that step and the
+max |obs| and reward of the 3 steps before. The evidence behind a fault's stored
+reward being 0 and behind `fault_bound`'s default.
+
+    python experiments/blowup_probe.py [--env halfcheetah] [--timestep-scale 4]
+        [--batch 64] [--steps 300]
+"""
+import argparse
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jbtd3.envs import FAST_PHYSICS, from_brax, raw_brax_env
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--env", default="halfcheetah")
+    p.add_argument("--timestep-scale", type=float, default=4.0)
+    p.add_argument("--batch", type=int, default=64)
+    p.add_argument("--steps", type=int, default=300)
+    p.add_argument("--show", type=int, default=12, help="envs to list")
+    args = p.parse_args()
+    raw = raw_brax_env(args.env)
+    sys_ = raw.unwrapped.sys
+    raw.unwrapped.sys = sys_.tree_replace(
+        {**FAST_PHYSICS.get(args.env, {}), "opt.timestep": sys_.opt.timestep * args.timestep_scale})
+    env = from_brax(raw, args.env)
+    n = args.batch
+    state, _ = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), n))
+
+    @jax.jit
+    def run(state, key):
+        def body(state, k):
+            a = jax.random.uniform(k, (n, env.action_size), minval=-1.0, maxval=1.0)
+            state, obs, reward, _ = jax.vmap(env.step)(state, a)
+            return state, (jnp.max(jnp.abs(obs), -1), jnp.all(jnp.isfinite(obs), -1), reward)
+
+        return jax.lax.scan(body, state, jax.random.split(key, args.steps))[1]
+
+    max_obs, finite, reward = (np.asarray(x) for x in run(state, jax.random.PRNGKey(1)))
+    bad = np.flatnonzero(~finite.all(0))
+    print(f"{args.env}, timestep x{args.timestep_scale:g}: {len(bad)} of {n} envs reached a "
+          f"non-finite observation within {args.steps} steps (episodes not reset)")
+    for e in bad[:args.show]:
+        t = int(np.flatnonzero(~finite[:, e])[0])
+        before = ", ".join(f"{max_obs[s, e]:.3g} / {reward[s, e]:.3g}"
+                           for s in range(max(0, t - 3), t))
+        print(f"env {e}: step {t}: reward {float(reward[t, e]):.3g}; the 3 steps before, "
+              f"max |obs| / reward: {before}")
+
+
+if __name__ == "__main__":
+    main()
