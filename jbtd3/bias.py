@@ -64,7 +64,9 @@ def true_returns(env: Env, actor, sim, action, reward, terminal, gamma,
         ret = ret + jnp.where(alive, disc * diverged(r, obs, bound), 0.0)
         return (state, obs, ret, alive & (term <= 0), disc * gamma), None
 
-    init = (state, obs, reward.astype(jnp.float32), alive, jnp.float32(gamma))
+    # (the stored first step's s', stepped again, passes the same test)
+    first = jnp.where(alive, diverged(reward.astype(jnp.float32), obs, bound), reward)
+    init = (state, obs, first, alive, jnp.float32(gamma))
     (_, _, ret, _, _), _ = jax.lax.scan(step, init, None, length=horizon - 1)
     return ret
 

@@ -663,6 +663,7 @@ def from_record(rec: dict, overrides: dict | None = None) -> Config:
         values.setdefault("optimizer", "adam")
         values.setdefault("beta_steps", "per_check")
         values.setdefault("beta_envs", values.get("num_envs", Config.num_envs))
+        values.setdefault("fault_bound", 0.0)  # (before it: only non-finite steps faulted)
         values["time_limit"] = 0.0  # a limit applies to the session that set it
         cfg = Config(**{**values, **(overrides or {})})
         validate(cfg)

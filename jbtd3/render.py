@@ -197,7 +197,8 @@ class Rollout(NamedTuple):
     xpos: object  # [T+1, bodies, 3], Brax's x (bodies without the world)
     xrot: object  # [T+1, bodies, 4]
     reward: object  # [T]
-    cut_non_finite: bool = False  # cut before a step into non-finite physics
+    cut_non_finite: bool = False  # cut before a step into non-finite physics (or a
+    # reward beyond +-fault_bound)
 
     @property
     def steps(self) -> int:
@@ -232,12 +233,14 @@ def _rollout_program(env, length: int):
     return jax.jit(run)
 
 
-def rollout(env, actor, key, length: int) -> Rollout:
+def rollout(env, actor, key, length: int, bound: float = 0.0) -> Rollout:
     """Deterministic policy pi(s) from `env.reset(key)` for at most `length`
     steps, cut after the first termination (numpy arrays), or before the first
-    step into a non-finite state (a diverged policy: NaN physics never terminates;
-    RenderError if that is the first step). `env` is a jbtd3 Brax env (its states
-    carry Brax's `pipeline_state`)."""
+    step into a non-finite state or reward, or (`bound` > 0: the run's
+    fault_bound) a reward beyond +-bound (a diverged policy: NaN physics never
+    terminates; a blown-up state's reward can be finite and huge; RenderError if
+    that is the first step). `env` is a jbtd3 Brax env (its states carry Brax's
+    `pipeline_state`)."""
     import jax
     import numpy as np
 
@@ -246,11 +249,15 @@ def rollout(env, actor, key, length: int) -> Rollout:
     ended = np.flatnonzero(terminated > 0)
     t = int(ended[0]) + 1 if len(ended) else length
     finite = [np.isfinite(x.reshape(len(x), -1)).all(axis=1) for x in (q, qd, xpos, xrot)]
-    bad = np.flatnonzero(~np.logical_and.reduce(finite)[1:] | ~np.isfinite(reward))
+    ok = np.logical_and.reduce(finite)[1:] & np.isfinite(reward)
+    if bound > 0:
+        ok &= np.abs(reward) <= bound
+    bad = np.flatnonzero(~ok)
     cut = len(bad) > 0 and int(bad[0]) < t
     if cut and bad[0] == 0:
-        raise RenderError("the policy drives the physics to non-finite values at its first "
-                          "step (a diverged seed); pick another with --seed-index")
+        raise RenderError("the policy drives the physics to non-finite values (or a reward "
+                          "beyond +-fault_bound) at its first step (a diverged seed); pick "
+                          "another with --seed-index")
     t = int(bad[0]) if cut else t
     return Rollout(q[: t + 1], qd[: t + 1], xpos[: t + 1], xrot[: t + 1], reward[:t], cut)
 
@@ -531,7 +538,7 @@ def render(args) -> int:
     length = min(args.steps or cfg.episode_length, cfg.episode_length)
     print(f"jbtd3.render: {cfg.algo} on {cfg.env}, seed {seed}: rolling out up to "
           f"{length} steps", flush=True)
-    roll = rollout(env, actor, jax.random.PRNGKey(args.reset_seed), length)
+    roll = rollout(env, actor, jax.random.PRNGKey(args.reset_seed), length, cfg.fault_bound)
     ret = float(roll.reward.sum())
     sys_, dt = brax_scene(env)
     out.mkdir(parents=True, exist_ok=True)
@@ -558,7 +565,8 @@ def render(args) -> int:
           + "; ".join(written))
     if roll.cut_non_finite:
         print(f"jbtd3.render: note: the episode is cut after step {roll.steps}: the policy "
-              "drove the physics to non-finite values there (a diverged seed?)")
+              "drove the physics to non-finite values (or a reward beyond +-fault_bound) "
+              "there (a diverged seed, or a simulator fault)")
     if page:
         print(f"jbtd3.render: view it with `python -m http.server -d {out}` and "
               f"http://localhost:8000/{stem}.html")

@@ -675,7 +675,8 @@ def print_summary(cfg, summary: dict, folder, wall: float, compile_s: float) -> 
                           for s, at in faults.items())
         n = sum(sum(at.values()) for at in faults.values())
         print(f"  {n} evaluation episode{'s' * (n != 1)} stepped into non-finite physics "
-              f"({where}); each such evaluation averages its other episodes "
+              f"or beyond +-fault_bound ({where}); each such evaluation averages its other "
+              f"episodes "
               f"(physics=accurate is Brax's solver)")
     print(f"wall {wall:.1f} s (compile {compile_s:.1f} s); results in {folder}")
 
@@ -883,7 +884,8 @@ def run_training(cfgs, argv, resume, folder, env, layout, main_process,
                 report.warn(
                     f"jbtd3: warning: {member_name(s)}'s evaluation at env step {step:,}: "
                     f"{faults[s]} of {ret.shape[1]} episodes stepped into non-finite "
-                    f"physics (a simulator fault; physics=accurate is Brax's solver); "
+                    f"physics or beyond +-fault_bound={cfg.fault_bound:g} (a simulator "
+                    f"fault; physics=accurate is Brax's solver); "
                     + (f"its return averages the other {ret.shape[1] - faults[s]}"
                        if faults[s] < ret.shape[1] else "its return is NaN"))
         for a, writer in enumerate(writers):

@@ -571,4 +571,5 @@ def test_an_evaluation_episode_of_nan_physics_is_left_out_and_counted(tmp_path, 
     assert summary["non_finite_seeds"] == {}
     assert all(np.isfinite(summary["per_seed_max"])) and np.isfinite(summary["table1_mean"])
     assert f"seed 1's evaluation at env step {step:,}: 1 of 4 episodes" in captured.err
-    assert "1 evaluation episode stepped into non-finite physics (seed 1: env step" in captured.out
+    assert ("1 evaluation episode stepped into non-finite physics or beyond +-fault_bound "
+            "(seed 1: env step") in captured.out

@@ -44,9 +44,23 @@ def test_fault_bound_reaches_the_training_envs_and_the_evaluations():
             "total_steps": 2_000}
     tight = resolve({**base, "fault_bound": 1e-6})
     _, out = jax.jit(make_train(tight).train)(jax.random.PRNGKey(0))
-    assert int(np.sum(out["chunks"].train_faults)) == tight.eval_steps[-1] * tight.num_envs
+    assert int(np.sum(out["chunks"].train_faults)) == tight.eval_steps[-1]  # (all envs')
     assert np.all(np.isnan(out["eval_returns"]))
     assert np.all(out["chunks"].finite)  # rewards 0, s' = s: the learner stays finite
     _, out = jax.jit(make_train(resolve(base)).train)(jax.random.PRNGKey(0))
     assert int(np.sum(out["chunks"].train_faults)) == 0
     assert np.all(np.isfinite(out["eval_returns"]))
+
+
+def test_fault_bound_reaches_the_greedy_envs_of_eq_5():
+    """beta_pairs=greedy: the greedy envs' steps follow the same rule, so with
+    fault_bound=1e-6 every row of their ring is a fault (reward 0, episode ended)."""
+    cfg = resolve({"env": "point", "buffer_size": 5_000, "warmup_steps": 500,
+                   "eval_every": 1_000, "total_steps": 2_000, "beta_pairs": "greedy",
+                   "fault_bound": 1e-6})
+    state, _ = jax.jit(make_train(cfg).train)(jax.random.PRNGKey(0))
+    buf = state.probe.buffer
+    rows = int(buf.rows)
+    assert rows > 0
+    np.testing.assert_array_equal(np.asarray(buf.data.reward)[:rows], 0.0)
+    np.testing.assert_array_equal(np.asarray(buf.data.done)[:rows], 1.0)

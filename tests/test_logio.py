@@ -1,5 +1,6 @@
 """logio's readers and writers of a run folder (the checkpoint ones: test_checkpoint.py)."""
 
+import dataclasses
 import json
 import math
 import re
@@ -77,6 +78,8 @@ def test_config_and_summary_round_trip(tmp_path):
     rec = logio.read_config(tmp_path)
     assert rec["derived"]["num_chunks"] == cfg.num_chunks
     assert config.from_record(rec) == cfg
+    older = {k: v for k, v in rec.items() if k != "fault_bound"}  # a run from before the key
+    assert config.from_record(older) == dataclasses.replace(cfg, fault_bound=0.0)
     logio.write_summary(tmp_path, {"table1_mean": np.float32(1.5), "per_seed_max": np.ones(2)})
     assert logio.read_summary(tmp_path) == {"table1_mean": 1.5, "per_seed_max": [1.0, 1.0]}
 

@@ -204,8 +204,26 @@ def test_a_diverged_policy_is_refused_not_drawn(hopper_run, hopper_env):
     terminate): one RenderError, no frames of NaN poses."""
     _, _, actors = hopper_run
     nan_actor = jax.tree_util.tree_map(lambda x: np.full_like(x[0], np.nan), actors)
-    with pytest.raises(render.RenderError, match="non-finite values at its first step"):
+    with pytest.raises(render.RenderError, match=r"non-finite values .* at its first step"):
         render.rollout(hopper_env, nan_actor, jax.random.PRNGKey(0), EPISODE)
+
+
+@pytest.mark.slow
+def test_a_reward_beyond_the_runs_fault_bound_cuts_the_rollout(hopper_run, hopper_env):
+    """A finite actor whose hopper rewards (about 1 a step) are all beyond a bound
+    of 1e-6 is refused at the first step; at the bound of 0 (off) it rolls out;
+    with a bound between its first and later rewards it is cut where one passes."""
+    _, _, actors = hopper_run
+    actor = jax.tree_util.tree_map(lambda x: x[0], actors)
+    with pytest.raises(render.RenderError, match=r"fault_bound\) at its first step"):
+        render.rollout(hopper_env, actor, jax.random.PRNGKey(0), EPISODE, 1e-6)
+    full = render.rollout(hopper_env, actor, jax.random.PRNGKey(0), EPISODE)
+    assert not full.cut_non_finite and full.steps > 1
+    first = abs(float(full.reward[0]))
+    over = np.flatnonzero(np.abs(full.reward) > first)
+    assert len(over) > 0  # (hopper's rewards vary from step to step)
+    cut = render.rollout(hopper_env, actor, jax.random.PRNGKey(0), EPISODE, first)
+    assert cut.cut_non_finite and cut.steps == int(over[0])  # before the first larger one
 
 
 @pytest.fixture(scope="module")
