@@ -253,3 +253,23 @@ def test_true_returns_with_a_bound_fault_on_a_step_beyond_it():
     np.testing.assert_allclose(ret(0.0), [1.75])
     assert np.isnan(np.asarray(ret(1e5))).all()
     np.testing.assert_allclose(ret(1e7), [1.75])
+
+
+def test_true_returns_test_the_re_simulated_first_step_too():
+    """From x = 1 the first (stored) step jumps to 100 and every later one to 0: only
+    the first step's obs is beyond bound 50, and the return is still NaN (a stored
+    fault re-simulated from its state blows up again at once); bound 0: 1.75."""
+
+    def step(x, a):
+        nx = jnp.where(x == 1.0, 100.0, 0.0)
+        return nx, jnp.stack([nx]), jnp.float32(1.0), jnp.float32(0.0)
+
+    env = envs.Env("jump", 1, 1, None, step, lambda x: jnp.stack([x]), lambda s: (s[0], s))
+    actor = networks.actor_init(jax.random.PRNGKey(0), 1, 1, (4,))
+
+    def ret(bound):
+        return bias.true_returns(env, actor, jnp.array([[1.0]]), jnp.zeros((1, 1)), jnp.ones(1),
+                                 jnp.zeros(1), 0.5, 3, bound)
+
+    np.testing.assert_allclose(ret(0.0), [1.75])
+    assert np.isnan(np.asarray(ret(50.0))).all()
