@@ -233,43 +233,35 @@ def test_probe_leaves_out_rollouts_of_non_finite_physics():
     assert all(np.isnan(float(x)) for x in bad[:3])
 
 
+def bounded_return(next_x, bound):
+    """true_returns of a 1-D env (obs = state, reward 1 a step, never terminating)
+    whose step maps x to next_x(x), from x = 1, horizon 3, gamma 0.5."""
+
+    def step(x, a):
+        nx = next_x(x)
+        return nx, jnp.stack([nx]), jnp.float32(1.0), jnp.float32(0.0)
+
+    env = envs.Env("line", 1, 1, None, step, lambda x: jnp.stack([x]), lambda s: (s[0], s))
+    actor = networks.actor_init(jax.random.PRNGKey(0), 1, 1, (4,))
+    return bias.true_returns(env, actor, jnp.array([[1.0]]), jnp.zeros((1, 1)), jnp.ones(1),
+                             jnp.zeros(1), 0.5, 3, bound)
+
+
 def test_true_returns_with_a_bound_fault_on_a_step_beyond_it():
-    """A 1-D env whose state grows 100-fold per step (obs = state, reward 1),
-    from x = 1, horizon 3, gamma 0.5: the rollout's obs are 100 (the stored
+    """The state grows 100-fold per step: the rollout's obs are 100 (the stored
     step's), 1e4, 1e6. Without a bound the return is 1 + .5 + .25; with bound 1e5
     the third step is beyond it, so the return is NaN (a fault, left out by
     `probe`); with bound 1e7 nothing is."""
-
-    def step(x, a):
-        return x * 100.0, jnp.stack([x * 100.0]), jnp.float32(1.0), jnp.float32(0.0)
-
-    env = envs.Env("grow", 1, 1, None, step, lambda x: jnp.stack([x]), lambda s: (s[0], s))
-    actor = networks.actor_init(jax.random.PRNGKey(0), 1, 1, (4,))
-
-    def ret(bound):
-        return bias.true_returns(env, actor, jnp.array([[1.0]]), jnp.zeros((1, 1)), jnp.ones(1),
-                                 jnp.zeros(1), 0.5, 3, bound)
-
-    np.testing.assert_allclose(ret(0.0), [1.75])
-    assert np.isnan(np.asarray(ret(1e5))).all()
-    np.testing.assert_allclose(ret(1e7), [1.75])
+    grow = lambda x: x * 100.0  # noqa: E731
+    np.testing.assert_allclose(bounded_return(grow, 0.0), [1.75])
+    assert np.isnan(np.asarray(bounded_return(grow, 1e5))).all()
+    np.testing.assert_allclose(bounded_return(grow, 1e7), [1.75])
 
 
 def test_true_returns_test_the_re_simulated_first_step_too():
-    """From x = 1 the first (stored) step jumps to 100 and every later one to 0: only
+    """The first (stored) step jumps from 1 to 100 and every later one to 0: only
     the first step's obs is beyond bound 50, and the return is still NaN (a stored
     fault re-simulated from its state blows up again at once); bound 0: 1.75."""
-
-    def step(x, a):
-        nx = jnp.where(x == 1.0, 100.0, 0.0)
-        return nx, jnp.stack([nx]), jnp.float32(1.0), jnp.float32(0.0)
-
-    env = envs.Env("jump", 1, 1, None, step, lambda x: jnp.stack([x]), lambda s: (s[0], s))
-    actor = networks.actor_init(jax.random.PRNGKey(0), 1, 1, (4,))
-
-    def ret(bound):
-        return bias.true_returns(env, actor, jnp.array([[1.0]]), jnp.zeros((1, 1)), jnp.ones(1),
-                                 jnp.zeros(1), 0.5, 3, bound)
-
-    np.testing.assert_allclose(ret(0.0), [1.75])
-    assert np.isnan(np.asarray(ret(50.0))).all()
+    jump = lambda x: jnp.where(x == 1.0, 100.0, 0.0)  # noqa: E731
+    np.testing.assert_allclose(bounded_return(jump, 0.0), [1.75])
+    assert np.isnan(np.asarray(bounded_return(jump, 50.0))).all()
