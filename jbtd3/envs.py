@@ -399,6 +399,16 @@ def vector_reset(env: Env, key: jax.Array, num_envs: int, pool_size: int = 0) ->
     return EnvCarry(state, obs, jnp.zeros((num_envs,), jnp.int32), zeros, pool)
 
 
+def sound(obs, reward, bound: float = 0.0):
+    """True where an env step's observation [..., O] and reward [...] are finite
+    and, with `bound` > 0, every entry within +-bound: not a simulator fault (the
+    one test of training steps, evaluation episodes and the bias probe)."""
+    ok = jnp.all(jnp.isfinite(obs), axis=-1) & jnp.isfinite(reward)
+    if bound > 0:  # (NaN compares False: these only narrow ok)
+        ok &= jnp.all(jnp.abs(obs) <= bound, axis=-1) & (jnp.abs(reward) <= bound)
+    return ok
+
+
 def auto_reset(env: Env, episode_length: int, carry: EnvCarry, action, stepped, key,
                store_sim: bool = False, bound: float = 0.0):
     """Turn E raw env steps `stepped` = (state, obs, reward, terminated) into
@@ -418,10 +428,7 @@ def auto_reset(env: Env, episode_length: int, carry: EnvCarry, action, stepped, 
     the episode goes on or faulted) and the faulted steps [E] (bool).
     """
     state, next_obs, reward, terminated = stepped
-    ok = jnp.all(jnp.isfinite(next_obs), axis=-1) & jnp.isfinite(reward)  # (obs [E, O])
-    if bound > 0:  # (NaN compares False: these only narrow ok)
-        ok &= jnp.all(jnp.abs(next_obs) <= bound, axis=-1) & (jnp.abs(reward) <= bound)
-    fault = ~ok
+    fault = ~sound(next_obs, reward, bound)  # (obs [E, O])
     next_obs = jnp.where(fault[:, None], carry.obs, next_obs)
     reward = jnp.where(fault, 0.0, reward)
     t = carry.t + 1

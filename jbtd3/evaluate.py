@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 
 from jbtd3 import networks
-from jbtd3.envs import Env
+from jbtd3.envs import Env, sound
 from jbtd3.types import Params
 
 
@@ -49,16 +49,13 @@ def evaluate(env: Env, actor, key, n_episodes: int, episode_length: int,
 
 
 def diverged(reward, obs, bound: float = 0.0):
-    """The reward, NaN where the observation it came with ([..., O]) is not
-    finite: a diverged policy (NaN actions) makes the physics NaN, and an env whose
-    termination test compares a NaN never ends, collecting a reward that does not
-    depend on the state (inverted_pendulum's 1 per step, a perfect 1000). With
-    `bound` > 0 also where an obs entry or the reward is beyond +-bound (a blown-up
-    state's reward can be finite and huge: fault_bound, envs.auto_reset)."""
-    obs = obs.reshape(obs.shape[: reward.ndim] + (-1,))
-    ok = jnp.all(jnp.isfinite(obs), axis=-1)
-    if bound > 0:  # (NaN compares False: this only narrows ok)
-        ok &= jnp.all(jnp.abs(obs) <= bound, axis=-1) & (jnp.abs(reward) <= bound)
+    """The reward, NaN where it or the observation it came with ([..., O]) is not
+    finite (`envs.sound`): a diverged policy (NaN actions) makes the physics NaN,
+    and an env whose termination test compares a NaN never ends, collecting a
+    reward that does not depend on the state (inverted_pendulum's 1 per step, a
+    perfect 1000). With `bound` > 0 also where an obs entry or the reward is beyond
+    +-bound (a blown-up state's reward can be finite and huge: fault_bound)."""
+    ok = sound(obs.reshape(obs.shape[: reward.ndim] + (-1,)), reward, bound)
     return jnp.where(ok, reward, jnp.nan)
 
 
