@@ -531,10 +531,11 @@ def _progress_problem(p: dict) -> str:
     bad = p.get("bad_seeds", {})
     if not isinstance(bad, dict) or not all(k.isdigit() and count(v) for k, v in bad.items()):
         return f"bad_seeds={bad!r} is not a mapping of seeds to env steps"
-    faults = p.get("train_faults", {})
-    if not isinstance(faults, dict) or not all(k.isdigit() and count(v)
-                                               for k, v in faults.items()):
-        return f"train_faults={faults!r} is not a mapping of seeds to env steps"
+    for key in ("train_faults", "probe_faults"):
+        faults = p.get(key, {})
+        if not isinstance(faults, dict) or not all(k.isdigit() and count(v)
+                                                   for k, v in faults.items()):
+            return f"{key}={faults!r} is not a mapping of seeds to env steps"
     for key in ("call_s", "compile_s"):
         value = p.get(key, [])
         if not isinstance(value, list) or not all(map(number, value)):

@@ -154,7 +154,21 @@ def train_row(m, s: int) -> dict:
         "train_return": float(m.train_return[s]), "train_episodes": int(m.episodes[s]),
         "train_faults": int(m.train_faults[s]),
         "alpha": float(m.alpha[s]),  # SAC's temperature; NaN for the TD3 family
-    }
+    } | ({} if m.probe_faults is None else {"probe_faults": int(m.probe_faults[s])})
+
+
+def fault_warning(key: str, member: str, n: int, step: int, bound: float) -> str:
+    """The warning for a seed's first simulator faults: key train_faults (its
+    training envs) or probe_faults (its greedy envs, beta_pairs=greedy)."""
+    envs, stored = (("training", "so nothing from the blow-up is stored") if key == "train_faults"
+                    else ("greedy-probe (beta_pairs=greedy)",
+                          "so nothing from the blow-up reaches beta's pairs"))
+    return (f"jbtd3: warning: {member}: {n} {envs} env step{'s' * (n != 1)} by env step "
+            f"{step} gave non-finite or out-of-bound (beyond +-fault_bound) observations or "
+            f"rewards (a simulator fault; physics=accurate is Brax's solver): each ended its "
+            f"episode as a truncation with s' = s and reward 0, {stored}; later ones are "
+            f"counted in summary.json's {key} (an env whose healthy values pass "
+            f"fault_bound={bound:g} needs a larger one)")
 
 
 def finite_per_seed(tree):
@@ -669,6 +683,10 @@ def print_summary(cfg, summary: dict, folder, wall: float, compile_s: float) -> 
         print("  training env steps with non-finite or out-of-bound (fault_bound) observations "
               "or rewards: " + ", ".join(
             f"seed {s} {n}" for s, n in train.items()) + " (physics=accurate is Brax's solver)")
+    probe = summary.get("probe_faults") or {}
+    if probe:
+        print("  greedy-probe env steps (beta_pairs=greedy) with non-finite or out-of-bound "
+              "observations or rewards: " + ", ".join(f"seed {s} {n}" for s, n in probe.items()))
     faults = summary.get("eval_faults") or {}
     if faults:
         where = "; ".join(f"seed {s}: env step " + ", ".join(f"{int(t):,}" for t in at)
@@ -831,23 +849,20 @@ def run_training(cfgs, argv, resume, folder, env, layout, main_process,
         latest["beta"] = m.beta
         if c < cfg.num_chunks:  # call c trained env steps eval_steps[c] .. [c + 1]
             pending[str(cfg.eval_steps[c + 1])] = [train_row(m, s) for s in range(members)]
-            faults = progress.setdefault("train_faults", {})  # {member: env steps}, so far
-            for s in np.flatnonzero(m.train_faults):
-                n = int(m.train_faults[s])
-                # the first for this seed, said once; a diverged policy's NaN actions
-                # make NaN physics too: that seed's own warning is the one that matters
-                if str(s) not in faults and bool((m.finite & ok)[s]) and str(s) not in bad.bad:
-                    report.warn(
-                        f"jbtd3: warning: {member_name(s)}: {n} training "
-                        f"env step{'s' * (n != 1)} by env step "
-                        f"{cfg.eval_steps[c + 1]} gave non-finite or out-of-bound "
-                        f"(beyond +-fault_bound) observations or rewards (a simulator fault; "
-                        f"physics=accurate is Brax's solver): each ended its episode as a "
-                        f"truncation with s' = s and reward 0, so nothing from the blow-up is "
-                        f"stored; later ones are counted in summary.json's train_faults (an env "
-                        f"whose healthy values pass fault_bound={cfg.fault_bound:g} needs a "
-                        f"larger one)")
-                faults[str(s)] = faults.get(str(s), 0) + n
+            for key, counts in (("train_faults", m.train_faults),
+                                ("probe_faults", m.probe_faults)):
+                if counts is None:  # (probe_faults: beta_pairs=greedy only)
+                    continue
+                faults = progress.setdefault(key, {})  # {member: env steps}, so far
+                for s in np.flatnonzero(counts):
+                    n = int(counts[s])
+                    # the first for this seed, said once; a diverged policy's NaN actions
+                    # make NaN physics too: that seed's own warning is the one that matters
+                    if (str(s) not in faults and bool((m.finite & ok)[s])
+                            and str(s) not in bad.bad):
+                        report.warn(fault_warning(key, member_name(s), n,
+                                                  cfg.eval_steps[c + 1], cfg.fault_bound))
+                    faults[str(s)] = faults.get(str(s), 0) + n
             # Losses and Q during the chunk, and the parameters it ended with.
             for s in bad.record(m.finite & ok, cfg.eval_steps[c + 1]):
                 with stop.writes():
@@ -964,11 +979,14 @@ def run_training(cfgs, argv, resume, folder, env, layout, main_process,
             summaries.append(logio.read_summary(f))
             continue
         own = range(a * seeds, (a + 1) * seeds)  # this algorithm's members
-        bad_own, faults_own = ({str(int(k) - own.start): v for k, v in d.items() if int(k) in own}
-                               for d in (progress["bad_seeds"], progress.get("train_faults", {})))
+        bad_own, faults_own, probe_own = (
+            {str(int(k) - own.start): v for k, v in d.items() if int(k) in own}
+            for d in (progress["bad_seeds"], progress.get("train_faults", {}),
+                      progress.get("probe_faults", {})))
         summary = build_summary(
             c, steps, [x[own.start:own.stop] for x in curves], bad_own,
             faults=logio.read_eval_faults(f, c.seeds), train_faults=faults_own,
+            **({"probe_faults": probe_own} if c.beta_pairs == "greedy" else {}),
             device=device.device_kind, devices=n_dev, seeds_run=layout.padded,
             jax=jax.__version__, compile_s=progress["compile_s"], train_s=train_s,
             wall_s_this_process=wall,

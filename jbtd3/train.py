@@ -79,6 +79,8 @@ class ChunkMetrics(NamedTuple):
     # observation or reward (the simulator blew up): each ends its episode, s' = s and
     # reward 0 are stored
     finite: jax.Array  # bool: losses and Q stayed finite
+    probe_faults: jax.Array | None = None  # beta_pairs=greedy: the greedy envs' steps
+    # with such a fault (each ends that greedy episode the same way); None otherwise
 
 
 class Trainer(NamedTuple):
@@ -209,12 +211,13 @@ def make_train(cfg, env: envs_lib.Env | None = None, init: Callable | None = Non
                                       old._replace(pool=None), new._replace(pool=None))
         return kept._replace(pool=old.pool)
 
-    def probe_step(probe: Probe, action, stepped, key, drain, pool) -> Probe:
-        carry, tr, _, _ = envs_lib.auto_reset(env, cfg.episode_length,
-                                              probe.env._replace(pool=pool), action, stepped,
-                                              key, bound=cfg.fault_bound)
+    def probe_step(probe: Probe, action, stepped, key, drain, pool):
+        """(the probe one env step on, its envs' faults [beta_envs] bool)."""
+        carry, tr, _, fault = envs_lib.auto_reset(env, cfg.episode_length,
+                                                  probe.env._replace(pool=pool), action,
+                                                  stepped, key, bound=cfg.fault_bound)
         return Probe(keep_unless(drain, probe.env, carry),  # (pool: the probe's None)
-                     replay.add(probe.buffer, tr, skip=drain))
+                     replay.add(probe.buffer, tr, skip=drain)), fault
 
     def collect(state: TrainState, key, warm, drain):
         """spi env steps of the training envs and the evaluation slots (and the
@@ -222,6 +225,7 @@ def make_train(cfg, env: envs_lib.Env | None = None, init: Callable | None = Non
         training chunk) only the evaluations advance: training envs and buffers
         are left as they are."""
         episodes, ret_sum, faults = jnp.float32(0.0), jnp.float32(0.0), jnp.float32(0.0)
+        probe_faults = jnp.float32(0.0)
         for k in jax.random.split(key, spi):
             k_act, k_env = jax.random.split(k)
             action, bonus = act(state, k_act, warm)
@@ -242,15 +246,17 @@ def make_train(cfg, env: envs_lib.Env | None = None, init: Callable | None = Non
                 buffer=buffer,
                 eval=ev.slots_absorb(state.eval, eval_out, cfg.episode_length, cfg.fault_bound),
             )
-            if greedy:  # k's third key, its own (k_env's subkeys are the training envs')
-                state = state._replace(probe=probe_step(
-                    state.probe, probe_action, probe_out[0], jax.random.fold_in(k, 2),
-                    drain, state.env.pool))
             live = jnp.where(drain, 0.0, 1.0)
+            if greedy:  # k's third key, its own (k_env's subkeys are the training envs')
+                probe, probe_fault = probe_step(
+                    state.probe, probe_action, probe_out[0], jax.random.fold_in(k, 2),
+                    drain, state.env.pool)
+                state = state._replace(probe=probe)
+                probe_faults += live * jnp.sum(probe_fault)
             episodes += live * jnp.sum(tr.done * ~fault)  # (a faulted one is no episode)
             ret_sum += live * jnp.sum(finished)
             faults += live * jnp.sum(fault)
-        return state, episodes, ret_sum, faults
+        return state, episodes, ret_sum, faults, probe_faults
 
     def learn(agent, buffer, key):
         # The buffer does not change while the iteration learns, so all its
@@ -280,8 +286,8 @@ def make_train(cfg, env: envs_lib.Env | None = None, init: Callable | None = Non
         # gradient steps on every train_frequency-th iteration only (UTD 1 / f)
         learning = trained if cfg.train_frequency == 1 else (
             trained & ((it - cfg.warmup_iters) % cfg.train_frequency == 0))
-        state, episodes, ret_sum, faults = collect(state, k_collect, it < cfg.warmup_iters,
-                                                   drain)
+        state, episodes, ret_sum, faults, probe_faults = collect(
+            state, k_collect, it < cfg.warmup_iters, drain)
         agent, m = jax.lax.cond(learning, learn, no_learn, state.agent, state.buffer, k_learn)
         state = state._replace(agent=agent)
         g = jnp.float32(jnp.nan)
@@ -298,7 +304,7 @@ def make_train(cfg, env: envs_lib.Env | None = None, init: Callable | None = Non
             )
             state = state._replace(agent=state.agent._replace(beta=beta))
         return state, {**m, "learning": learning, "episodes": episodes, "ret_sum": ret_sum,
-                       "faults": faults, "beta_g": g}
+                       "faults": faults, "probe_faults": probe_faults, "beta_g": g}
 
     # Call c runs chunk_iters[c] iterations from iteration first_iter[c]. Chunks
     # may differ by one iteration (num_envs not dividing eval_every), so the
@@ -350,6 +356,7 @@ def make_train(cfg, env: envs_lib.Env | None = None, init: Callable | None = Non
             train_return=jnp.sum(m["ret_sum"]) / jnp.maximum(episodes, 1.0),
             train_faults=jnp.sum(m["faults"]),
             finite=jnp.all(finite & jnp.isfinite(m["actor_loss"])),
+            probe_faults=jnp.sum(m["probe_faults"]) if greedy else None,
         )
         done = index - (cfg.eval_slots - 1)
         ret = jnp.where(done >= 0, state.eval.total[done % cfg.eval_slots], jnp.nan)

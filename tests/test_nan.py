@@ -176,6 +176,20 @@ def point():
         return state, jnp.where(blown, jnp.nan, obs), reward, terminated
 
     return env._replace(step=step)
+
+
+def point_edge():
+    """point, but a step that ends with x beyond 0.9 blows up (whatever the policy:
+    greedy envs hit it too, at ~5% of their starts)."""
+    env = envs.point_env()
+
+    def step(state, action):
+        state, obs, reward, terminated = env.step(state, action)
+        blown = state[0][0] > 0.9
+        state = tuple(jnp.where(blown, jnp.nan, x) for x in state)
+        return state, jnp.where(blown, jnp.nan, obs), reward, terminated
+
+    return env._replace(step=step)
 '''
 
 
@@ -211,3 +225,39 @@ def test_a_training_env_of_nan_physics_is_survived_and_counted(tmp_path, capsys,
     assert summary["train_faults"] == {str(s): n for s, n in faults.items()}
     assert f"seed 0 {faults[0]}, seed 1 {faults[1]}" in text.out
     assert "Traceback" not in text.err
+
+
+def test_greedy_probe_faults_are_counted_apart(tmp_path, capsys, monkeypatch):
+    """beta_pairs=greedy: the greedy envs' faults are counted in their own rows'
+    probe_faults (the training envs' stay train_faults), warned once per seed and
+    summed in the summary; a run without greedy envs has no probe_faults at all."""
+    (tmp_path / "faulty.py").write_text(FAULTY_ENV)
+    monkeypatch.chdir(tmp_path)
+    common = ["env=faulty.py:point_edge", "seeds=2", "total_steps=3000", "eval_every=500",
+              "warmup_steps=500", "buffer_size=5000", "tensorboard=false"]
+    rc = run_mod.main(common + ["beta_pairs=greedy", f"out={tmp_path / 'greedy'}"])
+    text = capsys.readouterr()
+    assert rc == 0, text.err
+    rows = [r for r in logio.read_metrics(tmp_path / "greedy") if "train_faults" in r]
+    assert all("probe_faults" in r for r in rows), rows
+    probe = {s: sum(r["probe_faults"] for r in rows if r["seed"] == s) for s in (0, 1)}
+    assert all(n > 0 for n in probe.values()), probe
+    summary = logio.read_summary(tmp_path / "greedy")
+    assert summary["probe_faults"] == {str(s): n for s, n in probe.items()}
+    warnings = [ln for ln in text.err.splitlines() if "greedy-probe (beta_pairs=greedy) env" in ln]
+    assert len(warnings) == 2, text.err
+    for s in (0, 1):
+        first = next(r for r in rows if r["seed"] == s and r["probe_faults"])
+        assert any(f"seed {s}: {first['probe_faults']} greedy-probe" in ln and
+                   f"by env step {first['env_step']} " in ln for ln in warnings), warnings
+    assert f"(beta_pairs=greedy) with non-finite or out-of-bound observations or rewards: " \
+           f"seed 0 {probe[0]}, seed 1 {probe[1]}" in text.out
+    assert all(np.isfinite(x) for x in summary["per_seed_max"] + summary["per_seed_final"])
+    assert "Traceback" not in text.err
+
+    rc = run_mod.main(common + [f"out={tmp_path / 'replay'}"])
+    text = capsys.readouterr()
+    assert rc == 0, text.err
+    assert not any("probe_faults" in r for r in logio.read_metrics(tmp_path / "replay"))
+    assert "probe_faults" not in logio.read_summary(tmp_path / "replay")
+    assert "greedy-probe" not in text.err + text.out
