@@ -304,7 +304,8 @@ def make_train(cfg, env: envs_lib.Env | None = None, init: Callable | None = Non
             )
             state = state._replace(agent=state.agent._replace(beta=beta))
         return state, {**m, "learning": learning, "episodes": episodes, "ret_sum": ret_sum,
-                       "faults": faults, "probe_faults": probe_faults, "beta_g": g}
+                       "faults": faults, "beta_g": g,
+                       **({"probe_faults": probe_faults} if greedy else {})}
 
     # Call c runs chunk_iters[c] iterations from iteration first_iter[c]. Chunks
     # may differ by one iteration (num_envs not dividing eval_every), so the
