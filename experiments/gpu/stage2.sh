@@ -12,6 +12,7 @@
 #   bash experiments/gpu/stage2.sh profile2  this code and the btd3,td3 group program at num_envs
 #       32, the nets at float32 and bf16 (NOTES 18), the init unoptimized (NOTES 22), GEMM
 #       autotuning off (NOTES 16)
+#   bash experiments/gpu/stage2.sh faults    NOTES 32's cost: this code and .base/prefault, alternated
 #   bash experiments/gpu/stage2.sh profile3  unsafe_rbg keys, the overlapped compile (NOTES 13),
 #       MinAtar's and num_envs=1's profiles
 # Each bench row is one compile (~1 min on an H100) and 4 timed chunks. Packs
@@ -77,6 +78,18 @@ fi
 if [ "$mode" = bases ]; then  # the older baselines beside this code (NOTES 7, 8, 10)
   $B $P --out $R/new_e16.json 2>&1 | quiet | tail -2 | tee $R/new_e16.log; pack
   base s5start; base presample; base preflat
+fi
+if [ "$mode" = faults ]; then  # NOTES 32's cost on one machine: this code beside .base/prefault
+  # (`make_base.sh d9885c5 prefault`, the code before it), halfcheetah DDPG at num_envs=32,
+  # alternated (new, old, new, old) so that a drift of the machine shows; ~6 minutes
+  BA="env=halfcheetah algo=ddpg --seeds 10 --chunks 6"; B="python3 experiments/bench.py $BA"
+  [ -f .base/prefault/experiments/bench.py ] && cp .base/prefault/COMMIT $R/base_prefault.commit
+  for i in 1 2; do
+    row new_e32_$i num_envs=32
+    [ -f .base/prefault/experiments/bench.py ] || { echo "no .base/prefault: skipped"; continue; }
+    B="python3 .base/prefault/experiments/bench.py $BA" \
+      PYTHONPATH=/tmp/site:$PWD/.base/prefault row prefault_e32_$i num_envs=32
+  done
 fi
 if [ "$mode" = profile2 ]; then  # the group program (NOTES 9) beside this code at num_envs=32,
   # the nets' precision (18), the init unoptimized (22), autotuning off (16)
