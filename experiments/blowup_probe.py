@@ -10,8 +10,8 @@ reward being 0 and behind `fault_bound`'s default.
 import argparse
 
 import jax
-import jax.numpy as jnp
 import numpy as np
+from rollouts import random_rollout
 
 from jbtd3.envs import FAST_PHYSICS, from_brax, raw_brax_env
 
@@ -30,18 +30,8 @@ def main():
         {**FAST_PHYSICS.get(args.env, {}), "opt.timestep": sys_.opt.timestep * args.timestep_scale})
     env = from_brax(raw, args.env)
     n = args.batch
-    state, _ = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), n))
-
-    @jax.jit
-    def run(state, key):
-        def body(state, k):
-            a = jax.random.uniform(k, (n, env.action_size), minval=-1.0, maxval=1.0)
-            state, obs, reward, _ = jax.vmap(env.step)(state, a)
-            return state, (jnp.max(jnp.abs(obs), -1), jnp.all(jnp.isfinite(obs), -1), reward)
-
-        return jax.lax.scan(body, state, jax.random.split(key, args.steps))[1]
-
-    max_obs, finite, reward = (np.asarray(x) for x in run(state, jax.random.PRNGKey(1)))
+    max_obs, finite, reward = random_rollout(env, n, args.steps, jax.random.PRNGKey(0),
+                                             jax.random.PRNGKey(1))
     bad = np.flatnonzero(~finite.all(0))
     print(f"{args.env}, timestep x{args.timestep_scale:g}: {len(bad)} of {n} envs reached a "
           f"non-finite observation within {args.steps} steps (episodes not reset)")

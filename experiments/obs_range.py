@@ -12,35 +12,21 @@ maxima).
 import argparse
 
 import jax
-import jax.numpy as jnp
+import numpy as np
+from rollouts import random_rollout
 
 from jbtd3.envs import BRAX_ENVS, make_env
 
 
 def obs_range(name: str, batch: int, steps: int, physics: str = "fast"):
+    """The max |obs| entry and |reward| over the steps that stayed finite, and the
+    count of the others."""
     env = make_env(name, physics)
-    start, _ = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), batch))
-
-    def restart(done, fresh, old):
-        return jnp.where(done.reshape((-1,) + (1,) * (old.ndim - 1)) > 0, fresh, old)
-
-    @jax.jit
-    def run(key):
-        def body(c, k):
-            state, max_obs, max_rew, faults = c
-            a = jax.random.uniform(k, (batch, env.action_size), minval=-1.0, maxval=1.0)
-            state, obs, rew, done = jax.vmap(env.step)(state, a)
-            ok = jnp.all(jnp.isfinite(obs), -1) & jnp.isfinite(rew)
-            max_obs = jnp.maximum(max_obs, jnp.max(jnp.where(ok[:, None], jnp.abs(obs), 0.0)))
-            max_rew = jnp.maximum(max_rew, jnp.max(jnp.where(ok, jnp.abs(rew), 0.0)))
-            state = jax.tree_util.tree_map(lambda f, o: restart(done, f, o), start, state)
-            return (state, max_obs, max_rew, faults + jnp.sum(~ok)), None
-
-        init = (start, jnp.float32(0.0), jnp.float32(0.0), jnp.int32(0))
-        (_, max_obs, max_rew, faults), _ = jax.lax.scan(body, init, jax.random.split(key, steps))
-        return max_obs, max_rew, faults
-
-    return [x.item() for x in run(jax.random.PRNGKey(1))]
+    max_obs, finite, reward = random_rollout(env, batch, steps, jax.random.PRNGKey(0),
+                                             jax.random.PRNGKey(1), restart=True)
+    ok = finite & np.isfinite(reward)
+    return [float(np.max(np.where(ok, max_obs, 0.0))),
+            float(np.max(np.where(ok, np.abs(reward), 0.0))), int(np.sum(~ok))]
 
 
 def main():

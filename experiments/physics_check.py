@@ -16,34 +16,27 @@ import sys
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import numpy as np
+from rollouts import random_rollout
 
 from jbtd3 import config, envs, logio, stats
 from jbtd3.evaluate import evaluate
 from jbtd3.train import at_network_precision, make_train
 
-BLOWN_UP = 1e4  # an observation entry this large (or non-finite) counts as blown up
 EPISODES = 10  # evaluation episodes per seed and solver
 
 
-def random_rollout_finite(env, batch: int, steps: int, key) -> dict:
+def random_rollout_finite(env, batch: int, steps: int, key, bound: float) -> dict:
     """`steps` uniform random actions in `batch` envs (no resets): whether every
-    observation stayed finite, the mean reward, and the envs whose observation
-    went non-finite or reached BLOWN_UP at any step."""
-    state, _ = jax.vmap(env.reset)(jax.random.split(key, batch))
-
-    def body(carry, k):
-        state, blown = carry
-        a = jax.random.uniform(k, (batch, env.action_size), minval=-1, maxval=1)
-        state, obs, reward, term = jax.vmap(env.step)(state, a)
-        blown = blown | ~jnp.all(jnp.isfinite(obs) & (jnp.abs(obs) < BLOWN_UP), axis=-1)
-        return (state, blown), (jnp.all(jnp.isfinite(obs)), jnp.mean(reward))
-
-    (_, blown), (finite, reward) = jax.jit(lambda s, k: jax.lax.scan(
-        body, (s, jnp.zeros(batch, bool)), jax.random.split(k, steps)))(state, key)
-    return {"batch": batch, "steps": steps, "all_finite": bool(np.all(finite)),
-            "mean_reward": float(np.nanmean(reward)), "envs_blown_up": int(np.sum(blown))}
+    observation stayed finite, the mean reward, and the envs that reached a
+    simulator fault at any step: an observation or reward not finite or, with
+    `bound` > 0, an entry beyond +-bound (`envs.sound`, the test of training)."""
+    max_obs, finite, reward = random_rollout(env, batch, steps, key, key)
+    # (a step's max |obs| entry is finite and within the bound iff all its entries are)
+    faulted = ~np.asarray(envs.sound(max_obs[..., None], reward, bound))
+    return {"batch": batch, "steps": steps, "all_finite": bool(finite.all()),
+            "mean_reward": float(np.nanmean(reward.mean(1))), "fault_bound": bound,
+            "envs_blown_up": int(np.sum(faulted.any(0)))}
 
 
 def _measured(result: dict, out: str, part: str, brief: str) -> None:
@@ -101,8 +94,8 @@ def main(argv=None) -> int:
     result["mean_abs_diff"] = float(np.abs(f - a).mean())
     result["rel_diff_of_means"] = float(abs(f.mean() - a.mean()) / max(abs(a.mean()), 1e-9))
     for physics, env in solvers.items():
-        r = result[f"random_{physics}"] = random_rollout_finite(env, args.batch, args.steps,
-                                                                jax.random.PRNGKey(7))
+        r = result[f"random_{physics}"] = random_rollout_finite(
+            env, args.batch, args.steps, jax.random.PRNGKey(7), cfg.fault_bound)
         _measured(result, args.out, f"random_{physics}",
                   f"all finite {r['all_finite']}, {r['envs_blown_up']} envs blown up")
     result["complete"] = True

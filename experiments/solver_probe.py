@@ -1,9 +1,10 @@
 """Candidate MJX solver settings for a `physics=fast` preset: random actions in many
 envs per setting (physics_check.random_rollout_finite; no trained policy needed),
-counting the envs whose state blows up.
+counting the envs that reach a simulator fault (non-finite, or an entry beyond
+--fault-bound, as in training).
 
     python experiments/solver_probe.py ENV --solver 1/4 --solver 2/8 [--batch 512]
-        [--steps 1000] [--out probe.json]
+        [--steps 1000] [--fault-bound 1e3] [--out probe.json]
 
 A setting is ITERATIONS/LS_ITERATIONS; `accurate` is Brax's own.
 """
@@ -27,6 +28,9 @@ def main(argv=None) -> int:
                    help="ITERATIONS/LS_ITERATIONS, or accurate (repeatable)")
     p.add_argument("--batch", type=int, default=512)
     p.add_argument("--steps", type=int, default=1000)
+    p.add_argument("--fault-bound", type=float, default=config.Config.fault_bound,
+                   help="an |obs| or |reward| entry beyond it is a fault, as in training "
+                   "(0: non-finite ones only)")
     p.add_argument("--out", default="", help="a .json file for the rows")
     p.add_argument("--force", action="store_true", help="replace an --out file already there")
     args = p.parse_args(argv)
@@ -35,9 +39,11 @@ def main(argv=None) -> int:
         print(f"solver_probe.py: error: {problem}", file=sys.stderr)
         return 2
     bad = [s for s in args.solver if s != "accurate" and not re.fullmatch(r"[1-9]\d*/[1-9]\d*", s)]
-    if args.env not in config.BRAX_ENVS or bad or args.batch <= 0 or args.steps <= 0:
+    if args.env not in config.BRAX_ENVS or bad or args.batch <= 0 or args.steps <= 0 \
+            or not args.fault_bound >= 0:
         print(f"solver_probe.py: error: needs a Brax env ({', '.join(config.BRAX_ENVS)}), "
-              "settings ITERATIONS/LS_ITERATIONS or accurate, positive --batch and --steps",
+              "settings ITERATIONS/LS_ITERATIONS or accurate, positive --batch and --steps, "
+              "a --fault-bound >= 0",
               file=sys.stderr)
         return 2
     rows = []
@@ -46,7 +52,7 @@ def main(argv=None) -> int:
                                                        map(int, s.split("/"))))
         env = envs.brax_env(args.env, "accurate", solver)
         row = {"solver": dict(env.solver), **random_rollout_finite(
-            env, args.batch, args.steps, jax.random.PRNGKey(7))}
+            env, args.batch, args.steps, jax.random.PRNGKey(7), args.fault_bound)}
         print(logio.dumps(row, indent=None), flush=True)
         rows.append(row)
     result = {"env": args.env, "device": jax.devices()[0].device_kind,

@@ -557,7 +557,9 @@ def test_physics_check_cut_short_keeps_the_parts_it_measured(tmp_path, monkeypat
 
 def test_random_rollout_counts_the_envs_that_blow_up():
     """An env whose state doubles per step where its reset drew a positive value:
-    those envs pass 1e4 within 1000 steps (2**14 > 1e4); the others stay at 0."""
+    those envs pass the bound 1e3 within 20 steps (2**10 > 1e3) and stay finite, so
+    without a bound none counts; the others stay at 0. A reward beyond the bound
+    counts as well, as in training (`envs.sound`)."""
     import jax
     import jax.numpy as jnp
     import physics_check
@@ -575,15 +577,28 @@ def test_random_rollout_counts_the_envs_that_blow_up():
     env = envs.Env("double", 2, 1, reset, step)
     keys = jax.random.split(jax.random.PRNGKey(7), 64)
     expect = int(sum(jax.random.uniform(k) < 0.5 for k in keys))
-    res = physics_check.random_rollout_finite(env, 64, 20, jax.random.PRNGKey(7))
+    res = physics_check.random_rollout_finite(env, 64, 20, jax.random.PRNGKey(7), 1e3)
     assert res["envs_blown_up"] == expect and 0 < expect < 64 and res["all_finite"]
+    assert res["fault_bound"] == 1e3 and res["mean_reward"] == 0.0
+    res = physics_check.random_rollout_finite(env, 64, 20, jax.random.PRNGKey(7), 0.0)
+    assert res["envs_blown_up"] == 0 and res["all_finite"]
+
+    def step_paid(s, a):  # the same growth in the reward only: the obs stay at 0
+        s = 2.0 * s
+        return s, jnp.zeros(2), s[0], jnp.float32(0)
+
+    paid = envs.Env("double_reward", 2, 1, reset, step_paid)
+    res = physics_check.random_rollout_finite(paid, 64, 20, jax.random.PRNGKey(7), 1e3)
+    assert res["envs_blown_up"] == expect and res["all_finite"]
 
 
 def test_solver_probe_refuses_bad_input_in_one_line(capsys):
     import solver_probe
 
     for args in (["point", "--solver", "1/4"], ["hopper", "--solver", "1-4"],
-                 ["hopper", "--solver", "0/4"], ["hopper", "--solver", "1/4", "--batch", "0"]):
+                 ["hopper", "--solver", "0/4"], ["hopper", "--solver", "1/4", "--batch", "0"],
+                 ["hopper", "--solver", "1/4", "--fault-bound", "-1"],
+                 ["hopper", "--solver", "1/4", "--fault-bound", "nan"]):
         assert solver_probe.main(args) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and "solver_probe.py: error: needs a Brax env" in err[0], err
