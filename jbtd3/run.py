@@ -678,15 +678,13 @@ def print_summary(cfg, summary: dict, folder, wall: float, compile_s: float) -> 
         print(f"  over the {n} finite seed{'s' * (n != 1)}: max eval "
               f"return {summary['table1_mean_finite_seeds']:.1f} +- "
               f"{summary['table1_std_finite_seeds']:.1f}")
-    train = summary.get("train_faults") or {}
-    if train:
-        print("  training env steps with non-finite or out-of-bound (fault_bound) observations "
-              "or rewards: " + ", ".join(
-            f"seed {s} {n}" for s, n in train.items()) + " (physics=accurate is Brax's solver)")
-    probe = summary.get("probe_faults") or {}
-    if probe:
-        print("  greedy-probe env steps (beta_pairs=greedy) with non-finite or out-of-bound "
-              "observations or rewards: " + ", ".join(f"seed {s} {n}" for s, n in probe.items()))
+    for key, steps, hint in (
+            ("train_faults", "training env steps", " (physics=accurate is Brax's solver)"),
+            ("probe_faults", "greedy-probe env steps (beta_pairs=greedy)", "")):
+        counts = summary.get(key) or {}
+        if counts:
+            print(f"  {steps} with non-finite or out-of-bound (fault_bound) observations or "
+                  "rewards: " + ", ".join(f"seed {s} {n}" for s, n in counts.items()) + hint)
     faults = summary.get("eval_faults") or {}
     if faults:
         where = "; ".join(f"seed {s}: env step " + ", ".join(f"{int(t):,}" for t in at)

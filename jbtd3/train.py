@@ -225,7 +225,7 @@ def make_train(cfg, env: envs_lib.Env | None = None, init: Callable | None = Non
         training chunk) only the evaluations advance: training envs and buffers
         are left as they are."""
         episodes, ret_sum, faults = jnp.float32(0.0), jnp.float32(0.0), jnp.float32(0.0)
-        probe_faults = jnp.float32(0.0)
+        probe_faults = jnp.float32(0.0) if greedy else None  # (the greedy envs' faults)
         for k in jax.random.split(key, spi):
             k_act, k_env = jax.random.split(k)
             action, bonus = act(state, k_act, warm)

@@ -250,8 +250,8 @@ def test_greedy_probe_faults_are_counted_apart(tmp_path, capsys, monkeypatch):
         first = next(r for r in rows if r["seed"] == s and r["probe_faults"])
         assert any(f"seed {s}: {first['probe_faults']} greedy-probe" in ln and
                    f"by env step {first['env_step']} " in ln for ln in warnings), warnings
-    assert f"(beta_pairs=greedy) with non-finite or out-of-bound observations or rewards: " \
-           f"seed 0 {probe[0]}, seed 1 {probe[1]}" in text.out
+    assert f"(beta_pairs=greedy) with non-finite or out-of-bound (fault_bound) observations or " \
+           f"rewards: seed 0 {probe[0]}, seed 1 {probe[1]}\n" in text.out
     assert all(np.isfinite(x) for x in summary["per_seed_max"] + summary["per_seed_final"])
     assert "Traceback" not in text.err
 
