@@ -97,7 +97,8 @@ def main(argv=None) -> int:
         r = result[f"random_{physics}"] = random_rollout_finite(
             env, args.batch, args.steps, jax.random.PRNGKey(7), cfg.fault_bound)
         _measured(result, args.out, f"random_{physics}",
-                  f"all finite {r['all_finite']}, {r['envs_blown_up']} envs blown up")
+                  f"all finite {r['all_finite']}, {r['envs_blown_up']} envs blown up "
+                  f"(fault_bound {r['fault_bound']:g})")
     result["complete"] = True
     text = logio.dumps(result, indent=1)  # (strict JSON: a NaN is written null)
     print(text)
