@@ -13,6 +13,8 @@
 #       32, the nets at float32 and bf16 (NOTES 18), the init unoptimized (NOTES 22), GEMM
 #       autotuning off (NOTES 16)
 #   bash experiments/gpu/stage2.sh faults    NOTES 32's cost: this code and .base/prefault, alternated
+#   bash experiments/gpu/stage2.sh flags     XLA's GEMM-fusion flags on the update's kernels at
+#       num_envs 32 (NOTES 34), this code's row first and last
 #   bash experiments/gpu/stage2.sh profile3  unsafe_rbg keys, the overlapped compile (NOTES 13),
 #       MinAtar's and num_envs=1's profiles
 # Each bench row is one compile (~1 min on an H100) and 4 timed chunks. Packs
@@ -103,6 +105,16 @@ if [ "$mode" = profile2 ]; then  # the group program (NOTES 9) beside this code 
   $B $P num_envs=32 matmul_precision=bf16 --out $R/bf16_e32.json 2>&1 | quiet | tail -2 | tee $R/bf16_e32.log; pack
   # XLA's GEMM autotuning off (NOTES 16): compile time against step time
   XLA_FLAGS=--xla_gpu_autotune_level=0 $B $P num_envs=16 --out $R/noautotune_e16.json 2>&1 | quiet | tail -2 | tee $R/noautotune_e16.log; pack
+fi
+if [ "$mode" = flags ]; then  # NOTES 34: GEMM-fusion flags, each a row beside new_e32
+  # (first and last, so a drift of the machine shows); ~8 minutes on an H100
+  P="num_envs=32 eval_every=800 --chunks 2"
+  row new_e32_1 $P
+  XLA_FLAGS=--xla_gpu_triton_gemm_any=true row tritonany_e32 $P
+  XLA_FLAGS=--xla_gpu_enable_cublaslt=true row cublaslt_e32 $P
+  XLA_FLAGS=--xla_gpu_enable_triton_gemm=false row cublas_e32 $P
+  XLA_FLAGS=--xla_gpu_cudnn_gemm_fusion_level=2 row cudnn2_e32 $P
+  row new_e32_2 $P
 fi
 if [ "$mode" = profile3 ]; then  # what did not fit in profile2's ~9 minutes
   P="eval_every=800 --chunks 2"
