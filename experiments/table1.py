@@ -101,10 +101,15 @@ def differences(folder: Path, env: str, algo: str, extra: list[str]) -> str:
     first difference, as 'key=value (asked: value)'."""
     overrides = config.parse_overrides(extra)
     for f, name in zip(cell_runs(folder, algo), algo.split(",")):
+        if not f.exists() or (f.is_dir() and not any(f.iterdir())):
+            continue  # not started: nothing to compare
         try:
             ran = config.from_record(logio.read_config(f))
         except (logio.RunFolderError, config.ConfigError, KeyError, TypeError):
-            continue  # not started (or no readable config.json): nothing to compare
+            # (results whose settings cannot be read back are not the table asked for)
+            return ("settings that cannot be read back (a file where its run folder belongs)"
+                    if not f.is_dir() else "settings that cannot be read back (no readable "
+                    f"{logio.CONFIG})")
         differ = config.learning_differences(
             config.resolve({**overrides, "env": env, "algo": name}), ran)
         if differ:
@@ -193,7 +198,7 @@ def table(out: Path, envs, algos, reps: int = 10_000, seed: int = 0) -> tuple[st
         for algo in algos:
             folder = cell_folder(out, env, algo)
             if (folder / logio.SUMMARY).is_file():
-                cells[(env, algo)] = dict(logio.read_summary(folder))
+                cells[(env, algo)] = cell_summary(folder)
             elif folder.exists():  # stopped before its first evaluation (or running)
                 started.add((env, algo))
     for c in cells.values():
@@ -242,6 +247,22 @@ def table(out: Path, envs, algos, reps: int = 10_000, seed: int = 0) -> tuple[st
                 lines.append(f"| {env} | " + " | ".join(texts) + " |")
         data["probability_of_improvement"] = poi
     return "\n".join(lines) + "\n", data
+
+
+def cell_summary(folder: Path) -> dict:
+    """A cell's summary.json; RunFolderError where it lacks what the table reads (the
+    per-seed max and final returns, one number per seed, and its step count)."""
+    c = dict(logio.read_summary(folder))
+    seeds = c.get("seeds")
+    if not (isinstance(seeds, int) and seeds > 0 and all(
+            isinstance(c.get(k), list) and len(c[k]) == seeds
+            and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in c[k])
+            for k in ("per_seed_max", "per_seed_final"))
+            and isinstance(c.get("env_steps_per_seed"), int)):
+        raise logio.RunFolderError(f"{folder / logio.SUMMARY}: not a run's summary (it "
+                                   "needs seeds, per_seed_max, per_seed_final and "
+                                   "env_steps_per_seed)")
+    return c
 
 
 def headline(summary: dict) -> tuple[float, float]:

@@ -3,6 +3,7 @@
 import json
 import os
 import re
+import shutil
 import sys
 from pathlib import Path
 
@@ -384,6 +385,46 @@ def test_table1_out_a_file_and_a_damaged_summary_are_one_line(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "summary.json: unreadable" in err[0], err
     assert not (tmp_path / "t" / "table1.md").exists()
+    (cell / "summary.json").write_text('{"a": 1}')  # readable, but not a run's summary
+    assert table1.main(["--envs", "point", "--algos", "btd3", "--out", str(tmp_path / "t"),
+                        "--aggregate-only"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "summary.json: not a run's summary" in err[0], err
+    assert not (tmp_path / "t" / "table1.md").exists()
+
+
+def test_table1_refuses_a_cell_whose_settings_cannot_be_read_back(tmp_path, capsys,
+                                                                  monkeypatch):
+    """A finished cell without a readable config.json (deleted, emptied), or a file
+    where its folder belongs, is refused before any cell runs: its results may be of
+    other settings than those asked for, so never a table of them with exit 0."""
+    import table1
+
+    def trains(*a, **k):
+        raise AssertionError("ran a cell")
+
+    monkeypatch.setattr(table1, "run_cell", trains)
+    out = tmp_path / "t"
+    args = ["--envs", "point", "--algos", "btd3", "--out", str(out), "seeds=2"]
+    cell = out / "point-btd3"
+    for config in (None, ""):
+        cell.mkdir(parents=True, exist_ok=True)
+        (cell / "summary.json").write_text('{"complete": true}')
+        if config is not None:
+            (cell / "config.json").write_text(config)
+        assert table1.main(args) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "point-btd3 was run with settings that cannot be read back " \
+            "(no readable config.json)" in err[0], err
+    shutil.rmtree(cell)
+    cell.write_text("x")
+    assert table1.main(args) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "(a file where its run folder belongs)" in err[0], err
+    assert cell.read_text() == "x" and not (out / "table1.md").exists()
+    cell.unlink()
+    cell.mkdir()  # an empty folder: not started, so nothing to refuse
+    assert table1.differences(cell, "point", "btd3", ["seeds=2"]) == ""
 
 
 def _read_only(folder, *args):
