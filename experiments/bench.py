@@ -195,6 +195,20 @@ def seed_counts(text: str) -> list[int]:
     return counts
 
 
+def dump_problem(dump: str, seeds: list[int], force: bool) -> str:
+    """Why --dump cannot take this run's files ('' if it can): a path that is not a
+    folder, or one holding a dump of these seed counts already (kept unless --force)."""
+    if not dump:
+        return ""
+    if os.path.exists(dump) and not os.path.isdir(dump):
+        return f"--dump {dump!r}: not a folder"
+    taken = [n for s in seeds for n in (f"chunk_s{s}.hlo.txt.gz", f"profile_s{s}")
+             if os.path.exists(os.path.join(dump, n))]
+    if taken and not force:
+        return f"--dump {dump!r} holds {taken[0]} already (use --force to replace it)"
+    return ""
+
+
 def positive_int(text: str) -> int:
     if not text.isdigit() or int(text) <= 0:
         raise argparse.ArgumentTypeError(f"{text!r}: expected a positive count")
@@ -208,7 +222,8 @@ def main(argv=None) -> int:
     p.add_argument("--chunks", type=positive_int, default=3)
     p.add_argument("--out", default="",
                    help="a .json file for the rows (and a .md table beside it)")
-    p.add_argument("--force", action="store_true", help="replace an --out file already there")
+    p.add_argument("--force", action="store_true",
+                   help="replace an --out file (or a --dump of the same seeds) already there")
     p.add_argument("--overlap", action="store_true",
                    help="compile the chunk program while the init program compiles and runs")
     p.add_argument("--init-o0", action="store_true",
@@ -223,8 +238,11 @@ def main(argv=None) -> int:
         cfgs = (config.resolve_group(over) if "," in str(over.get("algo", ""))
                 else [config.resolve(over)])
         parallel.resolve_devices(cfgs[0].devices)
-        problem = args.out and logio.out_file_problem(args.out, ".json", args.force,
-                                                      beside=(".md",))
+        for n in args.seeds:  # each row's config (e.g. a seed count too large), up front
+            (config.resolve_group if len(cfgs) > 1 else config.resolve)({**over, "seeds": n})
+        problem = (args.out and logio.out_file_problem(args.out, ".json", args.force,
+                                                       beside=(".md",))) or dump_problem(
+            args.dump, args.seeds, args.force)
         if problem:  # before the compiles and timings it would lose
             raise ValueError(problem)
     except (config.ConfigError, ValueError) as e:

@@ -7,23 +7,28 @@ reward being 0 and behind `fault_bound`'s default.
     python experiments/blowup_probe.py [--env halfcheetah] [--timestep-scale 4]
         [--batch 64] [--steps 300]
 """
-import argparse
+import sys
 
 import jax
 import numpy as np
 from rollouts import random_rollout
 
-from jbtd3.envs import FAST_PHYSICS, from_brax, raw_brax_env
+from jbtd3 import logio
+from jbtd3.envs import BRAX_ENVS, FAST_PHYSICS, from_brax, raw_brax_env
 
 
-def main():
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def main(argv=None) -> int:
+    p = logio.OneLineParser(description=__doc__.splitlines()[0])
     p.add_argument("--env", default="halfcheetah")
     p.add_argument("--timestep-scale", type=float, default=4.0)
     p.add_argument("--batch", type=int, default=64)
     p.add_argument("--steps", type=int, default=300)
     p.add_argument("--show", type=int, default=12, help="envs to list")
-    args = p.parse_args()
+    args = p.parse_args(argv)
+    if (args.env not in BRAX_ENVS or args.batch <= 0 or args.steps <= 0 or args.show < 0
+            or not 0 < args.timestep_scale < float("inf")):
+        p.error(f"needs --env from {', '.join(BRAX_ENVS)}, positive --batch, --steps and "
+                "--timestep-scale, and --show >= 0")
     raw = raw_brax_env(args.env)
     sys_ = raw.unwrapped.sys
     raw.unwrapped.sys = sys_.tree_replace(
@@ -41,7 +46,8 @@ def main():
                            for s in range(max(0, t - 3), t))
         print(f"env {e}: step {t}: reward {float(reward[t, e]):.3g}; the 3 steps before, "
               f"max |obs| / reward: {before}")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

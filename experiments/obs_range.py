@@ -9,12 +9,13 @@ episode ends restarts from its first state. Prints one line per env: the max
 |obs| entry, the max |reward| and the count of non-finite steps (left out of the
 maxima).
 """
-import argparse
+import sys
 
 import jax
 import numpy as np
 from rollouts import random_rollout
 
+from jbtd3 import logio
 from jbtd3.envs import BRAX_ENVS, make_env
 
 
@@ -29,17 +30,21 @@ def obs_range(name: str, batch: int, steps: int, physics: str = "fast"):
             float(np.max(np.where(ok, np.abs(reward), 0.0))), int(np.sum(~ok))]
 
 
-def main():
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def main(argv=None) -> int:
+    p = logio.OneLineParser(description=__doc__.splitlines()[0])
     p.add_argument("--envs", default=",".join(BRAX_ENVS))
     p.add_argument("--batch", type=int, default=64)
     p.add_argument("--steps", type=int, default=1000)
-    args = p.parse_args()
-    for name in args.envs.split(","):
+    args = p.parse_args(argv)
+    names = args.envs.split(",")
+    if not set(names) <= set(BRAX_ENVS) or args.batch <= 0 or args.steps <= 0:
+        p.error(f"needs --envs from {', '.join(BRAX_ENVS)} (comma list; got {args.envs!r}) "
+                "and positive --batch and --steps")
+    for name in names:
         max_obs, max_rew, faults = obs_range(name, args.batch, args.steps)
         print(f"{name}: max |obs| {max_obs:.1f}, max |reward| {max_rew:.2f}, "
               f"non-finite steps {faults}", flush=True)
-
+    return 0
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -72,7 +72,7 @@ def main(argv=None) -> int:
             raise logio.RunFolderError(hint)
         abstract = jax.eval_shape(make_train(cfg).init, jax.random.PRNGKey(0))
         actors = logio.load_actors(folder, abstract, cfg.seeds)  # a group's algorithm too
-    except logio.RunFolderError as e:
+    except (logio.RunFolderError, config.ConfigError) as e:
         print(f"physics_check.py: error: {e}", file=sys.stderr)
         return 2
     result = {"run": str(folder), "env": cfg.env, "device": jax.devices()[0].device_kind,

@@ -348,8 +348,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="replace figure files in --out that a previous plot did not write")
     try:
         args = p.parse_args(argv)
-        if args.smooth < 1:
-            raise PlotError(f"--smooth {args.smooth}: must be at least 1")
+        if not 1 <= args.smooth <= 999_999:
+            raise PlotError(f"--smooth {args.smooth}: must be from 1 to 999,999")
         if args.smooth % 2 == 0:  # uniform_filter1d's even window lags by half an evaluation
             raise PlotError(f"--smooth {args.smooth}: must be odd (a centred window): "
                             f"{args.smooth - 1} or {args.smooth + 1}")

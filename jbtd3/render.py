@@ -471,8 +471,10 @@ def parse_args(argv):
 
 
 def check_args(args) -> None:
-    if args.steps < 0 or args.fps <= 0 or args.width < 16 or args.height < 16:
-        raise RenderError("--steps must be >= 0, --fps > 0, --width and --height >= 16")
+    if (args.steps < 0 or not 0 < args.fps < float("inf")
+            or not (16 <= args.width <= 8192 and 16 <= args.height <= 8192)):
+        raise RenderError("--steps must be >= 0, --fps > 0 (finite), --width and --height "
+                          "from 16 to 8192")
 
 
 def write_plan(out: Path, outputs: list[str], copies: dict[str, Path], force: bool) -> dict:

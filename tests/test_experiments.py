@@ -901,3 +901,64 @@ def test_readme_table1_summary_is_the_committed_cells():
             got = re.search(r"(-?[\d.]+) \+- ([\d.]+)", text).groups()
             assert got == (f"{mean:.1f}", f"{std:.1f}"), (env, algo, text)
     assert seen == envs
+
+
+def test_probe_scripts_refuse_bad_input_in_one_line(capsys):
+    """obs_range.py and blowup_probe.py: an unknown env or a non-positive count is one
+    line, exit 2, before any rollout."""
+    import blowup_probe
+    import obs_range
+
+    for main, args in ((obs_range.main, ["--envs", "nonexist"]),
+                       (obs_range.main, ["--envs", ","]),
+                       (obs_range.main, ["--envs", "hopper", "--batch", "0"]),
+                       (obs_range.main, ["--envs", "hopper", "--steps", "-1"]),
+                       (obs_range.main, ["--steps", "abc"]),
+                       (blowup_probe.main, ["--env", "pendulum"]),
+                       (blowup_probe.main, ["--batch", "0"]),
+                       (blowup_probe.main, ["--timestep-scale", "nan"]),
+                       (blowup_probe.main, ["--timestep-scale", "-1"]),
+                       (blowup_probe.main, ["--show", "-1"])):
+        with pytest.raises(SystemExit) as e:
+            main(args)
+        err = capsys.readouterr().err.strip().splitlines()
+        assert e.value.code == 2 and len(err) == 1 and ": error: " in err[0], (args, err)
+
+
+def test_bench_refuses_a_dump_it_would_overwrite_and_a_bad_seed_count(tmp_path, capsys,
+                                                                      monkeypatch):
+    """--dump naming a file, or a folder holding these seeds' dump (unless --force),
+    and a seed count the config refuses: one line, exit 2, before any compile."""
+    def compiles(*a, **k):
+        raise AssertionError("compiled before the check")
+
+    monkeypatch.setattr(bench, "bench_one", compiles)
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    dump = tmp_path / "dump"
+    dump.mkdir()
+    (dump / "chunk_s1.hlo.txt.gz").write_text("kept")
+    for args, msg in ((["--dump", str(afile)], "not a folder"),
+                      (["--dump", str(dump)], "holds chunk_s1.hlo.txt.gz already (use --force"),
+                      (["--seeds", "99999999999999999999"], "too large")):
+        assert bench.main(["env=point", "--seeds", "1", *args]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and msg in err[0], (args, err)
+    assert (dump / "chunk_s1.hlo.txt.gz").read_text() == "kept" and afile.read_text() == "x"
+    assert bench.dump_problem(str(dump), [1], True) == ""
+    assert bench.dump_problem(str(dump), [10], False) == ""
+
+
+def test_physics_check_refuses_a_config_it_cannot_rebuild_in_one_line(tmp_path, capsys):
+    import physics_check
+
+    from jbtd3 import resolve
+
+    run = tmp_path / "run"
+    run.mkdir()
+    logio.write_config(run, resolve({"env": "hopper"}))
+    record = json.loads((run / "config.json").read_text())
+    (run / "config.json").write_text(json.dumps({**record, "seeds": "abc"}))
+    assert physics_check.main([str(run)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("physics_check.py: error: "), err

@@ -152,7 +152,8 @@ def test_main_default_out_is_first_run(tmp_path):
 @pytest.mark.parametrize("case,needle", [
     ("missing", "is not a folder"),
     ("no_metrics", "has no metrics.jsonl"),
-    ("smooth0", "--smooth 0: must be at least 1"),
+    ("smooth0", "--smooth 0: must be from 1 to 999,999"),
+    ("smooth_huge", "--smooth 99999999999999999999: must be from 1 to 999,999"),
     ("smooth_even", "--smooth 4: must be odd (a centred window): 3 or 5"),
     ("smooth_two", "--smooth 2: must be odd (a centred window): 1 or 3"),
     ("smooth_text", "--smooth"),
@@ -173,6 +174,7 @@ def test_bad_input_one_line_exit_2(tmp_path, capsys, monkeypatch, case, needle):
     argv = {"missing": [str(good), str(tmp_path / "nope")],
             "no_metrics": [str(tmp_path / "empty")],
             "smooth0": [str(good), "--smooth", "0"],
+            "smooth_huge": [str(good), "--smooth", "99999999999999999999"],
             "smooth_even": [str(good), "--smooth", "4"],
             "smooth_two": [str(good), "--smooth", "2"],
             "smooth_text": [str(good), "--smooth", "x"],

@@ -119,6 +119,10 @@ def test_cli_errors(tmp_path, capsys):
     assert render.main([str(toy)]) == 2
     assert "env='point' has no MuJoCo model" in capsys.readouterr().err
     assert render.main([str(toy), "--width", "0"]) == 2
+    for bad in (["--fps", "nan"], ["--fps", "inf"], ["--width", "100000"],
+                ["--height", "100000"]):  # (refused before any rollout)
+        with pytest.raises(render.RenderError, match=r"--fps > 0 \(finite\)"):
+            render.check_args(render.parse_args([str(toy), *bad]))
 
 
 # ---------------------------------------------------------------- MJX hopper
