@@ -15,7 +15,6 @@ the device machine and bring back only its output: the raw profile is tens of MB
 
 from __future__ import annotations
 
-import argparse
 import collections
 import gzip
 import json
@@ -136,7 +135,7 @@ def table_md(title: str, rows: dict, total: float, hints: dict | None = None) ->
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p = logio.OneLineParser(description=__doc__.split("\n\n")[0], name="kernels")
     p.add_argument("dir")
     p.add_argument("--seeds", type=int, default=0,
                    help="seed count of the dump (default: the only one)")
@@ -147,7 +146,8 @@ def main(argv=None) -> int:
     d = Path(a.dir)
     problem = a.out and logio.out_file_problem(a.out, ".md", a.force, beside=(".json",))
     if not d.is_dir():
-        problem = f"{str(d)!r}: no such folder (bench.py --dump DIR writes one)"
+        problem = (f"{str(d)!r}: " + ("a file, not a folder" if d.exists() else "no such folder")
+                   + " (bench.py --dump DIR writes one)")
     if problem:
         print(f"kernels: error: {problem}", file=sys.stderr)
         return 2
@@ -161,8 +161,14 @@ def main(argv=None) -> int:
     if not traces:
         print(f"kernels: error: no profile_s{seeds}/**/*.trace.json.gz in {d}", file=sys.stderr)
         return 2
-    table = parse_hlo(gzip.open(dumps[0], "rt").read())
-    events = device_events(json.load(gzip.open(traces[-1], "rt")))
+    try:
+        table = parse_hlo(gzip.open(dumps[0], "rt").read())
+        events = device_events(json.load(gzip.open(traces[-1], "rt")))
+    except (OSError, EOFError, UnicodeDecodeError, ValueError, AttributeError, TypeError) as e:
+        # (a damaged dump: not gzip, cut short, not JSON, or not a trace's JSON object)
+        print(f"kernels: error: cannot read the dump in {d} ({type(e).__name__}: "
+              f"{' '.join(str(e).split())[:200]})", file=sys.stderr)
+        return 2
     res = split(events, table)
     total = sum(v[0] for v in res["computations"].values())
     lines = [f"Device time of one profiled chunk call ({seeds} seeds; {res['events']:,} events "

@@ -38,13 +38,18 @@ def main(argv=None) -> int:
     if problem:  # before the minutes of rollouts
         print(f"solver_probe.py: error: {problem}", file=sys.stderr)
         return 2
-    bad = [s for s in args.solver if s != "accurate" and not re.fullmatch(r"[1-9]\d*/[1-9]\d*", s)]
-    if args.env not in config.BRAX_ENVS or bad or args.batch <= 0 or args.steps <= 0 \
-            or not args.fault_bound >= 0:
-        print(f"solver_probe.py: error: needs a Brax env ({', '.join(config.BRAX_ENVS)}), "
-              "settings ITERATIONS/LS_ITERATIONS or accurate, positive --batch and --steps, "
-              "a --fault-bound >= 0",
-              file=sys.stderr)
+    bad = [s for s in args.solver if s != "accurate" and not (
+        re.fullmatch(r"[1-9]\d{0,3}/[1-9]\d{0,3}", s))]
+    problem = (
+        f"{args.env!r}: needs a Brax env ({', '.join(config.BRAX_ENVS)})"
+        if args.env not in config.BRAX_ENVS
+        else f"--solver {bad[0]!r}: expected ITERATIONS/LS_ITERATIONS (1 to 9999 each) or "
+        "accurate" if bad
+        else "--batch and --steps: expected positive counts" if args.batch <= 0 or args.steps <= 0
+        else f"--fault-bound {args.fault_bound:g}: expected a number >= 0"
+        if not args.fault_bound >= 0 else "")
+    if problem:
+        print(f"solver_probe.py: error: {problem}", file=sys.stderr)
         return 2
     rows = []
     for s in args.solver:

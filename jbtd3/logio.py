@@ -148,6 +148,9 @@ def out_file_problem(path: str, suffix: str, force: bool = False, beside=()) -> 
     where = Path(os.path.abspath(path))
     if not path.endswith(suffix) or where.is_dir() or not where.parent.is_dir():
         return f"--out {path!r}: expected a {suffix} file in an existing folder"
+    folders = [where.with_suffix(b).name for b in beside if where.with_suffix(b).is_dir()]
+    if folders:  # (--force replaces a file, never a folder)
+        return f"--out {path!r}: {folders[0]} beside it is a folder, not a file"
     taken = [q for q in (where, *(where.with_suffix(b) for b in beside)) if q.exists()]
     if taken and not force:
         what = "" if taken[0] == where else f": {taken[0].name} beside it"

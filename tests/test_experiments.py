@@ -636,13 +636,20 @@ def test_random_rollout_counts_the_envs_that_blow_up():
 def test_solver_probe_refuses_bad_input_in_one_line(capsys):
     import solver_probe
 
-    for args in (["point", "--solver", "1/4"], ["hopper", "--solver", "1-4"],
-                 ["hopper", "--solver", "0/4"], ["hopper", "--solver", "1/4", "--batch", "0"],
-                 ["hopper", "--solver", "1/4", "--fault-bound", "-1"],
-                 ["hopper", "--solver", "1/4", "--fault-bound", "nan"]):
+    """Each refusal names the argument that is wrong."""
+    s = ["hopper", "--solver"]
+    for args, msg in ((["point", "--solver", "1/4"], "'point': needs a Brax env"),
+                      (s + ["1-4"], "--solver '1-4': expected ITERATIONS/LS_ITERATIONS"),
+                      (s + ["0/4"], "--solver '0/4'"),
+                      (s + ["99999999999999999999/1"], "(1 to 9999 each)"),
+                      (s + ["1/4", "--batch", "0"], "--batch and --steps: expected positive"),
+                      (s + ["1/4", "--steps", "-1"], "--batch and --steps"),
+                      (s + ["1/4", "--fault-bound", "-1"], "--fault-bound -1: expected"),
+                      (s + ["1/4", "--fault-bound", "nan"], "--fault-bound nan: expected")):
         assert solver_probe.main(args) == 2
         err = capsys.readouterr().err.strip().splitlines()
-        assert len(err) == 1 and "solver_probe.py: error: needs a Brax env" in err[0], err
+        assert len(err) == 1 and err[0].startswith("solver_probe.py: error: ") \
+            and msg in err[0], (args, err)
 
 
 def test_figure_scripts_and_table1_take_your_own_env(tmp_path, capsys):
@@ -962,3 +969,36 @@ def test_physics_check_refuses_a_config_it_cannot_rebuild_in_one_line(tmp_path, 
     assert physics_check.main([str(run)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("physics_check.py: error: "), err
+
+
+def test_kernels_refuses_a_damaged_dump_and_a_folder_beside_its_out(tmp_path, capsys):
+    """A dump whose files are not what bench.py --dump writes (not gzip, not JSON, a
+    JSON list), and an --out whose .json companion is a folder even with --force:
+    one line each, exit 2."""
+    import gzip
+
+    import kernels
+
+    d = tmp_path / "dump"
+    (d / "profile_s1" / "x").mkdir(parents=True)
+    trace = d / "profile_s1" / "x" / "a.trace.json.gz"
+    (d / "chunk_s1.hlo.txt.gz").write_text("not gzip")
+    trace.write_text("not gzip")
+    def gz(path, text):
+        with gzip.open(path, "wt") as f:
+            f.write(text)
+
+    for write in (lambda: None,  # the HLO not gzip, then the trace not gzip
+                  lambda: gz(d / "chunk_s1.hlo.txt.gz", HLO),
+                  lambda: gz(trace, "{"),
+                  lambda: gz(trace, "[1, 2]")):
+        write()
+        assert kernels.main([str(d)]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "kernels: error: cannot read the dump" in err[0], err
+    (tmp_path / "k.json").mkdir()
+    assert kernels.main([str(d), "--out", str(tmp_path / "k.md"), "--force"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "k.json beside it is a folder, not a file" in err[0], err
+    assert kernels.main([str(tmp_path / "k.json" / ".." / "dump" / "chunk_s1.hlo.txt.gz")]) == 2
+    assert "a file, not a folder" in capsys.readouterr().err
