@@ -48,11 +48,16 @@ def main(argv=None) -> int:
     if args.aggregate_only:
         return grid.aggregate(args, "beta_ablation.py", "Fig. 4 ablation", table, draw,
                               "fig4.png")
+    grids = {env: (cfg, DISCRETE_SETTINGS if cfg.algo in config.DISCRETE_ALGOS else SETTINGS)
+             for env, cfg in cfgs.items()}
+    problem = next(filter(None, (grid.memory_problem(c, len(s)) for c, s in grids.values())), "")
+    if problem:  # before any grid compiles
+        print(f"beta_ablation.py: error: {problem}", file=sys.stderr)
+        return 2
     out = Path(args.out)
     command = grid.command("beta_ablation.py", argv)
     records = {}
-    for env, cfg in cfgs.items():
-        settings = DISCRETE_SETTINGS if cfg.algo in config.DISCRETE_ALGOS else SETTINGS
+    for env, (cfg, settings) in grids.items():
         res = grid.run_grid(cfg, settings, cfg.seeds)
         rec = grid.record(env, cfg, res, command)
         for i, (name, _, _) in enumerate(settings):

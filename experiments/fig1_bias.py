@@ -60,12 +60,17 @@ def main(argv=None) -> int:
         horizon=(int, 1000, "rollout steps (gamma**horizon of the tail is left out)"))
     if args.aggregate_only:
         return grid.aggregate(args, "fig1_bias.py", TITLE, table, draw, "fig1.png")
-    if args.probe_every <= 0 or args.pairs <= 0 or args.horizon <= 0:
-        print("fig1_bias.py: error: --probe-every, --pairs and --horizon must be positive",
+    if args.probe_every <= 0 or not 0 < args.pairs <= 100_000 or args.horizon <= 0:
+        print("fig1_bias.py: error: --probe-every, --pairs and --horizon must be positive, "
+              "--pairs at most 100,000 (each pair is an env rolled out --horizon steps)",
               file=sys.stderr)
         return 2
     try:
         plan = {env: groups(args, env, cfg) for env, cfg in cfgs.items()}
+        problem = next(filter(None, (grid.memory_problem(c, len(s))
+                                     for progs in plan.values() for c, s in progs)), "")
+        if problem:  # before any grid compiles
+            raise config.ConfigError(problem)
     except config.ConfigError as e:
         print(f"fig1_bias.py: error: {e}", file=sys.stderr)
         return 2

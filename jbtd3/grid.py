@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jbtd3 import bias, config, envs, logio, parallel, stats, train
+from jbtd3 import bias, config, envs, logio, memory, parallel, stats, train
 
 FIXED_KEYS = ("algo", "beta", "beta_lr", "beta_step")  # the settings set these
 # keys of a jbtd3.run run's folder and logs, which a grid (one program, results.json
@@ -131,6 +131,15 @@ def family(env: str) -> dict:
 
 def extra_overrides(args) -> dict:
     return {"store_sim_state": True} if getattr(args, "probe_every", 0) else {}
+
+
+def memory_problem(cfg, n_settings: int) -> str:
+    """'' if run_grid's program of n_settings x cfg.seeds members fits the devices'
+    memory (the check of `jbtd3.run`, jbtd3.memory); else the refusal's text.
+    Asked before any grid compiles."""
+    layout = parallel.make_layout(n_settings * cfg.seeds, parallel.resolve_devices(cfg.devices))
+    return memory.problem(cfg, envs.make_env(cfg.env, cfg.physics), layout.padded,
+                          1 if layout.mesh is None else layout.mesh.size)
 
 
 def run_grid(cfg, settings, seeds: int, probe_every: int = 0, probe_pairs: int = 1000,

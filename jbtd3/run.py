@@ -97,54 +97,6 @@ class Interrupts:
         os._exit(self.code)
 
 
-def replay_bytes_per_seed(cfg, env) -> int:
-    plain = 2 * env.obs_size + env.action_size + 3  # floats of a transition without sim state
-    floats_per_transition = plain
-    if cfg.store_sim_state:
-        import jax
-
-        state = jax.eval_shape(env.reset, jax.random.PRNGKey(0))[0]
-        floats_per_transition += jax.eval_shape(env.sim_state, state).shape[-1]
-    floats = cfg.buffer_rows * cfg.num_envs * floats_per_transition
-    if cfg.beta_pairs == "greedy":  # the greedy envs' ring (train.Probe), no sim state
-        floats += cfg.beta_window_rows * cfg.beta_envs * plain
-    return floats * 4
-
-
-def env_state_bytes_per_seed(cfg, env) -> int:
-    """The env states one seed holds besides its replay buffer: the training envs,
-    the reset pool, the evaluation episodes in flight and the greedy envs."""
-    import jax
-    import numpy as np
-
-    one = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
-    per_env = sum(int(np.prod(x.shape)) * x.dtype.itemsize for x in jax.tree_util.tree_leaves(one))
-    count = (cfg.num_envs + cfg.reset_pool + cfg.eval_slots * cfg.eval_episodes
-             + (cfg.beta_envs if cfg.beta_pairs == "greedy" else 0))
-    return count * per_env
-
-
-def device_memory_limit() -> tuple[int | None, str]:
-    """(bytes one device may hold, what that is): the accelerator's own limit, or
-    on a CPU the host's memory (its cgroup limit where lower)."""
-    import os
-
-    import jax
-
-    stats = jax.local_devices()[0].memory_stats() or {}
-    if stats.get("bytes_limit") or jax.default_backend() != "cpu":
-        return stats.get("bytes_limit"), "a device has"
-    try:
-        limit = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-    except (ValueError, OSError):
-        return None, ""
-    try:
-        limit = min(limit, int(Path("/sys/fs/cgroup/memory.max").read_text()))
-    except (OSError, ValueError):  # no cgroup v2 limit ("max", or not Linux)
-        pass
-    return limit, "the host has"
-
-
 def train_row(m, s: int) -> dict:
     """Training metrics of seed s for one chunk (JSON-ready)."""
     return {
@@ -354,7 +306,7 @@ def main(argv: list[str] | None = None, exit_at_once: bool = False) -> int:
 
 def start(argv: list[str], stop: Interrupts) -> int:
     """main() under its Ctrl-C handler `stop`."""
-    from jbtd3 import config, envs, logio
+    from jbtd3 import config, envs, logio, memory
 
     try:
         cfgs, resume = load_config(argv)
@@ -416,19 +368,10 @@ def start(argv: list[str], stop: Interrupts) -> int:
         return fail(str(e))
     n_dev = 1 if layout.mesh is None else layout.mesh.size
     env = envs.make_env(cfg.env, cfg.physics)
-    per_seed = replay_bytes_per_seed(cfg, env)
-    states = env_state_bytes_per_seed(cfg, env)
-    per_device = (per_seed + states) * layout.padded // n_dev
-    limit, holder = device_memory_limit()
-    if limit is not None and per_device > 0.8 * limit:
-        return fail(
-            f"replay buffers and env states need {per_device / 2**30:.1f} GiB per device "
-            f"({per_seed / 2**20:.0f} + {states / 2**20:.0f} MiB per seed x "
-            f"{layout.padded // n_dev} seed{'s' * (layout.padded // n_dev != 1)}"
-            f"{' of all algorithms' if len(cfgs) > 1 else ''}) "
-            f"but {holder} {limit / 2**30:.1f} GiB; lower seeds, buffer_size, eval_episodes "
-            "or reset_pool, or add devices"
-        )
+    problem = memory.problem(cfg, env, layout.padded, n_dev, group=len(cfgs) > 1)
+    if problem:
+        return fail(problem)
+    per_seed = memory.replay_bytes_per_seed(cfg, env)
     main_process = jax.process_index() == 0
     existed = folder.exists()
     group = group_record(cfgs)

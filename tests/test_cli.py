@@ -444,7 +444,7 @@ def test_env_states_in_the_memory_estimate():
     import jax
 
     from jbtd3 import envs
-    from jbtd3.run import env_state_bytes_per_seed
+    from jbtd3.memory import env_state_bytes_per_seed
 
     env = envs.make_env("point")
     one = sum(x.nbytes for x in jax.tree_util.tree_leaves(env.reset(jax.random.PRNGKey(0))))

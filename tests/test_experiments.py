@@ -1002,3 +1002,34 @@ def test_kernels_refuses_a_damaged_dump_and_a_folder_beside_its_out(tmp_path, ca
     assert len(err) == 1 and "k.json beside it is a folder, not a file" in err[0], err
     assert kernels.main([str(tmp_path / "k.json" / ".." / "dump" / "chunk_s1.hlo.txt.gz")]) == 2
     assert "a file, not a folder" in capsys.readouterr().err
+
+
+def test_grid_scripts_refuse_a_grid_beyond_memory_before_compiling(tmp_path, capsys,
+                                                                   monkeypatch):
+    """fig1_bias, beta_ablation and beta_step ask jbtd3.run's memory check (here a
+    device of 1 MiB) for every grid before any compiles: one line, exit 2, no results;
+    and fig1_bias refuses --pairs beyond 100,000."""
+    import fig1_bias
+
+    from jbtd3 import grid, memory
+
+    def compiles(*a, **k):
+        raise AssertionError("compiled before the check")
+
+    monkeypatch.setattr(memory, "device_memory_limit", lambda: (2**20, "a device has"))
+    monkeypatch.setattr(grid, "run_grid", compiles)
+    for script, main in (("fig1_bias.py", fig1_bias.main), ("beta_ablation.py",
+                                                             beta_ablation.main),
+                         ("beta_step.py", beta_step.main)):
+        out = tmp_path / script
+        assert main(["--envs", "point", *TINY, "--out", str(out)]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith(f"{script}: error: replay buffers and env "
+                                                   "states need"), err
+        assert "but a device has 0.0 GiB" in err[0], err
+        assert not out.exists() or not any(out.iterdir())  # (nothing written)
+    monkeypatch.undo()
+    assert fig1_bias.main(["--envs", "point", *TINY, "--pairs", "3000000000",
+                           "--out", str(tmp_path / "f")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--pairs at most 100,000" in err[0], err

@@ -201,7 +201,7 @@ def test_cli_greedy_run_group_and_resume(tmp_path):
 
 def test_greedy_ring_counts_in_the_memory_estimate():
     from jbtd3 import envs
-    from jbtd3.run import replay_bytes_per_seed
+    from jbtd3.memory import replay_bytes_per_seed
 
     env = envs.make_env("point")
     base = resolve({"env": "point", "buffer_size": 20_000})
