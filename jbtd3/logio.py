@@ -162,6 +162,15 @@ def out_file_problem(path: str, suffix: str, force: bool = False, beside=()) -> 
     return ""
 
 
+def cgroup_memory_max() -> int | None:
+    """This process's cgroup v2 memory limit in bytes, None where there is none
+    ("max", or not Linux)."""
+    try:
+        return int(Path("/sys/fs/cgroup/memory.max").read_text())
+    except (OSError, ValueError):
+        return None
+
+
 def make_output_folder(folder: Path) -> None:
     """Make `folder` (and its parents) if needed and check_writable it: OSError
     if it cannot hold results, raised before the work that would make them."""

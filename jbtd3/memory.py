@@ -4,7 +4,7 @@ refusal in one line instead of an out-of-memory error after the compile)."""
 
 from __future__ import annotations
 
-from pathlib import Path
+from jbtd3 import logio
 
 
 def replay_bytes_per_seed(cfg, env) -> int:
@@ -48,10 +48,9 @@ def device_memory_limit() -> tuple[int | None, str]:
         limit = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
     except (ValueError, OSError):
         return None, ""
-    try:
-        limit = min(limit, int(Path("/sys/fs/cgroup/memory.max").read_text()))
-    except (OSError, ValueError):  # no cgroup v2 limit ("max", or not Linux)
-        pass
+    cgroup = logio.cgroup_memory_max()
+    if cgroup is not None:
+        limit = min(limit, cgroup)
     return limit, "the host has"
 
 
