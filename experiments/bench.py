@@ -28,6 +28,7 @@ import json
 import os
 import sys
 import time
+from pathlib import Path
 
 import jax
 import kernels
@@ -202,6 +203,10 @@ def dump_problem(dump: str, seeds: list[int], force: bool) -> str:
         return ""
     if os.path.exists(dump) and not os.path.isdir(dump):
         return f"--dump {dump!r}: not a folder"
+    try:  # (made now: a folder it cannot make or write would fail after the compile)
+        logio.make_output_folder(Path(dump))
+    except OSError as e:
+        return f"--dump {dump!r}: not a folder that can be made or written ({e.strerror or e})"
     taken = [n for s in seeds for n in (f"chunk_s{s}.hlo.txt.gz", f"profile_s{s}")
              if os.path.exists(os.path.join(dump, n))]
     if taken and not force:

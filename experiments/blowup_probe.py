@@ -28,7 +28,7 @@ def main(argv=None) -> int:
     if (args.env not in BRAX_ENVS or args.batch <= 0 or args.steps <= 0 or args.show < 0
             or not 0 < args.timestep_scale < float("inf")):
         p.error(f"needs --env from {', '.join(BRAX_ENVS)}, positive --batch, --steps and "
-                "--timestep-scale, and --show >= 0")
+                "(finite) --timestep-scale, and --show >= 0")
     raw = raw_brax_env(args.env)
     sys_ = raw.unwrapped.sys
     raw.unwrapped.sys = sys_.tree_replace(

@@ -163,13 +163,13 @@ def main(argv=None) -> int:
         return 2
     try:
         table = parse_hlo(gzip.open(dumps[0], "rt").read())
-        events = device_events(json.load(gzip.open(traces[-1], "rt")))
-    except (OSError, EOFError, UnicodeDecodeError, ValueError, AttributeError, TypeError) as e:
-        # (a damaged dump: not gzip, cut short, not JSON, or not a trace's JSON object)
+        res = split(device_events(json.load(gzip.open(traces[-1], "rt"))), table)
+    except (OSError, EOFError, UnicodeDecodeError, ValueError, AttributeError, TypeError,
+            KeyError) as e:
+        # (a damaged dump: not gzip, cut short, not JSON, or not a trace's events)
         print(f"kernels: error: cannot read the dump in {d} ({type(e).__name__}: "
               f"{' '.join(str(e).split())[:200]})", file=sys.stderr)
         return 2
-    res = split(events, table)
     total = sum(v[0] for v in res["computations"].values())
     lines = [f"Device time of one profiled chunk call ({seeds} seeds; {res['events']:,} events "
              f"matched to HLO instructions, {total / 1e3:.1f} ms in all; "

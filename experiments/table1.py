@@ -96,9 +96,10 @@ def cell_runs(folder: Path, algo: str) -> list[Path]:
 
 
 def differences(folder: Path, env: str, algo: str, extra: list[str]) -> str:
-    """'' when the cell's run folders were started, or not yet, with the config asked
-    for now (keys that change what is learned: config.learning_differences); else the
-    first difference, as 'key=value (asked: value)'."""
+    """'' when the cell's run folders were started with the config asked for now
+    (keys that change what is learned: config.learning_differences), or not yet;
+    else the first difference, as 'key=value (asked: value)', or that a folder's
+    settings cannot be read back (no readable config.json, or a file)."""
     overrides = config.parse_overrides(extra)
     for f, name in zip(cell_runs(folder, algo), algo.split(",")):
         if not f.exists() or (f.is_dir() and not any(f.iterdir())):

@@ -634,9 +634,9 @@ def test_random_rollout_counts_the_envs_that_blow_up():
 
 
 def test_solver_probe_refuses_bad_input_in_one_line(capsys):
+    """Each refusal names the argument that is wrong."""
     import solver_probe
 
-    """Each refusal names the argument that is wrong."""
     s = ["hopper", "--solver"]
     for args, msg in ((["point", "--solver", "1/4"], "'point': needs a Brax env"),
                       (s + ["1-4"], "--solver '1-4': expected ITERATIONS/LS_ITERATIONS"),
@@ -968,7 +968,8 @@ def test_physics_check_refuses_a_config_it_cannot_rebuild_in_one_line(tmp_path, 
     (run / "config.json").write_text(json.dumps({**record, "seeds": "abc"}))
     assert physics_check.main([str(run)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("physics_check.py: error: "), err
+    assert len(err) == 1 and err[0].startswith("physics_check.py: error: ") \
+        and "not a run's config" in err[0], err
 
 
 def test_kernels_refuses_a_damaged_dump_and_a_folder_beside_its_out(tmp_path, capsys):
@@ -991,7 +992,11 @@ def test_kernels_refuses_a_damaged_dump_and_a_folder_beside_its_out(tmp_path, ca
     for write in (lambda: None,  # the HLO not gzip, then the trace not gzip
                   lambda: gz(d / "chunk_s1.hlo.txt.gz", HLO),
                   lambda: gz(trace, "{"),
-                  lambda: gz(trace, "[1, 2]")):
+                  lambda: gz(trace, "[1, 2]"),
+                  lambda: gz(trace, "{}"),  # a JSON object without traceEvents
+                  lambda: gz(trace, json.dumps({"traceEvents": [  # a duration not a number
+                      {"ph": "M", "name": "process_name", "pid": 1, "args": {"name": "GPU"}},
+                      {"ph": "X", "pid": 1, "name": "fusion", "dur": "x"}]}))):
         write()
         assert kernels.main([str(d)]) == 2
         err = capsys.readouterr().err.strip().splitlines()
@@ -1006,8 +1011,8 @@ def test_kernels_refuses_a_damaged_dump_and_a_folder_beside_its_out(tmp_path, ca
 
 def test_grid_scripts_refuse_a_grid_beyond_memory_before_compiling(tmp_path, capsys,
                                                                    monkeypatch):
-    """fig1_bias, beta_ablation and beta_step ask jbtd3.run's memory check (here a
-    device of 1 MiB) for every grid before any compiles: one line, exit 2, no results;
+    """fig1_bias, beta_ablation and beta_step ask jbtd3.memory's check, jbtd3.run's
+    (here a device of 1 MiB), for every grid before any compiles: one line, exit 2, no results;
     and fig1_bias refuses --pairs beyond 100,000."""
     import fig1_bias
 
