@@ -816,7 +816,8 @@ def test_tool_scripts_check_their_out_file_before_the_work(tmp_path, capsys):
         (kernels, [str(tmp_path), "--out", str(tmp_path / "no" / "k.md")], "expected a .md"),
         (kernels, [str(tmp_path), "--out", str(tmp_path)], "expected a .md file"),
         (kernels, [str(tmp_path), "--out", str(tmp_path / "kept.md")], "exists (use --force"),
-        (kernels, [str(tmp_path / "kept.md")], "no such folder"),
+        (kernels, [str(tmp_path / "kept.md")], "a file, not a folder"),
+        (kernels, [str(tmp_path / "nothing")], "no such folder"),
     ]
     for script, args, msg in cases:
         assert script.main(args) == 2, (script, args)
