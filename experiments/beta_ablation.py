@@ -50,7 +50,7 @@ def main(argv=None) -> int:
                               "fig4.png")
     grids = {env: (cfg, DISCRETE_SETTINGS if cfg.algo in config.DISCRETE_ALGOS else SETTINGS)
              for env, cfg in cfgs.items()}
-    problem = next(filter(None, (grid.memory_problem(c, len(s)) for c, s in grids.values())), "")
+    problem = grid.memory_problem((c, len(s)) for c, s in grids.values())
     if problem:  # before any grid compiles
         print(f"beta_ablation.py: error: {problem}", file=sys.stderr)
         return 2

@@ -85,8 +85,7 @@ def main(argv=None) -> int:
                             "experiments/results/beta_step")
     if args.aggregate_only:
         return grid.aggregate(args, "beta_step.py", "Beta step", table, draw, "beta_step.png")
-    problem = next(filter(None, (grid.memory_problem(c, len(SETTINGS))
-                                 for c in cfgs.values())), "")
+    problem = grid.memory_problem((c, len(SETTINGS)) for c in cfgs.values())
     if problem:  # before any grid compiles
         print(f"beta_step.py: error: {problem}", file=sys.stderr)
         return 2

@@ -67,8 +67,8 @@ def main(argv=None) -> int:
         return 2
     try:
         plan = {env: groups(args, env, cfg) for env, cfg in cfgs.items()}
-        problem = next(filter(None, (grid.memory_problem(c, len(s))
-                                     for progs in plan.values() for c, s in progs)), "")
+        problem = grid.memory_problem((c, len(s)) for progs in plan.values()
+                                      for c, s in progs)
         if problem:  # before any grid compiles
             raise config.ConfigError(problem)
     except config.ConfigError as e:

@@ -133,13 +133,19 @@ def extra_overrides(args) -> dict:
     return {"store_sim_state": True} if getattr(args, "probe_every", 0) else {}
 
 
-def memory_problem(cfg, n_settings: int) -> str:
-    """'' if run_grid's program of n_settings x cfg.seeds members fits the devices'
-    memory (the check of `jbtd3.run`, jbtd3.memory); else the refusal's text.
-    Asked before any grid compiles."""
-    layout = parallel.make_layout(n_settings * cfg.seeds, parallel.resolve_devices(cfg.devices))
-    return memory.problem(cfg, envs.make_env(cfg.env, cfg.physics), layout.padded,
-                          1 if layout.mesh is None else layout.mesh.size)
+def memory_problem(grids) -> str:
+    """'' if each of run_grid's programs, `grids` as (cfg, n_settings) pairs of
+    n_settings x cfg.seeds members, fits the devices' memory (the check of
+    `jbtd3.run`, jbtd3.memory); else the first refusal's text. Asked before any
+    grid compiles."""
+    for cfg, n_settings in grids:
+        layout = parallel.make_layout(n_settings * cfg.seeds,
+                                      parallel.resolve_devices(cfg.devices))
+        problem = memory.problem(cfg, envs.make_env(cfg.env, cfg.physics), layout.padded,
+                                 1 if layout.mesh is None else layout.mesh.size)
+        if problem:
+            return problem
+    return ""
 
 
 def run_grid(cfg, settings, seeds: int, probe_every: int = 0, probe_pairs: int = 1000,
